@@ -1,0 +1,56 @@
+//! # vla-corrector-core
+//!
+//! The detect half of VLA-Corrector as a `#![no_std]`, allocation-free library: it watches how a
+//! policy's visual latents `Z_t` evolve against what a dynamics predictor expected, and says when an
+//! action chunk has gone stale.
+//!
+//! One control step `t` (SPEC section 1):
+//!
+//! ```text
+//! Z_t, a_t ──► LatentLag: Z_{t-k}, dZ_hat made at t-k ──► E_t = 1 - cos(dZ_hat, Z_t - Z_{t-k})
+//!          ──► Detector (median/MAD window, hysteresis, cooldown) ──► Report { event: Interrupt? }
+//!          ──► Predictor M(Z_t, a_t) = dZ_hat for t+k ──► LatentLag
+//! ```
+//!
+//! * [`Detector`]: the event-triggered truncation state machine of SPEC section 3, with a window
+//!   capacity fixed at compile time and every option validated at construction ([`DetectorConfig`]).
+//! * [`deviation_score`]: the cosine deviation score of SPEC section 2, accumulated in f64.
+//! * [`LatentLag`]: `Z_{t-k} ..= Z_t` and the pending predictions over caller-provided storage.
+//! * [`Monitor`]: lag + detector + a [`Predictor`], one [`Monitor::step`] per control step, and the
+//!   [`Guidance`] payload for Online Gradient Guidance after an Interrupt.
+//!
+//! Nothing here allocates, performs I/O or panics on any input: every failure is an error value, and a
+//! call that fails leaves the state exactly as it was.
+//!
+//! ```
+//! use vla_corrector_core::{Detector, DetectorConfig, Score, Event};
+//!
+//! let mut detector = Detector::<15>::new(DetectorConfig::paper()).unwrap();
+//! let mut interrupts = 0;
+//! for t in 0..60 {
+//!     // On track: small scores; from step 40 on the execution drifts.
+//!     let score = if t < 40 { 0.10 + 0.01 * ((t * 7) % 5) as f64 } else { 0.9 };
+//!     let report = detector.step(Score::Defined(score)).unwrap();
+//!     if report.event == Event::Interrupt {
+//!         interrupts += 1;
+//!     }
+//! }
+//! assert_eq!(interrupts, 1);
+//! ```
+#![no_std]
+#![deny(missing_docs, unsafe_code)]
+#![warn(clippy::pedantic)]
+#![allow(clippy::module_name_repetitions, clippy::cast_precision_loss)]
+
+mod config;
+mod detector;
+mod lag;
+mod monitor;
+mod score;
+mod window;
+
+pub use config::{ConfigError, CounterRule, DetectorConfig, HardRetrigger, HistoryMode, MAX_MAGNITUDE};
+pub use detector::{Detector, Event, Report, ScoreError, State};
+pub use lag::{DimsError, LagDims, LatentLag, StorageError};
+pub use monitor::{Guidance, Monitor, MonitorError, Predictor, ScoreErrorKind, StepError};
+pub use score::{Score, ShapeError, Undefined, deviation_score};

@@ -1,0 +1,279 @@
+//! The Latent-space Vision Monitor: lag + score + detector + predictor, one call per control step.
+
+use core::fmt;
+
+use crate::config::{ConfigError, DetectorConfig};
+use crate::detector::{Detector, Event, Report, ScoreError};
+use crate::lag::{LagDims, LatentLag, StorageError};
+use crate::score::ShapeError;
+
+/// The latent dynamics model `M(Z_t, a_t) = dZ_hat_{t+k}` the monitor checks execution against.
+///
+/// The corrector MLP implements it; so can any host model (a test replaying recorded predictions, a
+/// linear model, a call into another runtime).
+pub trait Predictor {
+    /// Why a prediction failed.
+    type Error;
+
+    /// Writes the predicted latent change `dZ_hat` (`L * D` floats, row-major) for the latent `z`
+    /// (`L * D`) and the executed action `a` (`A`) into `out`.
+    ///
+    /// # Errors
+    /// Whatever the model reports; the monitor then fails the step and stays unchanged.
+    fn predict(&mut self, z: &[f32], a: &[f32], out: &mut [f32]) -> Result<(), Self::Error>;
+}
+
+impl<P: Predictor + ?Sized> Predictor for &mut P {
+    type Error = P::Error;
+
+    fn predict(&mut self, z: &[f32], a: &[f32], out: &mut [f32]) -> Result<(), Self::Error> {
+        (**self).predict(z, a, out)
+    }
+}
+
+/// Why [`Monitor::new`] failed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MonitorError {
+    /// The detector configuration is invalid.
+    Config(ConfigError),
+    /// The storage is too short for the dimensions.
+    Storage(StorageError),
+}
+
+impl fmt::Display for MonitorError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Config(e) => write!(f, "invalid detector configuration: {e}"),
+            Self::Storage(e) => e.fmt(f),
+        }
+    }
+}
+
+impl core::error::Error for MonitorError {}
+
+/// Why a [`Monitor::step`] failed. The monitor is exactly as it was before the call.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StepError<E> {
+    /// The latent or the action has the wrong length.
+    Shape(ShapeError),
+    /// `Z_t[index]` is NaN or infinite.
+    NonFiniteLatent {
+        /// Flat index into `Z_t`.
+        index: usize,
+    },
+    /// `a_t[index]` is NaN or infinite.
+    NonFiniteAction {
+        /// Index into `a_t`.
+        index: usize,
+    },
+    /// The predictor failed.
+    Predictor(E),
+    /// The predictor returned a NaN or infinite value at `index`.
+    NonFinitePrediction {
+        /// Flat index into the prediction.
+        index: usize,
+    },
+    /// The detector refused the score (cannot happen for scores this monitor computes, which lie in
+    /// `[0, 2]`; kept so that no path can panic).
+    Score(ScoreErrorKind),
+}
+
+/// [`ScoreError`] without its payload, so that [`StepError`] stays `Eq`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ScoreErrorKind {
+    /// See [`ScoreError::NotFinite`].
+    NotFinite,
+    /// See [`ScoreError::OutOfRange`].
+    OutOfRange,
+}
+
+impl From<ScoreError> for ScoreErrorKind {
+    fn from(e: ScoreError) -> Self {
+        match e {
+            ScoreError::NotFinite(_) => Self::NotFinite,
+            ScoreError::OutOfRange(_) => Self::OutOfRange,
+        }
+    }
+}
+
+impl<E: fmt::Display> fmt::Display for StepError<E> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Shape(e) => e.fmt(f),
+            Self::NonFiniteLatent { index } => write!(f, "latent value {index} is not finite"),
+            Self::NonFiniteAction { index } => write!(f, "action value {index} is not finite"),
+            Self::Predictor(e) => write!(f, "predictor failed: {e}"),
+            Self::NonFinitePrediction { index } => write!(f, "prediction value {index} is not finite"),
+            Self::Score(kind) => write!(f, "the detector refused the score ({kind:?})"),
+        }
+    }
+}
+
+impl<E: fmt::Debug + fmt::Display> core::error::Error for StepError<E> {}
+
+/// What Online Gradient Guidance needs after an Interrupt at step `t` (SPEC section 4).
+///
+/// `target = dZ_exp - dZ_dev` is the latent change that would bring execution back on the predicted
+/// course: the guided replan steers `M(Z_t, a_hat)` towards it.
+#[derive(Clone, Copy, Debug)]
+pub struct Guidance<'a> {
+    /// `Z_t`, the latent at the Interrupt.
+    pub latent: &'a [f32],
+    /// `dZ_exp`: the prediction made at the last stable step `t - k` for step `t`.
+    pub expected: &'a [f32],
+    /// `dZ_dev = Z_t - Z_{t-k}` (f32).
+    pub deviation: &'a [f32],
+    /// `dZ_corr = dZ_exp - dZ_dev` (f32).
+    pub target: &'a [f32],
+}
+
+/// The Latent-space Vision Monitor over caller-provided storage, with a detector window capacity `W`.
+///
+/// Each [`Monitor::step`] validates `(Z_t, a_t)`, scores `Z_t` against the prediction made at `t - k`,
+/// runs the detector, asks the predictor for `dZ_hat_{t+k}` and commits; a failed step changes nothing.
+#[derive(Debug)]
+pub struct Monitor<'s, P, const W: usize> {
+    lag: LatentLag<'s>,
+    detector: Detector<W>,
+    predictor: P,
+    expected: &'s mut [f32],
+    deviation: &'s mut [f32],
+    target: &'s mut [f32],
+    /// The last successful step fired an Interrupt, so the guidance buffers are current.
+    guidance_ready: bool,
+}
+
+impl<'s, P: Predictor, const W: usize> Monitor<'s, P, W> {
+    /// A monitor with no steps, over the first [`LagDims::monitor_storage_len`] floats of `storage`.
+    ///
+    /// # Errors
+    /// Invalid detector configuration, or `storage` too short.
+    pub fn new(
+        dims: LagDims,
+        config: DetectorConfig,
+        predictor: P,
+        storage: &'s mut [f32],
+    ) -> Result<Self, MonitorError> {
+        let detector = Detector::new(config).map_err(MonitorError::Config)?;
+        let needed = dims.monitor_storage_len();
+        let given = storage.len();
+        let Some(storage) = storage.get_mut(..needed) else {
+            return Err(MonitorError::Storage(StorageError { needed, given }));
+        };
+        let n = dims.latent_len();
+        let (lag_storage, guidance) = storage.split_at_mut(dims.lag_storage_len());
+        let (expected, rest) = guidance.split_at_mut(n);
+        let (deviation, target) = rest.split_at_mut(n);
+        let lag = LatentLag::new(dims, lag_storage).map_err(MonitorError::Storage)?;
+        Ok(Self { lag, detector, predictor, expected, deviation, target, guidance_ready: false })
+    }
+
+    /// The dimensions.
+    #[must_use]
+    pub const fn dims(&self) -> LagDims {
+        self.lag.dims()
+    }
+
+    /// The detector (its configuration and state).
+    #[must_use]
+    pub const fn detector(&self) -> &Detector<W> {
+        &self.detector
+    }
+
+    /// The predictor.
+    pub const fn predictor(&self) -> &P {
+        &self.predictor
+    }
+
+    /// The predictor, mutably (for example to run the guided replan with the same corrector).
+    pub const fn predictor_mut(&mut self) -> &mut P {
+        &mut self.predictor
+    }
+
+    /// Successful steps since the last reset: the index `t` of the next step.
+    #[must_use]
+    pub const fn steps(&self) -> u64 {
+        self.lag.steps()
+    }
+
+    /// Episode start: no steps, a fresh detector, no guidance.
+    pub fn reset(&mut self) {
+        self.lag.reset();
+        self.detector.reset();
+        self.guidance_ready = false;
+    }
+
+    /// One control step with the latent `z` (`Z_t`, `L * D`) and the executed action `a` (`a_t`, `A`).
+    ///
+    /// # Errors
+    /// Wrong lengths, non-finite inputs, a failed or non-finite prediction. The monitor is unchanged.
+    pub fn step(&mut self, z: &[f32], a: &[f32]) -> Result<Report, StepError<P::Error>> {
+        let dims = self.lag.dims();
+        check("latent", z, dims.latent_len()).map_err(|e| match e {
+            Check::Shape(s) => StepError::Shape(s),
+            Check::NonFinite(index) => StepError::NonFiniteLatent { index },
+        })?;
+        check("action", a, dims.action()).map_err(|e| match e {
+            Check::Shape(s) => StepError::Shape(s),
+            Check::NonFinite(index) => StepError::NonFiniteAction { index },
+        })?;
+        let score = self.lag.score(z).map_err(StepError::Shape)?;
+        let mut detector = self.detector;
+        let report = detector.step(score).map_err(|e| StepError::Score(e.into()))?;
+
+        let (latent_slot, prediction_slot) = self.lag.staging();
+        latent_slot.copy_from_slice(z);
+        self.predictor.predict(z, a, prediction_slot).map_err(StepError::Predictor)?;
+        if let Some(index) = prediction_slot.iter().position(|v| !v.is_finite()) {
+            return Err(StepError::NonFinitePrediction { index });
+        }
+
+        // Everything that can fail has run: commit.
+        self.detector = detector;
+        self.lag.commit();
+        self.guidance_ready = report.event == Event::Interrupt;
+        if self.guidance_ready {
+            self.write_guidance();
+        }
+        Ok(report)
+    }
+
+    /// Copies `dZ_exp` and fills `deviation = Z_t - Z_{t-k}`, `target = dZ_exp - deviation` for the
+    /// step just committed, into buffers no later staging touches.
+    fn write_guidance(&mut self) {
+        // An Interrupt needs a defined score, so `Z_{t-k}` and `dZ_exp` exist.
+        if let (Some((current, Some(lagged))), Some(expected)) = (self.lag.last(), self.lag.last_expected()) {
+            let out = self.expected.iter_mut().zip(self.deviation.iter_mut()).zip(self.target.iter_mut());
+            for (((exp, dev), tgt), ((c, l), e)) in out.zip(current.iter().zip(lagged).zip(expected)) {
+                *exp = *e;
+                *dev = c - l;
+                *tgt = e - *dev;
+            }
+        }
+    }
+
+    /// The guidance payload of the last step, if it fired an Interrupt; valid until the next step.
+    #[must_use]
+    pub fn guidance(&self) -> Option<Guidance<'_>> {
+        if !self.guidance_ready {
+            return None;
+        }
+        let (latent, _) = self.lag.last()?;
+        Some(Guidance { latent, expected: self.expected, deviation: self.deviation, target: self.target })
+    }
+}
+
+enum Check {
+    Shape(ShapeError),
+    NonFinite(usize),
+}
+
+fn check(what: &'static str, values: &[f32], expected: usize) -> Result<(), Check> {
+    if values.len() != expected {
+        return Err(Check::Shape(ShapeError { what, expected, got: values.len() }));
+    }
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(Check::NonFinite(index)),
+        None => Ok(()),
+    }
+}
