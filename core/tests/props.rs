@@ -1,0 +1,246 @@
+//! Property tests of the detector state machine and the monitor (SPEC section 3 invariants).
+//!
+//! Every property runs `PROPTEST_CASES` cases (10,000 unless the variable says otherwise).
+
+use proptest::prelude::*;
+use proptest::test_runner::Config;
+
+use vla_corrector_core::{
+    CounterRule, Detector, DetectorConfig, Event, HardRetrigger, HistoryMode, LagDims, Monitor, Predictor,
+    Report, Score, State, Undefined,
+};
+
+const W: usize = 32;
+
+fn cases() -> Config {
+    let cases = std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(10_000);
+    Config { cases, failure_persistence: None, ..Config::default() }
+}
+
+/// Valid configurations over the whole option space.
+fn valid_config() -> impl Strategy<Value = DetectorConfig> {
+    let thresholds = (1..=W, 0.0..6.0f64, 0.0..1.0f64, prop_oneof![Just(1.0), Just(1.4826), 0.1..3.0f64]);
+    let bounds = (prop_oneof![Just(0.0), 0.0..0.1f64], prop_oneof![Just(0.0), 0.0..0.5f64], 0..20u32);
+    let smoothing = (prop_oneof![Just(1.0), 0.05..1.0f64], 0..3u8, any::<bool>(), prop_oneof![Just(0.0), 0.0..0.1f64]);
+    let counts = (1..8u32, proptest::option::of(0.0..0.3f64), 1..8u32, 0..15u32);
+    let hard = proptest::option::of((0.0..0.3f64, 1..5u32));
+    (thresholds, bounds, smoothing, counts, hard).prop_map(
+        |((window, lambda_on, off_share, mad_scale), (mad_min, floor, min_scores), (alpha, mode, consecutive, margin), (patience, jump, reset_steps, cooldown), hard)| {
+            let history = match mode {
+                0 => HistoryMode::IncludesCurrent,
+                1 => HistoryMode::ExcludesCurrent,
+                _ => HistoryMode::ExcludesCurrentClipInAlert,
+            };
+            DetectorConfig {
+                window,
+                lambda_on,
+                lambda_off: lambda_on * off_share,
+                mad_scale,
+                mad_min,
+                floor,
+                min_scores: if history.includes_current() { min_scores } else { min_scores.max(1) },
+                warmup_threshold: f64::INFINITY,
+                ewma_alpha: alpha,
+                history,
+                counter_rule: if consecutive { CounterRule::Consecutive } else { CounterRule::Hysteresis },
+                trigger_margin: margin,
+                patience,
+                jump_trigger: jump,
+                reset_steps,
+                cooldown,
+                hard_retrigger: hard.map(|(margin, steps)| HardRetrigger { margin, steps }),
+            }
+        },
+    )
+}
+
+/// Score sequences with quiet stretches, drifts and undefined steps.
+fn scores() -> impl Strategy<Value = Vec<Score>> {
+    let one = prop_oneof![
+        6 => (0.0..0.3f64).prop_map(Score::Defined),
+        3 => (0.3..2.0f64).prop_map(Score::Defined),
+        1 => Just(Score::Undefined(Undefined::External)),
+    ];
+    proptest::collection::vec(one, 0..200)
+}
+
+/// Anything a caller could pass, the non-finite and huge values included.
+fn any_score() -> impl Strategy<Value = Score> {
+    prop_oneof![
+        4 => (0.0..2.0f64).prop_map(Score::Defined),
+        1 => any::<f64>().prop_map(Score::Defined),
+        1 => prop_oneof![Just(f64::NAN), Just(f64::INFINITY), Just(f64::NEG_INFINITY), Just(1e300)].prop_map(Score::Defined),
+        1 => Just(Score::Undefined(Undefined::External)),
+    ]
+}
+
+fn run<const N: usize>(detector: &mut Detector<N>, scores: &[Score]) -> Vec<Report> {
+    scores.iter().map(|s| detector.step(*s).expect("finite scores are accepted")).collect()
+}
+
+proptest! {
+    #![proptest_config(cases())]
+
+    #[test]
+    fn thresholds_are_ordered(config in valid_config(), scores in scores()) {
+        let mut d = Detector::<W>::new(config).unwrap();
+        for r in run(&mut d, &scores) {
+            prop_assert!(r.t_off <= r.t_on, "T_off {} > T_on {}", r.t_off, r.t_on);
+        }
+    }
+
+    #[test]
+    fn triggers_follow_warmup_cooldown_and_patience(config in valid_config(), scores in scores()) {
+        let mut d = Detector::<W>::new(config).unwrap();
+        let mut defined_before = 0u32;
+        let mut cooldown_left = 0u32;
+        let mut counter = 0u32;
+        let mut hard_run = 0u32;
+        let mut prev_e: Option<f64> = None;
+        for (score, r) in scores.iter().zip(run(&mut d, &scores)) {
+            if matches!(score, Score::Undefined(_)) {
+                prop_assert_eq!(r.event, Event::None);
+                continue;
+            }
+            let e = r.smoothed.unwrap();
+            let jump = prev_e.map_or(0.0, |p| (e - p).abs());
+            prev_e = Some(e);
+            if defined_before < config.min_scores {
+                defined_before += 1;
+                prop_assert_eq!(r.state, State::Warmup);
+                prop_assert_eq!(r.event, Event::None);
+                continue;
+            }
+            defined_before += 1;
+            let over = e > r.t_on + config.trigger_margin;
+            let under = e < r.t_off;
+            let pre = if over { counter + 1 } else if under || config.counter_rule == CounterRule::Consecutive { 0 } else { counter };
+            hard_run = match config.hard_retrigger { Some(h) if e > r.t_on + h.margin => hard_run + 1, _ => 0 };
+            let recovered = r.event == Event::Recovered;
+            let pre = if recovered { 0 } else { pre };
+            if recovered {
+                hard_run = 0;
+            }
+            let in_cooldown = cooldown_left > 0;
+            let expected_trigger = if in_cooldown {
+                cooldown_left -= 1;
+                config.hard_retrigger.is_some_and(|h| hard_run >= h.steps)
+            } else {
+                pre >= config.patience || (config.jump_trigger.is_some_and(|j| jump > j) && e > r.t_on)
+            };
+            prop_assert_eq!(r.event == Event::Interrupt, expected_trigger);
+            if expected_trigger {
+                cooldown_left = config.cooldown;
+                counter = 0;
+                hard_run = 0;
+                prop_assert_eq!(r.state, State::Alert);
+            } else {
+                counter = pre;
+            }
+            prop_assert_eq!(r.counter, counter);
+        }
+    }
+
+    #[test]
+    fn reset_equals_a_fresh_detector(config in valid_config(), first in scores(), second in scores()) {
+        let mut used = Detector::<W>::new(config).unwrap();
+        run(&mut used, &first);
+        used.reset();
+        let mut fresh = Detector::<W>::new(config).unwrap();
+        prop_assert_eq!(run(&mut used, &second), run(&mut fresh, &second));
+    }
+
+    #[test]
+    fn identical_input_gives_identical_output(config in valid_config(), scores in scores()) {
+        let mut a = Detector::<W>::new(config).unwrap();
+        let mut b = Detector::<W>::new(config).unwrap();
+        prop_assert_eq!(run(&mut a, &scores), run(&mut b, &scores));
+    }
+
+    #[test]
+    fn bad_scores_never_panic_nor_corrupt_state(config in valid_config(), inputs in proptest::collection::vec(any_score(), 0..200)) {
+        let mut tested = Detector::<W>::new(config).unwrap();
+        let mut twin = Detector::<W>::new(config).unwrap();
+        for s in inputs {
+            match tested.step(s) {
+                Ok(r) => prop_assert_eq!(Ok(r), twin.step(s)),
+                Err(_) => prop_assert!(matches!(s, Score::Defined(v) if !v.is_finite() || v.abs() > 1e100)),
+            }
+        }
+    }
+
+    #[test]
+    fn any_configuration_is_validated_without_panic(
+        window in 0..100usize, numbers in proptest::array::uniform8(any::<f64>()),
+        counts in proptest::array::uniform4(any::<u32>()), mode in 0..3u8, hard in any::<bool>()
+    ) {
+        let config = DetectorConfig {
+            window,
+            lambda_on: numbers[0],
+            lambda_off: numbers[1],
+            mad_scale: numbers[2],
+            mad_min: numbers[3],
+            floor: numbers[4],
+            min_scores: counts[0],
+            warmup_threshold: numbers[5],
+            ewma_alpha: numbers[6],
+            history: [HistoryMode::IncludesCurrent, HistoryMode::ExcludesCurrent, HistoryMode::ExcludesCurrentClipInAlert][mode as usize],
+            counter_rule: CounterRule::Hysteresis,
+            trigger_margin: numbers[7],
+            patience: counts[1],
+            jump_trigger: Some(numbers[7]),
+            reset_steps: counts[2],
+            cooldown: counts[3],
+            hard_retrigger: hard.then_some(HardRetrigger { margin: numbers[0], steps: counts[3] }),
+        };
+        if let Ok(mut d) = Detector::<W>::new(config) {
+            prop_assert!(config.validate(W).is_ok());
+            for i in 0..40 {
+                let _ = d.step(Score::Defined(f64::from(i % 7) * 0.1));
+            }
+        }
+    }
+
+    #[test]
+    fn monitor_rejects_bad_input_and_keeps_state(
+        config in valid_config(),
+        steps in proptest::collection::vec((proptest::collection::vec(any_f32(), 0..8), proptest::collection::vec(any_f32(), 0..4)), 0..60)
+    ) {
+        let dims = LagDims::new(2, 2, 3, 2).unwrap();
+        let mut tested_storage = vec![0.0; dims.monitor_storage_len()];
+        let mut twin_storage = vec![0.0; dims.monitor_storage_len()];
+        let mut tested = Monitor::<_, W>::new(dims, config, Linear, &mut tested_storage).unwrap();
+        let mut twin = Monitor::<_, W>::new(dims, config, Linear, &mut twin_storage).unwrap();
+        for (z, a) in &steps {
+            match tested.step(z, a) {
+                Ok(r) => prop_assert_eq!(Ok(r), twin.step(z, a).map_err(|_| ())),
+                Err(_) => prop_assert!(z.len() != 6 || a.len() != 2 || z.iter().chain(a).any(|v| !v.is_finite()) || predicts_non_finite(z, a)),
+            }
+            prop_assert_eq!(tested.steps(), twin.steps());
+            prop_assert_eq!(tested.guidance().map(|g| g.target.to_vec()), twin.guidance().map(|g| g.target.to_vec()));
+        }
+    }
+}
+
+/// Mostly ordinary values, sometimes NaN, infinities or extremes.
+fn any_f32() -> impl Strategy<Value = f32> {
+    prop_oneof![8 => -2.0..2.0f32, 1 => any::<f32>(), 1 => Just(f32::NAN), 1 => Just(f32::INFINITY), 1 => Just(f32::MAX)]
+}
+
+/// A predictor that moves every token by `a[0] * z + a[1]`: it can overflow for huge inputs.
+struct Linear;
+
+impl Predictor for Linear {
+    type Error = core::convert::Infallible;
+
+    fn predict(&mut self, z: &[f32], a: &[f32], out: &mut [f32]) -> Result<(), Self::Error> {
+        for (o, v) in out.iter_mut().zip(z) {
+            *o = a[0] * v + a[1];
+        }
+        Ok(())
+    }
+}
+
+fn predicts_non_finite(z: &[f32], a: &[f32]) -> bool {
+    z.iter().any(|v| !(a[0] * v + a[1]).is_finite())
+}
