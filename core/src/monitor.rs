@@ -68,11 +68,6 @@ pub enum StepError<E> {
     },
     /// The predictor failed.
     Predictor(E),
-    /// The predictor returned a NaN or infinite value at `index`.
-    NonFinitePrediction {
-        /// Flat index into the prediction.
-        index: usize,
-    },
     /// The detector refused the score (cannot happen for scores this monitor computes, which lie in
     /// `[0, 2]`; kept so that no path can panic).
     Score(ScoreErrorKind),
@@ -103,7 +98,6 @@ impl<E: fmt::Display> fmt::Display for StepError<E> {
             Self::NonFiniteLatent { index } => write!(f, "latent value {index} is not finite"),
             Self::NonFiniteAction { index } => write!(f, "action value {index} is not finite"),
             Self::Predictor(e) => write!(f, "predictor failed: {e}"),
-            Self::NonFinitePrediction { index } => write!(f, "prediction value {index} is not finite"),
             Self::Score(kind) => write!(f, "the detector refused the score ({kind:?})"),
         }
     }
@@ -206,7 +200,7 @@ impl<'s, P: Predictor, const W: usize> Monitor<'s, P, W> {
     /// One control step with the latent `z` (`Z_t`, `L * D`) and the executed action `a` (`a_t`, `A`).
     ///
     /// # Errors
-    /// Wrong lengths, non-finite inputs, a failed or non-finite prediction. The monitor is unchanged.
+    /// Wrong lengths, non-finite inputs, a failed prediction. The monitor is unchanged.
     pub fn step(&mut self, z: &[f32], a: &[f32]) -> Result<Report, StepError<P::Error>> {
         let dims = self.lag.dims();
         check("latent", z, dims.latent_len()).map_err(|e| match e {
@@ -223,10 +217,8 @@ impl<'s, P: Predictor, const W: usize> Monitor<'s, P, W> {
 
         let (latent_slot, prediction_slot) = self.lag.staging();
         latent_slot.copy_from_slice(z);
+        // A non-finite prediction is kept: the score it meets `k` steps later is undefined (SPEC 2).
         self.predictor.predict(z, a, prediction_slot).map_err(StepError::Predictor)?;
-        if let Some(index) = prediction_slot.iter().position(|v| !v.is_finite()) {
-            return Err(StepError::NonFinitePrediction { index });
-        }
 
         // Everything that can fail has run: commit.
         self.detector = detector;

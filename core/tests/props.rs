@@ -214,7 +214,7 @@ proptest! {
         for (z, a) in &steps {
             match tested.step(z, a) {
                 Ok(r) => prop_assert_eq!(Ok(r), twin.step(z, a).map_err(|_| ())),
-                Err(_) => prop_assert!(z.len() != 6 || a.len() != 2 || z.iter().chain(a).any(|v| !v.is_finite()) || predicts_non_finite(z, a)),
+                Err(_) => prop_assert!(z.len() != 6 || a.len() != 2 || z.iter().chain(a).any(|v| !v.is_finite())),
             }
             prop_assert_eq!(tested.steps(), twin.steps());
             prop_assert_eq!(tested.guidance().map(|g| g.target.to_vec()), twin.guidance().map(|g| g.target.to_vec()));
@@ -227,7 +227,8 @@ fn any_f32() -> impl Strategy<Value = f32> {
     prop_oneof![8 => -2.0..2.0f32, 1 => any::<f32>(), 1 => Just(f32::NAN), 1 => Just(f32::INFINITY), 1 => Just(f32::MAX)]
 }
 
-/// A predictor that moves every token by `a[0] * z + a[1]`: it can overflow for huge inputs.
+/// A predictor that moves every token by `a[0] * z + a[1]`: it overflows to infinity for huge inputs,
+/// which must make later scores undefined, not break the monitor.
 struct Linear;
 
 impl Predictor for Linear {
@@ -239,8 +240,4 @@ impl Predictor for Linear {
         }
         Ok(())
     }
-}
-
-fn predicts_non_finite(z: &[f32], a: &[f32]) -> bool {
-    z.iter().any(|v| !(a[0] * v + a[1]).is_finite())
 }
