@@ -125,6 +125,43 @@ pub struct Guidance<'a> {
 ///
 /// Each [`Monitor::step`] validates `(Z_t, a_t)`, scores `Z_t` against the prediction made at `t - k`,
 /// runs the detector, asks the predictor for `dZ_hat_{t+k}` and commits; a failed step changes nothing.
+///
+/// ```
+/// use vla_corrector_core::{DetectorConfig, Event, LagDims, Monitor, Predictor};
+///
+/// /// A dynamics model: `dZ_hat` for step `t + k` from `(Z_t, a_t)`.
+/// struct Model;
+/// impl Predictor for Model {
+///     type Error = core::convert::Infallible;
+///     fn predict(&mut self, _z: &[f32], a: &[f32], out: &mut [f32]) -> Result<(), Self::Error> {
+///         out.iter_mut().enumerate().for_each(|(i, o)| *o = a[i % a.len()]);
+///         Ok(())
+///     }
+/// }
+///
+/// let dims = LagDims::new(2, 4, 8, 2).unwrap(); // k, L, D, A
+/// let mut storage = [0.0f32; 288];               // dims.monitor_storage_len() = (2 (k + 1) + 3) L D
+/// assert_eq!(storage.len(), dims.monitor_storage_len());
+/// let mut monitor = Monitor::<_, 15>::new(dims, DetectorConfig::paper(), Model, &mut storage).unwrap();
+///
+/// let mut z = [0.0f32; 32];
+/// for t in 0..40 {
+///     let a = [1.0, -1.0];
+///     let report = monitor.step(&z, &a).unwrap();
+///     if report.event == Event::Interrupt {
+///         let g = monitor.guidance().unwrap(); // replan guided towards g.target
+///         assert_eq!(g.target.len(), 32);
+///     }
+///     // The world follows the model until step 30, then moves the other way.
+///     let sign = if t < 30 { 1.0 } else { -1.0 };
+///     z.iter_mut().enumerate().for_each(|(i, v)| *v += sign * 0.5 * a[i % 2] + 0.01 * ((i * t) % 3) as f32);
+/// }
+/// assert_eq!(monitor.steps(), 40);
+/// // Wrong lengths and NaN are errors that leave the monitor untouched.
+/// assert!(monitor.step(&z[..31], &[0.0, 0.0]).is_err());
+/// assert!(monitor.step(&z, &[f32::NAN, 0.0]).is_err());
+/// assert_eq!(monitor.steps(), 40);
+/// ```
 #[derive(Debug)]
 pub struct Monitor<'s, P, const W: usize> {
     lag: LatentLag<'s>,
