@@ -21,3 +21,5 @@ echo "== Golden files are what the references generate"
 
 echo "== Rust workspace"
 cargo test --workspace --locked
+# The std-only parts of the core: the safetensors loader and the faer backend.
+cargo test -p vla-corrector-core --features faer --locked

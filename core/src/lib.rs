@@ -42,15 +42,30 @@
 #![warn(clippy::pedantic)]
 #![allow(clippy::module_name_repetitions, clippy::cast_precision_loss)]
 
+#[cfg(feature = "std")]
+extern crate std;
+
 mod config;
+pub mod corrector;
 mod detector;
 mod lag;
 mod monitor;
 mod score;
 mod window;
+// The SIMD kernels need `unsafe` (raw-pointer loads behind run-time CPU detection); every block
+// there carries a `// SAFETY:` comment.
+#[allow(unsafe_code)]
+pub mod kernels;
 
 pub use config::{ConfigError, CounterRule, DetectorConfig, HardRetrigger, HistoryMode, MAX_MAGNITUDE};
 pub use detector::{Detector, Event, Report, ScoreError, State};
 pub use lag::{DimsError, LagDims, LatentLag, StorageError};
 pub use monitor::{Guidance, Monitor, MonitorError, Predictor, ScoreErrorKind, StepError};
 pub use score::{Score, ShapeError, Undefined, deviation_score};
+pub use corrector::{
+    ChunkShape, Corrector, CorrectorConfig, CorrectorConfigError, CorrectorError, CorrectorPredictor, CorrectorWeights,
+    GuideError, GuideStep, GuidedSession, OggSchedule, TensorSource, TensorView, WeightsError,
+};
+#[cfg(feature = "std")]
+pub use corrector::{LoadError, LoadedCorrector};
+pub use kernels::{Blocked, Matmul};

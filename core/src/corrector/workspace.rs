@@ -1,0 +1,123 @@
+//! How a caller-provided workspace is cut into the buffers of one forward / backward pass.
+//!
+//! For `L` tokens, `Wm = max W_i` and `n` blocks the workspace holds, in floats:
+//! `e: Ea`, `c: W0`, `zc: L W0` (the cached `Z` half of `in_proj`), `x, h: L Wm` (residual stream
+//! and a temporary), per block `i` the saved `x̂_i: L Wi`, `1/σ_i: L`, `u_i: L Wi` (pre-activation of
+//! `fc1`), per transition the same with `u: L W{i+1}`, for `out_norm` `x̂: L W_last`, `1/σ: L`,
+//! `p: L D` (the prediction), `gp: L D`, `g1, g2: L Wm`, `gsum: Wm`, `ge: Ea`, `a_hat, dloss/da_hat: A` each, then the kernel's
+//! packing scratch.
+
+use super::config::{CorrectorConfig, MAX_BLOCKS};
+
+/// Floats of everything but the kernel scratch for `tokens` tokens, if it fits in `usize`.
+pub(crate) fn checked_len(config: &CorrectorConfig, tokens: usize) -> Option<usize> {
+    let l = tokens;
+    let w = config.widths();
+    let wm = config.max_width();
+    let (d, ea) = (config.token_dim(), config.action_embed_dim());
+    let mut n = ea.checked_add(w[0])?;
+    let lw = |x: usize| l.checked_mul(x);
+    n = n.checked_add(lw(w[0])?)?; // zc
+    n = n.checked_add(lw(wm)?.checked_mul(4)?)?; // x, h, g1, g2
+    n = n.checked_add(saves_len(config, l)?)?;
+    n = n.checked_add(lw(d)?.checked_mul(2)?)?; // p, gp
+    n.checked_add(wm)?.checked_add(ea)?.checked_add(config.action_dim().checked_mul(2)?)
+}
+
+/// Floats of the saved activations.
+fn saves_len(config: &CorrectorConfig, l: usize) -> Option<usize> {
+    let w = config.widths();
+    let mut n = 0usize;
+    for (i, &wi) in w.iter().enumerate() {
+        n = n.checked_add(l.checked_mul(wi.checked_mul(2)?.checked_add(1)?)?)?;
+        if config.has_transition(i) {
+            n = n.checked_add(l.checked_mul(wi.checked_add(1)?.checked_add(w[i + 1])?)?)?;
+        }
+    }
+    let last = w[w.len() - 1];
+    n.checked_add(l.checked_mul(last.checked_add(1)?)?)
+}
+
+/// Where layer `j`'s saved activations start inside the saves region: `j = 2i` block `i`,
+/// `j = 2i + 1` transition `i`, `j = 2n` `out_norm`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct SaveOffsets {
+    pub(crate) start: [usize; 2 * MAX_BLOCKS + 1],
+}
+
+impl SaveOffsets {
+    pub(crate) fn new(config: &CorrectorConfig, l: usize) -> Self {
+        let w = config.widths();
+        let mut start = [0; 2 * MAX_BLOCKS + 1];
+        let mut at = 0;
+        for (i, &wi) in w.iter().enumerate() {
+            start[2 * i] = at;
+            at += l * (2 * wi + 1);
+            start[2 * i + 1] = at;
+            if config.has_transition(i) {
+                at += l * (wi + 1 + w[i + 1]);
+            }
+        }
+        start[2 * w.len()] = at;
+        Self { start }
+    }
+}
+
+/// Splits off the first `n` floats of `s` (a cursor over the remaining workspace).
+#[allow(clippy::mut_mut)]
+pub(crate) fn take<'a>(s: &mut &'a mut [f32], n: usize) -> &'a mut [f32] {
+    let all = core::mem::take(s);
+    let (head, tail) = all.split_at_mut(n.min(all.len()));
+    *s = tail;
+    head
+}
+
+/// The buffers of one pass over `l` tokens.
+pub(crate) struct Buffers<'a> {
+    pub(crate) l: usize,
+    pub(crate) e: &'a mut [f32],
+    pub(crate) c: &'a mut [f32],
+    pub(crate) zc: &'a mut [f32],
+    pub(crate) x: &'a mut [f32],
+    pub(crate) h: &'a mut [f32],
+    pub(crate) saves: &'a mut [f32],
+    pub(crate) offsets: SaveOffsets,
+    pub(crate) p: &'a mut [f32],
+    pub(crate) gp: &'a mut [f32],
+    pub(crate) g1: &'a mut [f32],
+    pub(crate) g2: &'a mut [f32],
+    pub(crate) gsum: &'a mut [f32],
+    pub(crate) ge: &'a mut [f32],
+    pub(crate) act: &'a mut [f32],
+    pub(crate) act_grad: &'a mut [f32],
+    pub(crate) scratch: &'a mut [f32],
+}
+
+impl<'a> Buffers<'a> {
+    /// Cuts `ws` (at least `checked_len(config, l)` floats plus the scratch) into buffers.
+    pub(crate) fn split(config: &CorrectorConfig, l: usize, mut ws: &'a mut [f32]) -> Self {
+        let w = config.widths();
+        let wm = config.max_width();
+        let (d, ea) = (config.token_dim(), config.action_embed_dim());
+        let saves = saves_len(config, l).unwrap_or(0);
+        Self {
+            l,
+            e: take(&mut ws, ea),
+            c: take(&mut ws, w[0]),
+            zc: take(&mut ws, l * w[0]),
+            x: take(&mut ws, l * wm),
+            h: take(&mut ws, l * wm),
+            saves: take(&mut ws, saves),
+            offsets: SaveOffsets::new(config, l),
+            p: take(&mut ws, l * d),
+            gp: take(&mut ws, l * d),
+            g1: take(&mut ws, l * wm),
+            g2: take(&mut ws, l * wm),
+            gsum: take(&mut ws, wm),
+            ge: take(&mut ws, ea),
+            act: take(&mut ws, config.action_dim()),
+            act_grad: take(&mut ws, config.action_dim()),
+            scratch: ws,
+        }
+    }
+}

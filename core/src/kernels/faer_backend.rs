@@ -1,0 +1,71 @@
+//! A [`Matmul`] on `faer` (feature `faer`: needs `std` and an allocator; `faer` packs into its
+//! own buffers, so the scratch is unused and [`Matmul::scratch_len`] is 0).
+
+use faer::{Accum, MatRef, Par};
+
+use super::{GemmDims, Matmul, MatmulError};
+
+/// Single-threaded `faer` matrix products (`Par::Seq`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Faer;
+
+/// The exact sub-slice a `rows × cols` matrix with row stride `ld` spans.
+fn span(rows: usize, cols: usize, ld: usize) -> usize {
+    if rows == 0 || cols == 0 { 0 } else { (rows - 1) * ld + cols }
+}
+
+impl Matmul for Faer {
+    fn scratch_len(&self, _m: usize, _n: usize, _k: usize) -> usize {
+        0
+    }
+
+    fn gemm_nt(
+        &self,
+        dims: GemmDims,
+        a: &[f32],
+        lda: usize,
+        w: &[f32],
+        ldw: usize,
+        c: &mut [f32],
+        ldc: usize,
+        _scratch: &mut [f32],
+    ) -> Result<(), MatmulError> {
+        let GemmDims { m, n, k } = dims;
+        dims.check("A", a, m, k, lda)?;
+        dims.check("W", w, n, k, ldw)?;
+        dims.check_mut("C", c, m, n, ldc)?;
+        if dims.is_empty() {
+            return Ok(());
+        }
+        let a = MatRef::from_row_major_slice_with_stride(&a[..span(m, k, lda)], m, k, lda);
+        let wt = MatRef::from_row_major_slice_with_stride(&w[..span(n, k, ldw)], n, k, ldw).transpose();
+        let cm = faer::MatMut::from_row_major_slice_with_stride_mut(&mut c[..span(m, n, ldc)], m, n, ldc);
+        faer::linalg::matmul::matmul(cm, Accum::Add, a, wt, 1.0f32, Par::Seq);
+        Ok(())
+    }
+
+    fn gemm_nn(
+        &self,
+        dims: GemmDims,
+        a: &[f32],
+        lda: usize,
+        b: &[f32],
+        ldb: usize,
+        c: &mut [f32],
+        ldc: usize,
+        _scratch: &mut [f32],
+    ) -> Result<(), MatmulError> {
+        let GemmDims { m, n, k } = dims;
+        dims.check("A", a, m, k, lda)?;
+        dims.check("B", b, k, n, ldb)?;
+        dims.check_mut("C", c, m, n, ldc)?;
+        if dims.is_empty() {
+            return Ok(());
+        }
+        let a = MatRef::from_row_major_slice_with_stride(&a[..span(m, k, lda)], m, k, lda);
+        let b = MatRef::from_row_major_slice_with_stride(&b[..span(k, n, ldb)], k, n, ldb);
+        let cm = faer::MatMut::from_row_major_slice_with_stride_mut(&mut c[..span(m, n, ldc)], m, n, ldc);
+        faer::linalg::matmul::matmul(cm, Accum::Add, a, b, 1.0f32, Par::Seq);
+        Ok(())
+    }
+}

@@ -1,0 +1,245 @@
+//! Matrix products for the corrector: a small [`Matmul`] trait, the default cache-blocked kernel
+//! ([`Blocked`]: portable code plus AVX-512 / AVX2 paths chosen at run time) and, with the `faer`
+//! feature, a backend on `faer`.
+//!
+//! Only the two shapes a torch `Linear` needs are exposed, both *accumulating* into `C`:
+//!
+//! * [`Matmul::gemm_nt`]: `C[m×n] += A[m×k] · Wᵀ` with `W` stored `[n×k]` row-major (the forward
+//!   pass, `y = x Wᵀ`, torch's `[out, in]` layout);
+//! * [`Matmul::gemm_nn`]: `C[m×n] += A[m×k] · B` with `B` stored `[k×n]` row-major (the input
+//!   gradient, `dx = dy W`).
+//!
+//! Every matrix is a row-major `f32` slice with a row stride (leading dimension) of at least its
+//! column count; the slices are checked once per call ([`MatmulError`]), so no call can read or
+//! write out of bounds, whatever its arguments.
+// Needs rustc >= 1.89 (AVX-512 intrinsics, `slice::as_chunks`); the workspace `rust-version` is
+// older. Short names follow the formulas in the docs.
+#![allow(clippy::many_single_char_names)]
+
+mod detect;
+mod dims;
+mod portable;
+#[cfg(target_arch = "x86_64")]
+mod avx512;
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+#[cfg(feature = "faer")]
+mod faer_backend;
+
+pub use detect::{SimdLevel, simd_level};
+pub use dims::{GemmDims, MatmulError};
+#[cfg(feature = "faer")]
+pub use faer_backend::Faer;
+
+/// Matrix products behind the corrector (see the module documentation for the two shapes).
+///
+/// Implementations get a caller-provided scratch buffer of [`Matmul::scratch_len`] floats (packed
+/// panels), so the default one never allocates.
+pub trait Matmul {
+    /// Floats of scratch that [`Matmul::gemm_nt`] and [`Matmul::gemm_nn`] need for products with at
+    /// most `m` rows, `n` columns and inner dimension `k`.
+    fn scratch_len(&self, m: usize, n: usize, k: usize) -> usize;
+
+    /// `C[m×n] += A[m×k] · Wᵀ`, `W` stored `[n×k]` (row `j` of `W` is column `j` of the product's
+    /// right factor). `lda`, `ldw`, `ldc` are the row strides.
+    ///
+    /// # Errors
+    /// A slice too short for its shape and stride, a stride below the row length, or `scratch`
+    /// shorter than [`Matmul::scratch_len`]. Nothing is written then.
+    #[allow(clippy::too_many_arguments)]
+    fn gemm_nt(
+        &self,
+        dims: GemmDims,
+        a: &[f32],
+        lda: usize,
+        w: &[f32],
+        ldw: usize,
+        c: &mut [f32],
+        ldc: usize,
+        scratch: &mut [f32],
+    ) -> Result<(), MatmulError>;
+
+    /// `C[m×n] += A[m×k] · B`, `B` stored `[k×n]`. `lda`, `ldb`, `ldc` are the row strides.
+    ///
+    /// # Errors
+    /// As [`Matmul::gemm_nt`].
+    #[allow(clippy::too_many_arguments)]
+    fn gemm_nn(
+        &self,
+        dims: GemmDims,
+        a: &[f32],
+        lda: usize,
+        b: &[f32],
+        ldb: usize,
+        c: &mut [f32],
+        ldc: usize,
+        scratch: &mut [f32],
+    ) -> Result<(), MatmulError>;
+}
+
+impl<M: Matmul + ?Sized> Matmul for &M {
+    fn scratch_len(&self, m: usize, n: usize, k: usize) -> usize {
+        (**self).scratch_len(m, n, k)
+    }
+
+    fn gemm_nt(
+        &self,
+        dims: GemmDims,
+        a: &[f32],
+        lda: usize,
+        w: &[f32],
+        ldw: usize,
+        c: &mut [f32],
+        ldc: usize,
+        scratch: &mut [f32],
+    ) -> Result<(), MatmulError> {
+        (**self).gemm_nt(dims, a, lda, w, ldw, c, ldc, scratch)
+    }
+
+    fn gemm_nn(
+        &self,
+        dims: GemmDims,
+        a: &[f32],
+        lda: usize,
+        b: &[f32],
+        ldb: usize,
+        c: &mut [f32],
+        ldc: usize,
+        scratch: &mut [f32],
+    ) -> Result<(), MatmulError> {
+        (**self).gemm_nn(dims, a, lda, b, ldb, c, ldc, scratch)
+    }
+}
+
+/// Which code [`Blocked`] runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum KernelChoice {
+    /// The fastest path the CPU supports ([`simd_level`]).
+    #[default]
+    Auto,
+    /// The portable code only (what runs on CPUs without AVX2; useful for testing).
+    Portable,
+}
+
+/// The default, allocation-free kernel: cache-blocked, register-tiled, with explicit AVX-512 and
+/// AVX2 + FMA micro-kernels on `x86_64` (detected at run time with `cpuid`, or fixed at compile time
+/// when the crate is built with those target features) and a portable fallback written so that
+/// LLVM vectorizes it.
+///
+/// `gemm_nt` is a dot-product kernel (both operands are contiguous along `k`, so nothing is packed
+/// or transposed: a tile of `A` rows times a tile of `W` rows, reduced across SIMD lanes at the end
+/// of each `k` block); `gemm_nn` is an outer-product kernel over packed panels (`A` packed into
+/// `MR`-row micro-panels, `B` into `NR`-column micro-panels that stay in L1).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Blocked {
+    choice: KernelChoice,
+}
+
+impl Blocked {
+    /// The fastest path this CPU supports.
+    #[must_use]
+    pub const fn new() -> Self {
+        Self { choice: KernelChoice::Auto }
+    }
+
+    /// A kernel that runs the given path.
+    #[must_use]
+    pub const fn with_choice(choice: KernelChoice) -> Self {
+        Self { choice }
+    }
+
+    fn level(self) -> SimdLevel {
+        match self.choice {
+            KernelChoice::Auto => simd_level(),
+            KernelChoice::Portable => SimdLevel::Portable,
+        }
+    }
+}
+
+/// From this many rows of `A` on, the AVX-512 `gemm_nt` packs `Wᵀ` and runs the outer-product
+/// kernel (measured: 134 vs 88 GFLOP/s at 256×2048×2048); below, the dot-product kernel.
+const NT_PACKED_MIN_M: usize = 32;
+/// Gather offsets are `i32`: row `s < 32` of `W` at `s * ldw` floats must fit.
+const GATHER_MAX_STRIDE: usize = (i32::MAX as usize) / 64;
+
+/// Floats of packing scratch `gemm_nn` needs (for every level: the largest panels of any path),
+/// plus slack to align the panels to 64 bytes.
+const fn nn_scratch_len(m: usize) -> usize {
+    let mr = 8;
+    let m_pad = m.div_ceil(mr) * mr;
+    m_pad * dims::NN_KC + dims::NN_KC * dims::NN_NR_MAX + 32
+}
+
+impl Matmul for Blocked {
+    fn scratch_len(&self, m: usize, _n: usize, _k: usize) -> usize {
+        nn_scratch_len(m)
+    }
+
+    fn gemm_nt(
+        &self,
+        dims: GemmDims,
+        a: &[f32],
+        lda: usize,
+        w: &[f32],
+        ldw: usize,
+        c: &mut [f32],
+        ldc: usize,
+        scratch: &mut [f32],
+    ) -> Result<(), MatmulError> {
+        dims.check("A", a, dims.m, dims.k, lda)?;
+        dims.check("W", w, dims.n, dims.k, ldw)?;
+        dims.check_mut("C", c, dims.m, dims.n, ldc)?;
+        let needed = nn_scratch_len(dims.m);
+        if scratch.len() < needed {
+            return Err(MatmulError::Scratch { needed, given: scratch.len() });
+        }
+        if dims.is_empty() {
+            return Ok(());
+        }
+        match self.level() {
+            // Many rows: transpose W into packed panels (gathers), then the outer-product kernel.
+            #[cfg(target_arch = "x86_64")]
+            SimdLevel::Avx512 if dims.m >= NT_PACKED_MIN_M && ldw <= GATHER_MAX_STRIDE => {
+                avx512::gemm_nt_packed(dims, a, lda, w, ldw, c, ldc, dims::align64(scratch));
+            }
+            #[cfg(target_arch = "x86_64")]
+            SimdLevel::Avx512 => avx512::gemm_nt(dims, a, lda, w, ldw, c, ldc),
+            #[cfg(target_arch = "x86_64")]
+            SimdLevel::Avx2 => avx2::gemm_nt(dims, a, lda, w, ldw, c, ldc),
+            _ => portable::gemm_nt(dims, a, lda, w, ldw, c, ldc),
+        }
+        Ok(())
+    }
+
+    fn gemm_nn(
+        &self,
+        dims: GemmDims,
+        a: &[f32],
+        lda: usize,
+        b: &[f32],
+        ldb: usize,
+        c: &mut [f32],
+        ldc: usize,
+        scratch: &mut [f32],
+    ) -> Result<(), MatmulError> {
+        dims.check("A", a, dims.m, dims.k, lda)?;
+        dims.check("B", b, dims.k, dims.n, ldb)?;
+        dims.check_mut("C", c, dims.m, dims.n, ldc)?;
+        let needed = nn_scratch_len(dims.m);
+        if scratch.len() < needed {
+            return Err(MatmulError::Scratch { needed, given: scratch.len() });
+        }
+        if dims.is_empty() {
+            return Ok(());
+        }
+        let scratch = dims::align64(scratch);
+        match self.level() {
+            #[cfg(target_arch = "x86_64")]
+            SimdLevel::Avx512 => avx512::gemm_nn(dims, a, lda, b, ldb, c, ldc, scratch),
+            #[cfg(target_arch = "x86_64")]
+            SimdLevel::Avx2 => avx2::gemm_nn(dims, a, lda, b, ldb, c, ldc, scratch),
+            _ => portable::gemm_nn(dims, a, lda, b, ldb, c, ldc, scratch),
+        }
+        Ok(())
+    }
+}
