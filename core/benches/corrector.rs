@@ -4,14 +4,15 @@
 //!
 //! `cargo bench -p vla-corrector-core --bench corrector`; ids `corrector_forward/<L>x<D>`,
 //! `corrector_grad/<L>x<D>`, `corrector_replan10/<L>x<D>`, `fma_peak/avx512` (throughput in
-//! "elements" = flops).
-
+//! "elements" = flops). With `--features faer` the same on the faer backend, as
+//! `corrector_forward_faer/<L>x<D>` and so on.
 
 use std::collections::HashMap;
 use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use vla_corrector_core::Matmul;
 use vla_corrector_core::corrector::{ChunkShape, Corrector, CorrectorConfig, CorrectorWeights, OggSchedule, TensorView};
 
 const A: usize = 4;
@@ -61,65 +62,85 @@ fn random_model(config: &CorrectorConfig, rng: &mut Rng) -> HashMap<String, (Vec
     m
 }
 
+/// The inputs of one shape's benchmarks.
+struct Inputs {
+    z: Vec<f32>,
+    a: Vec<f32>,
+    target: Vec<f32>,
+    x1: Vec<f32>,
+    vc: Vec<f32>,
+    vb: Vec<f32>,
+}
+
+/// forward, forward + gradient and a 10-step guided replan of `corr`, as `<group><suffix>/<id>`.
+fn bench_ops<K: Matmul>(c: &mut Criterion, suffix: &str, id: &str, corr: &Corrector<'_, K>, inputs: &Inputs, flops: f64) {
+    let Inputs { z, a, target, x1, vc, vb } = inputs;
+    let l = z.len() / corr.config().token_dim();
+    let mut ws = vec![0.0f32; corr.workspace_len(l).unwrap()];
+    let mut out = vec![0.0f32; z.len()];
+    let mut grad = vec![0.0f32; A];
+    let mut xo = vec![0.0f32; CHUNK.numel()];
+    let mut v = vec![0.0f32; CHUNK.numel()];
+    let tune = |g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>| {
+        if flops > 1e9 {
+            g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(4));
+        } else {
+            g.warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(3));
+        }
+    };
+    {
+        let mut g = c.benchmark_group(format!("corrector_forward{suffix}"));
+        tune(&mut g);
+        g.throughput(Throughput::Elements(flops as u64));
+        g.bench_function(BenchmarkId::from_parameter(id), |b| {
+            b.iter(|| corr.forward(black_box(z), black_box(a), &mut out, &mut ws).unwrap());
+        });
+    }
+    {
+        let mut g = c.benchmark_group(format!("corrector_grad{suffix}"));
+        tune(&mut g);
+        g.bench_function(BenchmarkId::from_parameter(id), |b| {
+            b.iter(|| corr.loss_and_grad(black_box(z), black_box(a), target, &mut grad, &mut ws).unwrap());
+        });
+    }
+    {
+        let mut g = c.benchmark_group(format!("corrector_replan10{suffix}"));
+        tune(&mut g);
+        g.bench_function(BenchmarkId::from_parameter(id), |b| {
+            b.iter(|| {
+                let mut s = corr.session(black_box(z), target, &mut ws).unwrap();
+                s.guided_euler(x1, &mut xo, &mut v, CHUNK, 10, OggSchedule::default(), |x: &[f32], tau: f32, v: &mut [f32]| {
+                    for (((vv, xv), cv), bv) in v.iter_mut().zip(x).zip(vc).zip(vb) {
+                        *vv = (xv - cv) + tau * bv;
+                    }
+                    Ok::<(), ()>(())
+                })
+                .unwrap();
+            });
+        });
+    }
+}
+
 fn corrector_benches(c: &mut Criterion) {
     for &(l, d, widths) in &SHAPES {
         let config = CorrectorConfig::new(d, A, EA, widths).unwrap();
         let mut rng = Rng(7);
         let model = random_model(&config, &mut rng);
         let lookup = |name: &str| model.get(name).map(|(s, v)| TensorView { shape: s, data: v });
-        let corr = Corrector::new(CorrectorWeights::from_tensors(config, &lookup).unwrap());
-        let mut ws = vec![0.0f32; corr.workspace_len(l).unwrap()];
-        let z = rng.vec(l * d, 1.0, 0.0);
-        let a = rng.vec(A, 0.5, 0.0);
-        let target = rng.vec(l * d, 1.0, 0.0);
-        let x1 = rng.vec(CHUNK.numel(), 1.0, 0.0);
-        let vc = rng.vec(CHUNK.numel(), 0.5, 0.0);
-        let vb = rng.vec(CHUNK.numel(), 0.5, 0.0);
-        let mut out = vec![0.0f32; l * d];
-        let mut grad = vec![0.0f32; A];
-        let mut xo = vec![0.0f32; CHUNK.numel()];
-        let mut v = vec![0.0f32; CHUNK.numel()];
+        let weights = CorrectorWeights::from_tensors(config, &lookup).unwrap();
+        let inputs = Inputs {
+            z: rng.vec(l * d, 1.0, 0.0),
+            a: rng.vec(A, 0.5, 0.0),
+            target: rng.vec(l * d, 1.0, 0.0),
+            x1: rng.vec(CHUNK.numel(), 1.0, 0.0),
+            vc: rng.vec(CHUNK.numel(), 0.5, 0.0),
+            vb: rng.vec(CHUNK.numel(), 0.5, 0.0),
+        };
         let id = format!("{l}x{d}");
         let flops = 2.0 * (l * config.macs_per_token()) as f64;
-        let big = flops > 1e9;
-        let tune = |g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>| {
-            if big {
-                g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(4));
-            } else {
-                g.warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(3));
-            }
-        };
-        {
-            let mut g = c.benchmark_group("corrector_forward");
-            tune(&mut g);
-            g.throughput(Throughput::Elements(flops as u64));
-            g.bench_function(BenchmarkId::from_parameter(&id), |b| {
-                b.iter(|| corr.forward(black_box(&z), black_box(&a), &mut out, &mut ws).unwrap());
-            });
-        }
-        {
-            let mut g = c.benchmark_group("corrector_grad");
-            tune(&mut g);
-            g.bench_function(BenchmarkId::from_parameter(&id), |b| {
-                b.iter(|| corr.loss_and_grad(black_box(&z), black_box(&a), &target, &mut grad, &mut ws).unwrap());
-            });
-        }
-        {
-            let mut g = c.benchmark_group("corrector_replan10");
-            tune(&mut g);
-            g.bench_function(BenchmarkId::from_parameter(&id), |b| {
-                b.iter(|| {
-                    let mut s = corr.session(black_box(&z), &target, &mut ws).unwrap();
-                    s.guided_euler(&x1, &mut xo, &mut v, CHUNK, 10, OggSchedule::default(), |x: &[f32], tau: f32, v: &mut [f32]| {
-                        for (((vv, xv), cv), bv) in v.iter_mut().zip(x).zip(&vc).zip(&vb) {
-                            *vv = (xv - cv) + tau * bv;
-                        }
-                        Ok::<(), ()>(())
-                    })
-                    .unwrap();
-                });
-            });
-        }
+        bench_ops(c, "", &id, &Corrector::new(weights), &inputs, flops);
+        #[cfg(feature = "faer")]
+        bench_ops(c, "_faer", &id, &Corrector::with_kernel(weights, vla_corrector_core::kernels::Faer), &inputs, flops);
     }
 }
 

@@ -163,25 +163,36 @@ fn golden_cases() {
     }
 }
 
-#[test]
-fn golden_cases_portable_kernel() {
-    use vla_corrector_core::kernels::{Blocked, KernelChoice};
+/// Forward and gradient of every case through the corrector with kernel `kernel`.
+fn forward_and_grad_with<K: vla_corrector_core::Matmul + Copy>(kernel: K, label: &str) {
     for case in &cases() {
         let dir = golden_dir().join(case);
         let config = config_of(&dir);
         let model = read_st(&dir.join("model.safetensors"));
         let io = read_st(&dir.join("io.safetensors"));
         let lookup = |name: &str| model.map.get(name).map(|(s, d)| TensorView { shape: s, data: d });
-        let corr = Corrector::with_kernel(CorrectorWeights::from_tensors(config, &lookup).unwrap(), Blocked::with_choice(KernelChoice::Portable));
+        let corr = Corrector::with_kernel(CorrectorWeights::from_tensors(config, &lookup).unwrap(), kernel);
         let l = io.meta_usize("seq_len");
         let mut ws = vec![0.0f32; corr.workspace_len(l).unwrap()];
         let mut out = vec![0.0f32; io.get("z").len()];
         corr.forward(io.get("z"), io.get("a"), &mut out, &mut ws).unwrap();
-        assert_close("forward_out (portable)", case, &out, io.get("forward_out"), TOL_FORWARD);
+        assert_close(&format!("forward_out ({label})"), case, &out, io.get("forward_out"), TOL_FORWARD);
         let mut g = vec![0.0f32; config.action_dim()];
         corr.loss_and_grad(io.get("z"), io.get("a"), io.get("target"), &mut g, &mut ws).unwrap();
-        assert_close("grad_a (portable)", case, &g, io.get("grad_a"), TOL_GRAD);
+        assert_close(&format!("grad_a ({label})"), case, &g, io.get("grad_a"), TOL_GRAD);
     }
+}
+
+#[test]
+fn golden_cases_portable_kernel() {
+    use vla_corrector_core::kernels::{Blocked, KernelChoice};
+    forward_and_grad_with(Blocked::with_choice(KernelChoice::Portable), "portable");
+}
+
+#[cfg(feature = "faer")]
+#[test]
+fn golden_cases_faer_kernel() {
+    forward_and_grad_with(vla_corrector_core::kernels::Faer, "faer");
 }
 
 /// The converted authors'-layout checkpoint: fixtures/golden/corrector/ckpt/ (best_model.pt ->

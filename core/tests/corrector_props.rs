@@ -211,28 +211,45 @@ fn naive(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: impl Fn(usize, 
     }
 }
 
+/// Both products of `kern` against the f64 naive ones, with row strides padded by `pad`.
+fn matches_naive<K: Matmul>(kern: K, m: usize, n: usize, k: usize, pad: (usize, usize, usize), seed: u64) -> Result<(), TestCaseError> {
+    let (pa, pw, pc) = pad;
+    let mut rng = Rng(seed);
+    let (lda, ldw, ldc) = (k + pa, k + pw, n + pc);
+    let a = rng.vec(m * lda, 1.0, 0.0);
+    let w = rng.vec(n * ldw, 1.0, 0.0);
+    let b = rng.vec(k * (n + pw), 1.0, 0.0);
+    let c0 = rng.vec(m * ldc, 1.0, 0.0);
+    let mut s = vec![0.0f32; kern.scratch_len(m, n, k)];
+    let (mut c, mut r) = (c0.clone(), c0.clone());
+    kern.gemm_nt(GemmDims::new(m, n, k), &a, lda, &w, ldw, &mut c, ldc, &mut s).unwrap();
+    naive(m, n, k, &a, lda, |p, j| w[j * ldw + p], &mut r, ldc);
+    let tol = 1e-5 * k as f32;
+    for (x, y) in c.iter().zip(&r) {
+        prop_assert!((x - y).abs() <= tol, "nt {x} vs {y}");
+    }
+    let (mut c, mut r) = (c0.clone(), c0);
+    kern.gemm_nn(GemmDims::new(m, n, k), &a, lda, &b, n + pw, &mut c, ldc, &mut s).unwrap();
+    naive(m, n, k, &a, lda, |p, j| b[p * (n + pw) + j], &mut r, ldc);
+    for (x, y) in c.iter().zip(&r) {
+        prop_assert!((x - y).abs() <= tol, "nn {x} vs {y}");
+    }
+    Ok(())
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
 
     #[test]
-    fn kernels_match_naive(m in 1usize..40, n in 1usize..70, k in 1usize..300, pa in 0usize..3, pw in 0usize..3, pc in 0usize..3, portable in any::<bool>(), seed in any::<u64>()) {
-        let kern = if portable { Blocked::with_choice(KernelChoice::Portable) } else { Blocked::new() };
-        let mut rng = Rng(seed);
-        let (lda, ldw, ldc) = (k + pa, k + pw, n + pc);
-        let a = rng.vec(m * lda, 1.0, 0.0);
-        let w = rng.vec(n * ldw, 1.0, 0.0);
-        let b = rng.vec(k * (n + pw), 1.0, 0.0);
-        let c0 = rng.vec(m * ldc, 1.0, 0.0);
-        let mut s = vec![0.0f32; kern.scratch_len(m, n, k)];
-        let (mut c, mut r) = (c0.clone(), c0.clone());
-        kern.gemm_nt(GemmDims::new(m, n, k), &a, lda, &w, ldw, &mut c, ldc, &mut s).unwrap();
-        naive(m, n, k, &a, lda, |p, j| w[j * ldw + p], &mut r, ldc);
-        let tol = 1e-5 * k as f32;
-        for (x, y) in c.iter().zip(&r) { prop_assert!((x - y).abs() <= tol, "nt {x} vs {y}"); }
-        let (mut c, mut r) = (c0.clone(), c0);
-        kern.gemm_nn(GemmDims::new(m, n, k), &a, lda, &b, n + pw, &mut c, ldc, &mut s).unwrap();
-        naive(m, n, k, &a, lda, |p, j| b[p * (n + pw) + j], &mut r, ldc);
-        for (x, y) in c.iter().zip(&r) { prop_assert!((x - y).abs() <= tol, "nn {x} vs {y}"); }
+    fn kernels_match_naive(m in 1usize..40, n in 1usize..70, k in 1usize..300, pa in 0usize..3, pw in 0usize..3, pc in 0usize..3, choice in 0u8..3, seed in any::<u64>()) {
+        match choice {
+            0 => matches_naive(Blocked::new(), m, n, k, (pa, pw, pc), seed)?,
+            1 => matches_naive(Blocked::with_choice(KernelChoice::Portable), m, n, k, (pa, pw, pc), seed)?,
+            #[cfg(feature = "faer")]
+            _ => matches_naive(vla_corrector_core::kernels::Faer, m, n, k, (pa, pw, pc), seed)?,
+            #[cfg(not(feature = "faer"))]
+            _ => matches_naive(Blocked::new(), m, n, k, (pa, pw, pc), seed)?,
+        }
     }
 
     #[test]

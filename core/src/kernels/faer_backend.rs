@@ -9,6 +9,14 @@ use super::{GemmDims, Matmul, MatmulError};
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Faer;
 
+/// `c` as a row-major `rows × cols` view with row stride `ld`: the transpose of a column-major
+/// `cols × rows` one. (faer 0.24.4's `MatMut::from_row_major_slice_with_stride_mut` swaps the two
+/// strides, so it is not used.)
+fn row_major_mut(c: &mut [f32], rows: usize, cols: usize, ld: usize) -> faer::MatMut<'_, f32> {
+    let len = span(rows, cols, ld);
+    faer::MatMut::from_column_major_slice_with_stride_mut(&mut c[..len], cols, rows, ld).transpose_mut()
+}
+
 /// The exact sub-slice a `rows × cols` matrix with row stride `ld` spans.
 fn span(rows: usize, cols: usize, ld: usize) -> usize {
     if rows == 0 || cols == 0 { 0 } else { (rows - 1) * ld + cols }
@@ -39,7 +47,7 @@ impl Matmul for Faer {
         }
         let a = MatRef::from_row_major_slice_with_stride(&a[..span(m, k, lda)], m, k, lda);
         let wt = MatRef::from_row_major_slice_with_stride(&w[..span(n, k, ldw)], n, k, ldw).transpose();
-        let cm = faer::MatMut::from_row_major_slice_with_stride_mut(&mut c[..span(m, n, ldc)], m, n, ldc);
+        let cm = row_major_mut(c, m, n, ldc);
         faer::linalg::matmul::matmul(cm, Accum::Add, a, wt, 1.0f32, Par::Seq);
         Ok(())
     }
@@ -64,7 +72,7 @@ impl Matmul for Faer {
         }
         let a = MatRef::from_row_major_slice_with_stride(&a[..span(m, k, lda)], m, k, lda);
         let b = MatRef::from_row_major_slice_with_stride(&b[..span(k, n, ldb)], k, n, ldb);
-        let cm = faer::MatMut::from_row_major_slice_with_stride_mut(&mut c[..span(m, n, ldc)], m, n, ldc);
+        let cm = row_major_mut(c, m, n, ldc);
         faer::linalg::matmul::matmul(cm, Accum::Add, a, b, 1.0f32, Par::Seq);
         Ok(())
     }
