@@ -290,6 +290,18 @@ impl<'s, P: Predictor, const W: usize> Monitor<'s, P, W> {
         let (latent, _) = self.lag.last()?;
         Some(Guidance { latent, expected: self.expected, deviation: self.deviation, target: self.target })
     }
+
+    /// The guidance payload together with the predictor, mutably: what a guided replan needs at once
+    /// (for the corrector, `predictor.session(g.latent, g.target)`), without copying the payload.
+    /// `None` when the last step fired no Interrupt.
+    pub fn guided(&mut self) -> Option<(Guidance<'_>, &mut P)> {
+        if !self.guidance_ready {
+            return None;
+        }
+        let (latent, _) = self.lag.last()?;
+        let guidance = Guidance { latent, expected: self.expected, deviation: self.deviation, target: self.target };
+        Some((guidance, &mut self.predictor))
+    }
 }
 
 enum Check {
