@@ -311,7 +311,9 @@ proptest! {
     }
 
     #[test]
-    fn simd_and_portable_kernels_agree(widths in proptest::collection::vec(1usize..40, 1..4), d in 1usize..40, l in 1usize..40, seed in any::<u64>()) {
+    // Widths from 8 on: a LayerNorm over 2 or 3 values can be arbitrarily ill-conditioned (a tiny
+    // variance amplifies the last-bit differences of two summation orders without bound).
+    fn simd_and_portable_kernels_agree(widths in proptest::collection::vec(8usize..40, 1..4), d in 1usize..40, l in 1usize..40, seed in any::<u64>()) {
         let config = CorrectorConfig::new(d, 4, 8, &widths).unwrap();
         let m = random_model(&config, seed);
         let w = weights(config, &m).unwrap();
