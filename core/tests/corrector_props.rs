@@ -332,8 +332,9 @@ proptest! {
         let (mut g1, mut g2) = (vec![0.0f32; 4], vec![0.0f32; 4]);
         fast.loss_and_grad(&z, &a, &t, &mut g1, &mut ws).unwrap();
         slow.loss_and_grad(&z, &a, &t, &mut g2, &mut ws).unwrap();
-        // A gradient far below its terms is mostly cancellation: compare against a floor of 1e-4.
-        let gs = g2.iter().fold(0.0f32, |x, y| x.max(y.abs())).max(1e-4);
+        // A gradient far below its terms is mostly cancellation (D = 1 makes it exactly 0 in exact
+        // arithmetic): compare against a floor of 1e-3, far below the gradients of real bugs.
+        let gs = g2.iter().fold(0.0f32, |x, y| x.max(y.abs())).max(1e-3);
         for (x, y) in g1.iter().zip(&g2) { prop_assert!((x - y).abs() <= 1e-3 * gs, "{x} vs {y}"); }
     }
 }
