@@ -311,9 +311,10 @@ proptest! {
     }
 
     #[test]
-    // Widths from 8 on: a LayerNorm over 2 or 3 values can be arbitrarily ill-conditioned (a tiny
-    // variance amplifies the last-bit differences of two summation orders without bound).
-    fn simd_and_portable_kernels_agree(widths in proptest::collection::vec(8usize..40, 1..4), d in 1usize..40, l in 1usize..40, seed in any::<u64>()) {
+    // Widths from 8 and D from 4 on: a LayerNorm over 2 or 3 values can be arbitrarily
+    // ill-conditioned (a tiny variance amplifies last-bit differences of two summation orders without
+    // bound), and with D = 1 the cosine is constant, so its gradient is pure rounding noise.
+    fn simd_and_portable_kernels_agree(widths in proptest::collection::vec(8usize..40, 1..4), d in 4usize..40, l in 1usize..40, seed in any::<u64>()) {
         let config = CorrectorConfig::new(d, 4, 8, &widths).unwrap();
         let m = random_model(&config, seed);
         let w = weights(config, &m).unwrap();
