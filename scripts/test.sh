@@ -21,5 +21,6 @@ echo "== Golden files are what the references generate"
 
 echo "== Rust workspace"
 cargo test --workspace --locked
-# The std-only parts of the core: the safetensors loader and the faer backend.
-cargo test -p vla-corrector-core --features faer --locked
+echo "== Rust core with std and faer: the safetensors loader, the end-to-end LVM, the faer backend"
+cargo test -p vla-corrector-core --features faer --locked \
+  --test corrector_golden --test corrector_props --test corrector_loader --test lvm
