@@ -1,11 +1,40 @@
 //! Row-wise `LayerNorm`, `SiLU` and their derivatives, written so LLVM vectorizes them.
+//!
+//! Each public function is compiled twice: for the build target and, on `x86_64`, with AVX-512 F
+//! enabled (taken when [`simd_level`] reports it), since the default target has only SSE2. The two
+//! give the same results (no reassociation, no contraction into FMA).
 #![allow(clippy::inline_always)]
+
+#[cfg(target_arch = "x86_64")]
+use crate::kernels::{SimdLevel, simd_level};
+
+/// Defines `pub(crate) fn $name` that runs `$body` (an `#[inline(always)]` function with the same
+/// arguments) compiled with AVX-512 F when the CPU has it, else for the build target.
+macro_rules! multiversion {
+    ($(#[$m:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:ident) => {
+        $(#[$m])*
+        #[allow(unsafe_code, clippy::too_many_arguments)]
+        pub(crate) fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            if simd_level() == SimdLevel::Avx512 {
+                #[target_feature(enable = "avx512f")]
+                fn wide($($arg: $ty),*) {
+                    $body($($arg),*);
+                }
+                // SAFETY: the CPU has AVX-512 F (`simd_level` checked cpuid and xgetbv).
+                unsafe { wide($($arg),*) };
+                return;
+            }
+            $body($($arg),*);
+        }
+    };
+}
 
 /// Accumulator lanes of the f64 row sums.
 const LANES: usize = 8;
 
 /// `Σ x` and `Σ (x - mean)²` in f64 lanes, for one row.
-#[inline]
+#[inline(always)]
 fn mean_rstd(row: &[f32], eps: f32) -> (f32, f32) {
     let n = row.len() as f64;
     let (chunks, tail) = row.as_chunks::<LANES>();
@@ -34,10 +63,15 @@ fn mean_rstd(row: &[f32], eps: f32) -> (f32, f32) {
     (mean as f32, rstd)
 }
 
-/// For each row `x` of width `w`: `x̂ = (x - mean) / sqrt(var + eps)` (biased variance, statistics
-/// in f64), `y = x̂ ⊙ gamma + beta`; saves `x̂` and `1/σ`.
+multiversion! {
+    /// For each row `x` of width `w`: `x̂ = (x - mean) / sqrt(var + eps)` (biased variance,
+    /// statistics in f64), `y = x̂ ⊙ gamma + beta`; saves `x̂` and `1/σ`.
+    fn layer_norm_rows(x: &[f32], w: usize, gamma: &[f32], beta: &[f32], eps: f32, xhat: &mut [f32], rstd: &mut [f32], y: &mut [f32]) => layer_norm_rows_body
+}
+
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn layer_norm_rows(
+fn layer_norm_rows_body(
     x: &[f32],
     w: usize,
     gamma: &[f32],
@@ -59,9 +93,14 @@ pub(crate) fn layer_norm_rows(
     }
 }
 
-/// `LayerNorm` input gradient per row: with `ĝ = gy ⊙ gamma`,
-/// `gx = (1/σ) (ĝ - mean(ĝ) - x̂ mean(ĝ ⊙ x̂))`; written to `gx`, or added when `accumulate`.
-pub(crate) fn layer_norm_back_rows(
+multiversion! {
+    /// `LayerNorm` input gradient per row: with `ĝ = gy ⊙ gamma`,
+    /// `gx = (1/σ) (ĝ - mean(ĝ) - x̂ mean(ĝ ⊙ x̂))`; written to `gx`, or added when `accumulate`.
+    fn layer_norm_back_rows(gy: &[f32], w: usize, gamma: &[f32], xhat: &[f32], rstd: &[f32], gx: &mut [f32], accumulate: bool) => layer_norm_back_rows_body
+}
+
+#[inline(always)]
+fn layer_norm_back_rows_body(
     gy: &[f32],
     w: usize,
     gamma: &[f32],
@@ -129,15 +168,25 @@ pub(crate) fn sigmoid(u: f32) -> f32 {
     1.0 / (1.0 + exp_f32(-u))
 }
 
-/// `y = SiLU(u) = u σ(u)` elementwise.
-pub(crate) fn silu_rows(u: &[f32], y: &mut [f32]) {
+multiversion! {
+    /// `y = SiLU(u) = u σ(u)` elementwise.
+    fn silu_rows(u: &[f32], y: &mut [f32]) => silu_rows_body
+}
+
+#[inline(always)]
+fn silu_rows_body(u: &[f32], y: &mut [f32]) {
     for (yv, uv) in y.iter_mut().zip(u) {
         *yv = uv * sigmoid(*uv);
     }
 }
 
-/// `g ← g ⊙ SiLU'(u)`, `SiLU'(u) = σ(u) (1 + u (1 - σ(u)))`.
-pub(crate) fn silu_back_in_place(g: &mut [f32], u: &[f32]) {
+multiversion! {
+    /// `g ← g ⊙ SiLU'(u)`, `SiLU'(u) = σ(u) (1 + u (1 - σ(u)))`.
+    fn silu_back_in_place(g: &mut [f32], u: &[f32]) => silu_back_in_place_body
+}
+
+#[inline(always)]
+fn silu_back_in_place_body(g: &mut [f32], u: &[f32]) {
     for (gv, uv) in g.iter_mut().zip(u) {
         let s = sigmoid(*uv);
         *gv *= s * (1.0 + uv * (1.0 - s));

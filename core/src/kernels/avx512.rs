@@ -5,14 +5,14 @@
 //! the raw-pointer arithmetic below stays inside the slices.
 
 use core::arch::x86_64::{
+    _MM_HINT_T1, _mm_prefetch,
     __m128, __m512, __mmask16, _mm_add_ps, _mm_loadu_ps, _mm_storeu_ps, _mm512_add_ps, _mm512_castps512_ps128,
     _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_mask_storeu_ps, _mm512_maskz_loadu_ps, _mm512_permute_ps,
     _mm512_permutexvar_ps, _mm512_reduce_add_ps, _mm512_set1_ps, _mm512_setr_epi32, _mm512_setzero_ps,
-    _mm512_shuffle_f32x4, _mm512_storeu_ps, _mm512_mask_i32gather_ps, _mm512_mullo_epi32, _mm512_set1_epi32,
+    _mm512_shuffle_f32x4, _mm512_shuffle_ps, _mm512_storeu_ps, _mm512_unpackhi_ps, _mm512_unpacklo_ps,
 };
 
-use super::dims::{GemmDims, NN_KC};
-use super::portable::{pack_a, pack_b};
+use super::dims::GemmDims;
 
 const NT_MR: usize = 6;
 const NT_NR: usize = 4;
@@ -20,8 +20,6 @@ const NT_NR: usize = 4;
 const NT_KC: usize = 1024;
 /// Rows of `W` per block (`NT_NB × NT_KC` floats, 512 KiB, stay in L2).
 const NT_NB: usize = 128;
-const NN_MR: usize = 8;
-const NN_NR: usize = 32;
 
 /// `[s(v0), s(v1), s(v2), s(v3)]`, each `s` the sum of the 16 lanes.
 #[inline]
@@ -181,140 +179,345 @@ unsafe fn gemm_nt_impl(dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: us
     }
 }
 
-/// `C[mr×nr] += Ap Bp` for one `NN_MR × NN_NR` micro-tile over packed panels (`NV = NN_NR / 16`
-/// vectors per row).
-///
-/// # Safety
-/// AVX-512 F is available; `ap` has `kc * NN_MR` and `bp` `kc * NN_NR` readable floats; `c` has
-/// `mr <= NN_MR` rows (stride `ldc`) of `nr <= NN_NR` writable floats.
-#[inline(never)]
-#[target_feature(enable = "avx512f")]
-unsafe fn nn_tile(kc: usize, ap: *const f32, bp: *const f32, c: *mut f32, ldc: usize, mr: usize, nr: usize) {
-    const NV: usize = NN_NR / 16;
-    let mut acc = [[_mm512_setzero_ps(); NV]; NN_MR];
-    for q in 0..kc {
-        let mut b = [_mm512_setzero_ps(); NV];
-        for (h, bh) in b.iter_mut().enumerate() {
-            // SAFETY: q < kc (contract).
-            *bh = unsafe { _mm512_loadu_ps(bp.add(q * NN_NR + 16 * h)) };
-        }
-        for (i, row) in acc.iter_mut().enumerate() {
-            // SAFETY: q * NN_MR + i < kc * NN_MR.
-            let x = _mm512_set1_ps(unsafe { *ap.add(q * NN_MR + i) });
-            for (r, bh) in row.iter_mut().zip(&b) {
-                *r = _mm512_fmadd_ps(x, *bh, *r);
-            }
-        }
+// ---------------------------------------------------------------------------------------------
+// Packed outer-product engine: `P[rows×cols] (+)= L[rows×k] · R[k×cols]`.
+//
+// * `L` is packed by plain row copies into a block of `PK_KC`-float rows (`lp[r * PK_KC + q]`),
+//   read by the micro-kernel with broadcasts (one stream per row, all in L1);
+// * `R` is packed into `PK_NR`-column micro-panels `rp[q * PK_NR + s]` (zero past the last
+//   column), either copied from a row-major `[k×cols]` matrix or transposed (16×16 in-register
+//   transposes) from a row-major `[cols×k]` one;
+// * the micro-kernel keeps an `H × 32` tile (`2 H <= 24` accumulators) in registers.
+//
+// `gemm_nn` is `C = A · B` on this engine; `gemm_nt` is either `C = A · Wᵀ` (W transposed while
+// packed) or, for fewer rows, `Cᵀ = W · Aᵀ` into a scratch block that is transposed into `C` at
+// the end (transposing `A` and `C` moves `m (n + k)` floats through shuffles instead of `n k`).
+// ---------------------------------------------------------------------------------------------
+
+/// `k` depth of one packed block (a `PK_KC × PK_NR` panel of `R` is 32 KiB, in L1 with the
+/// `12 × PK_KC` rows of `L`).
+pub(super) const PK_KC: usize = 256;
+/// `k` depth of one block of `Cᵀ = W · Aᵀ` (its `R` panels of `Aᵀ` stream from L2, only the
+/// `12 × PK_KT` rows of `W` stay in L1, so it may differ from `PK_KC`; 512 measured no faster).
+pub(super) const PK_KT: usize = 256;
+/// Columns of one `R` micro-panel (two vectors).
+pub(super) const PK_NR: usize = 32;
+/// The tallest register tile.
+const PK_MR: usize = 12;
+/// Floats of `C` one column block of `C = A · R` may span, to stay in L2 with the packed operands
+/// (small in unit tests, so that they cross blocks).
+const PK_C_BUDGET: usize = if cfg!(test) { 2048 } else { 192 * 1024 };
+/// The same for the `Cᵀ` block of `Cᵀ = W · Aᵀ` of at most 128 rows, which shares L2 with the
+/// stream of `W` rows (measured: 64 Ki floats beat 192 Ki at 64×2048×2048; with more rows `Aᵀ`
+/// is packed again for every block, and `PK_C_BUDGET` wins).
+const PK_CT_BUDGET_FEW: usize = if cfg!(test) { 2048 } else { 64 * 1024 };
+
+/// Rows of `W` per `Cᵀ` block for `m` columns of `Cᵀ` (stride `ldt`).
+const fn ct_rows(m: usize, ldt: usize) -> usize {
+    let budget = if m <= 128 { PK_CT_BUDGET_FEW } else { PK_C_BUDGET };
+    let rows = budget / ldt / PK_MR * PK_MR;
+    if rows > PK_MR { rows } else { PK_MR }
+}
+
+/// Floats of scratch the packed paths need for `m` rows, `n` columns (any `k`).
+pub(super) const fn packed_scratch_len(m: usize, n: usize) -> usize {
+    // `C = A · R`: all rows of A for one k block, plus one R panel.
+    let direct = m * PK_KC + PK_KC * PK_NR;
+    // `Cᵀ = W · Aᵀ`: every R panel of Aᵀ, one panel of W rows, a block of Cᵀ.
+    let ldt = m.div_ceil(16) * 16;
+    // An upper bound of `ct_rows(m, ldt) * ldt` that grows with `m` (so the length is monotone).
+    let budget = if m <= 128 { PK_CT_BUDGET_FEW } else { PK_C_BUDGET };
+    let ct_max = if budget > PK_MR * ldt { budget } else { PK_MR * ldt };
+    let ct = if n * ldt < ct_max { n * ldt } else { ct_max };
+    let transposed = m.div_ceil(PK_NR) * PK_NR * PK_KT + PK_MR * PK_KT + ct;
+    if direct > transposed { direct } else { transposed }
+}
+
+/// Height of the register tile that starts at row `i` of `m`: 12, except that a remainder of
+/// fewer than 8 rows is merged with the 12 before it and split in two halves (so that all tiles
+/// of `m >= 12` rows have at least 6 rows, 12 accumulators).
+#[inline]
+const fn panel_height(m: usize, i: usize) -> usize {
+    let rem = m - i;
+    if rem <= PK_MR {
+        rem
+    } else if rem >= 2 * PK_MR || rem - PK_MR >= 8 {
+        PK_MR
+    } else {
+        rem.div_ceil(2)
     }
-    for (i, row) in acc.iter().enumerate().take(mr) {
-        for (h, v) in row.iter().enumerate() {
-            let cols = nr.saturating_sub(16 * h).min(16);
-            if cols == 0 {
-                continue;
-            }
-            // SAFETY: row i < mr, columns 16h .. 16h + cols <= nr (contract); the masked forms
-            // touch only those columns.
-            unsafe {
-                let p = c.add(i * ldc + 16 * h);
-                if cols == 16 {
-                    _mm512_storeu_ps(p, _mm512_add_ps(_mm512_loadu_ps(p), *v));
-                } else {
-                    let mask: __mmask16 = (1u16 << cols) - 1;
-                    _mm512_mask_storeu_ps(p, mask, _mm512_add_ps(_mm512_maskz_loadu_ps(mask, p), *v));
-                }
-            }
-        }
-    }
 }
 
-/// `C[m×n] += A[m×k] B` over packed panels (bounds and scratch checked by the caller).
-#[allow(clippy::too_many_arguments)]
-pub(super) fn gemm_nn(
-    dims: GemmDims,
-    a: &[f32],
-    lda: usize,
-    b: &[f32],
-    ldb: usize,
-    c: &mut [f32],
-    ldc: usize,
-    scratch: &mut [f32],
-) {
-    // SAFETY: this path is only chosen when AVX-512 F is present.
-    unsafe { gemm_nn_impl(dims, a, lda, b, ldb, c, ldc, scratch) }
+/// The lane mask of the first `n.min(16)` lanes.
+#[inline]
+#[allow(clippy::cast_possible_truncation)]
+const fn lane_mask(n: usize) -> __mmask16 {
+    if n >= 16 { 0xFFFF } else { ((1u32 << n) - 1) as __mmask16 }
 }
 
-#[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn gemm_nn_impl(
-    dims: GemmDims,
-    a: &[f32],
-    lda: usize,
-    b: &[f32],
-    ldb: usize,
-    c: &mut [f32],
-    ldc: usize,
-    scratch: &mut [f32],
-) {
-    // SAFETY: forwarded (AVX-512 present, slices checked).
-    unsafe { packed_impl::<false>(dims, a, lda, b, ldb, c, ldc, scratch) }
-}
-
-/// `C[m×n] += A[m×k] Wᵀ` through the packed outer-product kernel, `W` transposed while packed
-/// (for many rows of `A`, where the packing cost is spread over `m` products per element).
-#[allow(clippy::too_many_arguments)]
-pub(super) fn gemm_nt_packed(
-    dims: GemmDims,
-    a: &[f32],
-    lda: usize,
-    w: &[f32],
-    ldw: usize,
-    c: &mut [f32],
-    ldc: usize,
-    scratch: &mut [f32],
-) {
-    // SAFETY: this path is only chosen when AVX-512 F is present; slices checked by the caller.
-    unsafe { packed_impl::<true>(dims, a, lda, w, ldw, c, ldc, scratch) }
-}
-
-/// Packs `bp[q * NN_NR + s] = W[jb + s][kb + q]` for `q < kc`, `s < nr` (zero for `s >= nr`) with
-/// two masked gathers per `q`.
-///
-/// # Safety
-/// AVX-512 F; rows `jb .. jb + nr` of `w` (stride `ldw`, `nr <= 32`) have columns `kb .. kb + kc`;
-/// `bp` has `kc * NN_NR` floats; `ldw * 16` fits in `i32` (checked by the caller).
+/// `out[t]` lane `s` = `r[s]` lane `t` (a 16×16 transpose, 64 shuffles).
 #[inline]
 #[target_feature(enable = "avx512f")]
-#[allow(clippy::cast_possible_truncation, clippy::cast_possible_wrap)]
-unsafe fn pack_b_t(kb: usize, kc: usize, jb: usize, nr: usize, w: &[f32], ldw: usize, bp: &mut [f32]) {
-    const NV: usize = NN_NR / 16;
-    let lanes = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-    let idx = _mm512_mullo_epi32(lanes, _mm512_set1_epi32(ldw as i32));
-    let masks: [__mmask16; NV] = core::array::from_fn(|h| {
-        let cols = nr.saturating_sub(16 * h).min(16);
-        if cols == 16 { 0xFFFF } else { (1u16 << cols) - 1 }
+fn transpose16(r: &[__m512; 16]) -> [__m512; 16] {
+    let t: [__m512; 16] = core::array::from_fn(|i| {
+        let (a, b) = (r[i & !1], r[i | 1]);
+        if i & 1 == 0 { _mm512_unpacklo_ps(a, b) } else { _mm512_unpackhi_ps(a, b) }
     });
-    let base = w.as_ptr().wrapping_add(jb * ldw + kb);
-    let dst = bp.as_mut_ptr();
+    // u[4g + c], 128-bit lane L: rows 4g..4g+4 of column 4L + c.
+    let u: [__m512; 16] = core::array::from_fn(|i| {
+        let (g, c) = (i / 4, i % 4);
+        let (a, b) = (t[4 * g + c / 2], t[4 * g + 2 + c / 2]);
+        if c % 2 == 0 { _mm512_shuffle_ps::<0x44>(a, b) } else { _mm512_shuffle_ps::<0xEE>(a, b) }
+    });
+    let mut out = [_mm512_setzero_ps(); 16];
+    for c in 0..4 {
+        let v0 = _mm512_shuffle_f32x4::<0x88>(u[c], u[4 + c]);
+        let v1 = _mm512_shuffle_f32x4::<0xDD>(u[c], u[4 + c]);
+        let w0 = _mm512_shuffle_f32x4::<0x88>(u[8 + c], u[12 + c]);
+        let w1 = _mm512_shuffle_f32x4::<0xDD>(u[8 + c], u[12 + c]);
+        out[c] = _mm512_shuffle_f32x4::<0x88>(v0, w0);
+        out[8 + c] = _mm512_shuffle_f32x4::<0xDD>(v0, w0);
+        out[4 + c] = _mm512_shuffle_f32x4::<0x88>(v1, w1);
+        out[12 + c] = _mm512_shuffle_f32x4::<0xDD>(v1, w1);
+    }
+    out
+}
+
+/// Cache lines to prefetch (into L2) while a micro-kernel runs: `count` lines of rows of `lines`
+/// lines at stride `ld` floats, from line `line` of the row at `base`, one every `every` `k` steps
+/// (spread out: bursts of prefetches from memory stall on the line fill buffers).
+#[derive(Clone, Copy)]
+struct Prefetch {
+    base: *const f32,
+    ld: usize,
+    lines: usize,
+    line: usize,
+    count: usize,
+    every: usize,
+}
+
+impl Prefetch {
+    const NONE: Self = Self { base: core::ptr::null(), ld: 0, lines: 1, line: 0, count: 0, every: 1 };
+
+    /// The share `part` of `parts` (lines split evenly) of `rows` rows of `cols` floats, for a
+    /// micro-kernel of `kc` steps.
+    fn share(base: *const f32, ld: usize, rows: usize, cols: usize, part: usize, parts: usize, kc: usize) -> Self {
+        // One more line than `cols` needs when the rows do not start on a line.
+        let lines = cols.div_ceil(16) + usize::from(base.align_offset(64) != 0 || !ld.is_multiple_of(16));
+        let total = rows * lines;
+        let per = total.div_ceil(parts);
+        let l0 = (part * per).min(total);
+        let count = per.min(total - l0);
+        Self { base: base.wrapping_add(l0 / lines * ld), ld, lines, line: l0 % lines, count, every: (kc / per.max(1)).max(1) }
+    }
+}
+
+/// `P[H × nr] (+)= L[H × kc] · R[kc × nr]` for one register tile: `lp` rows at stride `PK_KC`,
+/// `rp` one packed `R` panel; the tile is added to `P` when `accumulate`, else stored.
+///
+/// # Safety
+/// AVX-512 F; `lp` has `H` rows of `kc` readable floats at stride `PK_KC`, `rp` `kc * PK_NR`
+/// readable floats; `p` has `H` rows (stride `ldp`) of `nr <= PK_NR` writable floats.
+#[inline(never)] // its own function: LLVM keeps the 2H accumulators in registers
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn micro<const H: usize, const LK: usize>(
+    kc: usize,
+    lp: *const f32,
+    rp: *const f32,
+    p: *mut f32,
+    ldp: usize,
+    nr: usize,
+    accumulate: bool,
+    pf: Prefetch,
+) {
+    let mut acc = [[_mm512_setzero_ps(); 2]; H];
+    let (mut pf_row, mut pf_line, mut pf_left, mut pf_wait) = (pf.base, pf.line, pf.count, 0);
     for q in 0..kc {
-        for (h, &mask) in masks.iter().enumerate() {
-            // SAFETY: lane s of gather h reads W[jb + 16h + s][kb + q] only where the mask has bit
-            // s (16h + s < nr): inside the checked slice; the store writes 16 floats of row q of
-            // the panel (kc * NN_NR floats).
-            unsafe {
-                let g = if mask == 0 {
-                    _mm512_setzero_ps()
-                } else {
-                    _mm512_mask_i32gather_ps::<4>(_mm512_setzero_ps(), mask, idx, base.wrapping_add(16 * h * ldw + q))
-                };
-                _mm512_storeu_ps(dst.add(q * NN_NR + 16 * h), g);
+        if pf_left > 0 {
+            if pf_wait == 0 {
+                // A hint only: never faults, whatever the address.
+                _mm_prefetch::<_MM_HINT_T1>(pf_row.wrapping_add(16 * pf_line).cast::<i8>());
+                pf_line += 1;
+                if pf_line == pf.lines {
+                    pf_line = 0;
+                    pf_row = pf_row.wrapping_add(pf.ld);
+                }
+                pf_left -= 1;
+                pf_wait = pf.every;
+            }
+            pf_wait -= 1;
+        }
+        // SAFETY: q < kc: inside the panels (contract).
+        let (b0, b1) = unsafe { (_mm512_loadu_ps(rp.add(q * PK_NR)), _mm512_loadu_ps(rp.add(q * PK_NR + 16))) };
+        for (i, row) in acc.iter_mut().enumerate() {
+            // SAFETY: row i < H, column q < kc of L.
+            let x = _mm512_set1_ps(unsafe { *lp.add(i * LK + q) });
+            row[0] = _mm512_fmadd_ps(x, b0, row[0]);
+            row[1] = _mm512_fmadd_ps(x, b1, row[1]);
+        }
+    }
+    let (m0, m1) = (lane_mask(nr), lane_mask(nr.saturating_sub(16)));
+    for (i, row) in acc.iter().enumerate() {
+        // SAFETY: row i < H of P; the masked forms touch only its first nr columns.
+        unsafe {
+            let pi = p.add(i * ldp);
+            let v0 = if accumulate { _mm512_add_ps(_mm512_maskz_loadu_ps(m0, pi), row[0]) } else { row[0] };
+            _mm512_mask_storeu_ps(pi, m0, v0);
+            if m1 != 0 {
+                let pi = pi.add(16);
+                let v1 = if accumulate { _mm512_add_ps(_mm512_maskz_loadu_ps(m1, pi), row[1]) } else { row[1] };
+                _mm512_mask_storeu_ps(pi, m1, v1);
             }
         }
     }
 }
 
+/// Runs [`micro`] for `H = h`.
+///
+/// # Safety
+/// As [`micro`], `1 <= h <= PK_MR`.
+#[inline]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn packed_impl<const TRANS_B: bool>(
+unsafe fn micro_h<const LK: usize>(h: usize, kc: usize, lp: *const f32, rp: *const f32, p: *mut f32, ldp: usize, nr: usize, accumulate: bool, pf: Prefetch) {
+    macro_rules! go {
+        ($($h:literal)*) => {
+            match h {
+                // SAFETY: forwarded contract with H = h.
+                $($h => unsafe { micro::<$h, LK>(kc, lp, rp, p, ldp, nr, accumulate, pf) },)*
+                _ => {}
+            }
+        };
+    }
+    go!(1 2 3 4 5 6 7 8 9 10 11 12);
+}
+
+/// `dst[r * PK_KC + q] = src[r * ld + q]` for `r < rows`, `q < kc` (the `L` block).
+///
+/// # Safety
+/// AVX-512 F; `src` has `rows` rows (stride `ld`) of `kc` readable floats; `dst` has
+/// `rows * PK_KC` writable floats; `kc <= PK_KC`.
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn pack_rows<const LK: usize>(rows: usize, kc: usize, src: *const f32, ld: usize, dst: *mut f32) {
+    let (full, tail) = (kc / 16, lane_mask(kc % 16));
+    for r in 0..rows {
+        // SAFETY: row r < rows of both; q + 16 <= kc for the full vectors, the masked tail
+        // touches only the kc % 16 floats left.
+        unsafe {
+            let (s, d) = (src.add(r * ld), dst.add(r * LK));
+            for v in 0..full {
+                _mm512_storeu_ps(d.add(16 * v), _mm512_loadu_ps(s.add(16 * v)));
+            }
+            if !kc.is_multiple_of(16) {
+                _mm512_mask_storeu_ps(d.add(16 * full), tail, _mm512_maskz_loadu_ps(tail, s.add(16 * full)));
+            }
+        }
+    }
+}
+
+/// `rp[q * PK_NR + s] = src[q * ld + s]` for `q < kc`, `s < nr` (zero for `nr <= s < PK_NR`).
+///
+/// # Safety
+/// AVX-512 F; `src` has `kc` rows (stride `ld`) of `nr <= PK_NR` readable floats; `rp` has
+/// `kc * PK_NR` writable floats.
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn pack_r_copy(kc: usize, nr: usize, src: *const f32, ld: usize, rp: *mut f32) {
+    let (m0, m1) = (lane_mask(nr), lane_mask(nr.saturating_sub(16)));
+    for q in 0..kc {
+        // SAFETY: row q < kc of src, masked to its nr floats; 32 floats of row q of the panel.
+        unsafe {
+            let s = src.add(q * ld);
+            let v1 = if m1 == 0 { _mm512_setzero_ps() } else { _mm512_maskz_loadu_ps(m1, s.add(16)) };
+            _mm512_storeu_ps(rp.add(q * PK_NR), _mm512_maskz_loadu_ps(m0, s));
+            _mm512_storeu_ps(rp.add(q * PK_NR + 16), v1);
+        }
+    }
+}
+
+/// `rp[q * PK_NR + s] = src[s * ld + q]` for `q < kc`, `s < nr` (zero for `nr <= s < PK_NR`): a
+/// panel of `R = Sᵀ` from the row-major `S[cols×k]`.
+///
+/// # Safety
+/// AVX-512 F; `src` has `nr <= PK_NR` rows (stride `ld`) of `kc` readable floats; `rp` has
+/// `kc * PK_NR` writable floats.
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn pack_r_trans(kc: usize, nr: usize, src: *const f32, ld: usize, rp: *mut f32) {
+    for half in 0..2 {
+        let rows = nr.saturating_sub(16 * half).min(16);
+        let mut q0 = 0;
+        while q0 < kc {
+            let cols = (kc - q0).min(16);
+            let km = lane_mask(cols);
+            let mut v = [_mm512_setzero_ps(); 16];
+            for (s, vs) in v.iter_mut().enumerate() {
+                if s < rows {
+                    // SAFETY: row 16 half + s < nr of src, columns q0 .. q0 + cols <= kc (masked).
+                    *vs = unsafe { _mm512_maskz_loadu_ps(km, src.add((16 * half + s) * ld + q0)) };
+                }
+            }
+            let t = transpose16(&v);
+            for (tt, vt) in t.iter().enumerate() {
+                if tt < cols {
+                    // SAFETY: row q0 + tt < kc of the panel, its 16 floats of this half.
+                    unsafe { _mm512_storeu_ps(rp.add((q0 + tt) * PK_NR + 16 * half), *vt) };
+                }
+            }
+            q0 += 16;
+        }
+    }
+}
+
+/// `C[i][j] += T[j][i]` for `i < m`, `j < nb` (`T` row-major with stride `ldt`).
+///
+/// # Safety
+/// AVX-512 F; `t` has `nb` rows (stride `ldt`) of `m` readable floats; `c` has `m` rows (stride
+/// `ldc`) of `nb` writable floats.
+#[target_feature(enable = "avx512f")]
+unsafe fn transpose_add(m: usize, nb: usize, t: *const f32, ldt: usize, c: *mut f32, ldc: usize) {
+    let mut j0 = 0;
+    while j0 < nb {
+        let rows = (nb - j0).min(16);
+        let rm = lane_mask(rows);
+        let mut i0 = 0;
+        while i0 < m {
+            let cols = (m - i0).min(16);
+            let cm = lane_mask(cols);
+            let mut v = [_mm512_setzero_ps(); 16];
+            for (s, vs) in v.iter_mut().enumerate() {
+                if s < rows {
+                    // SAFETY: row j0 + s < nb of T, columns i0 .. i0 + cols <= m (masked).
+                    *vs = unsafe { _mm512_maskz_loadu_ps(cm, t.add((j0 + s) * ldt + i0)) };
+                }
+            }
+            let tr = transpose16(&v);
+            for (tt, vt) in tr.iter().enumerate() {
+                if tt < cols {
+                    // SAFETY: row i0 + tt < m of C, columns j0 .. j0 + rows <= nb (masked).
+                    unsafe {
+                        let p = c.add((i0 + tt) * ldc + j0);
+                        _mm512_mask_storeu_ps(p, rm, _mm512_add_ps(_mm512_maskz_loadu_ps(rm, p), *vt));
+                    }
+                }
+            }
+            i0 += 16;
+        }
+        j0 += 16;
+    }
+}
+
+/// `C[m×n] += A[m×k] · R` on the packed engine, `R = B` (`[k×n]`, stride `ldb`) or, with
+/// `TRANS`, `R = Bᵀ` (`B` is `[n×k]`, a torch `Linear` weight).
+///
+/// # Safety
+/// AVX-512 F; the slices hold the shapes with their strides (checked by the caller); `scratch`
+/// has [`packed_scratch_len`] floats.
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn packed_direct<const TRANS: bool>(
     dims: GemmDims,
     a: &[f32],
     lda: usize,
@@ -325,33 +528,302 @@ unsafe fn packed_impl<const TRANS_B: bool>(
     scratch: &mut [f32],
 ) {
     let GemmDims { m, n, k } = dims;
-    let m_pad = m.div_ceil(NN_MR) * NN_MR;
-    let (ap, rest) = scratch.split_at_mut(m_pad * NN_KC);
-    let bp = &mut rest[..NN_KC * NN_NR];
-    let pc = c.as_mut_ptr();
-    let mut kb = 0;
-    while kb < k {
-        let kc = NN_KC.min(k - kb);
-        pack_a::<NN_MR>(m, kb, kc, a, lda, ap);
-        let mut jb = 0;
-        while jb < n {
-            let nr = NN_NR.min(n - jb);
-            if TRANS_B {
-                // SAFETY: rows jb..jb+nr of W, columns kb..kb+kc lie in the checked slice.
-                unsafe { pack_b_t(kb, kc, jb, nr, b, ldb, bp) };
-            } else {
-                pack_b::<NN_NR>(kb, kc, jb, nr, b, ldb, bp);
+    let (lp, rest) = scratch.split_at_mut(m * PK_KC);
+    let rp = &mut rest[..PK_KC * PK_NR];
+    let (lp, rp) = (lp.as_mut_ptr(), rp.as_mut_ptr());
+    let (pa, pb, pc) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+    let nc = (PK_C_BUDGET / m / PK_NR * PK_NR).max(PK_NR);
+    let mut jc = 0;
+    while jc < n {
+        let jn = (jc + nc).min(n);
+        let mut kb = 0;
+        while kb < k {
+            let kc = PK_KC.min(k - kb);
+            // SAFETY: rows 0..m, columns kb..kb+kc of A; m * PK_KC floats of lp.
+            unsafe { pack_rows::<PK_KC>(m, kc, pa.add(kb), lda, lp) };
+            let mut jr = jc;
+            while jr < jn {
+                let nr = PK_NR.min(jn - jr);
+                // SAFETY: columns jr..jr+nr, k range kb..kb+kc of R lie in the checked B.
+                unsafe {
+                    if TRANS {
+                        pack_r_trans(kc, nr, pb.add(jr * ldb + kb), ldb, rp);
+                    } else {
+                        pack_r_copy(kc, nr, pb.add(kb * ldb + jr), ldb, rp);
+                    }
+                }
+                // While this panel is used, prefetch the source of the next one (in loop order).
+                let (njr, nkb) = if jr + nr < jn { (jr + nr, kb) } else if kb + kc < k { (jc, kb + kc) } else { (jn, 0) };
+                let tiles = m.div_ceil(PK_MR);
+                let next = |t: usize| {
+                    if njr >= n {
+                        Prefetch::NONE
+                    } else if TRANS {
+                        let (rows, cols) = (PK_NR.min(n - njr), PK_KC.min(k - nkb));
+                        Prefetch::share(pb.wrapping_add(njr * ldb + nkb), ldb, rows, cols, t, tiles, kc)
+                    } else {
+                        let (rows, cols) = (PK_KC.min(k - nkb), PK_NR.min(n - njr));
+                        Prefetch::share(pb.wrapping_add(nkb * ldb + njr), ldb, rows, cols, t, tiles, kc)
+                    }
+                };
+                let (mut i, mut t) = (0, 0);
+                while i < m {
+                    let h = panel_height(m, i);
+                    // SAFETY: rows i..i+h of the L block, the R panel, rows i..i+h and columns
+                    // jr..jr+nr of C.
+                    unsafe { micro_h::<PK_KC>(h, kc, lp.add(i * PK_KC), rp, pc.add(i * ldc + jr), ldc, nr, true, next(t)) };
+                    i += h;
+                    t += 1;
+                }
+                jr += nr;
+            }
+            kb += kc;
+        }
+        jc = jn;
+    }
+}
+
+/// `C[m×n] += A[m×k] · Wᵀ` as `Cᵀ = W · Aᵀ`: `W` rows are copied (no transpose), `Aᵀ` packed
+/// once per `k` block and column block, `Cᵀ` accumulated in scratch and transposed into `C`.
+///
+/// # Safety
+/// As [`packed_direct`].
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn packed_transposed(
+    dims: GemmDims,
+    a: &[f32],
+    lda: usize,
+    w: &[f32],
+    ldw: usize,
+    c: &mut [f32],
+    ldc: usize,
+    scratch: &mut [f32],
+) {
+    let GemmDims { m, n, k } = dims;
+    let ldt = m.div_ceil(16) * 16;
+    let (rpk, rest) = scratch.split_at_mut(m.div_ceil(PK_NR) * PK_NR * PK_KT);
+    let (lbuf, rest) = rest.split_at_mut(PK_MR * PK_KT);
+    let nb = ct_rows(m, ldt).min(n);
+    let ct = &mut rest[..nb * ldt];
+    let (rpk, lbuf, ct) = (rpk.as_mut_ptr(), lbuf.as_mut_ptr(), ct.as_mut_ptr());
+    let (pa, pw, pc) = (a.as_ptr(), w.as_ptr(), c.as_mut_ptr());
+    let mut jb = 0;
+    while jb < n {
+        let nbl = nb.min(n - jb);
+        let mut kb = 0;
+        while kb < k {
+            let kc = PK_KT.min(k - kb);
+            let mut ir = 0;
+            while ir < m {
+                // SAFETY: rows ir..ir+32 (at most m) of A, columns kb..kb+kc; panel ir / 32 of
+                // the m.div_ceil(32) panels in rpk.
+                unsafe { pack_r_trans(kc, PK_NR.min(m - ir), pa.add(ir * lda + kb), lda, rpk.add(ir * PK_KT)) };
+                ir += PK_NR;
             }
             let mut i = 0;
-            while i < m {
-                let mr = NN_MR.min(m - i);
-                // SAFETY: the panels hold kc * NN_MR and kc * NN_NR floats; rows i..i+mr and
-                // columns jb..jb+nr of C lie inside the checked slice.
-                unsafe { nn_tile(kc, ap.as_ptr().add((i / NN_MR) * kc * NN_MR), bp.as_ptr(), pc.add(i * ldc + jb), ldc, mr, nr) };
-                i += mr;
+            while i < nbl {
+                let h = panel_height(nbl, i);
+                // SAFETY: rows jb+i .. jb+i+h < n of W, columns kb..kb+kc; h <= PK_MR rows of lbuf.
+                unsafe { pack_rows::<PK_KT>(h, kc, pw.add((jb + i) * ldw + kb), ldw, lbuf) };
+                // Prefetch the next panel of W rows (in loop order) while this one is used.
+                let (ni, nkb) = if i + h < nbl { (jb + i + h, kb) } else if kb + kc < k { (jb, kb + kc) } else { (jb + nbl, 0) };
+                let parts = m.div_ceil(PK_NR);
+                let mut ir = 0;
+                while ir < m {
+                    let pf = if ni < n {
+                        // The next panel has at most PK_MR rows.
+                        let rows = PK_MR.min(n - ni);
+                        Prefetch::share(pw.wrapping_add(ni * ldw + nkb), ldw, rows, PK_KT.min(k - nkb), ir / PK_NR, parts, kc)
+                    } else {
+                        Prefetch::NONE
+                    };
+                    // SAFETY: rows i..i+h < nb of the Cᵀ block, columns ir..ir+nr <= m <= ldt.
+                    unsafe { micro_h::<PK_KT>(h, kc, lbuf, rpk.add(ir * PK_KT), ct.add(i * ldt + ir), ldt, PK_NR.min(m - ir), kb > 0, pf) };
+                    ir += PK_NR;
+                }
+                i += h;
             }
-            jb += nr;
+            kb += kc;
         }
-        kb += kc;
+        // SAFETY: nbl rows of the Cᵀ block (m columns each), columns jb..jb+nbl of C.
+        unsafe { transpose_add(m, nbl, ct, ldt, pc.add(jb), ldc) };
+        jb += nbl;
+    }
+}
+
+/// Rows of `A` up to which `gemm_nn` streams `B` once instead of packing it (a few rows of `C`
+/// stay in L1; the product is bound by reading `B`).
+const NN_STREAM_MAX_M: usize = 4;
+
+/// `C[R×n] += A[R×k] B` for `R <= NN_STREAM_MAX_M` rows: four rows of `B` at a time, each read
+/// once, multiplied into every row of `C` (which stays in L1).
+///
+/// # Safety
+/// AVX-512 F; `a` has `R` rows (stride `lda`) of `k` floats, `b` `k` rows (stride `ldb`) of `n`,
+/// `c` `R` rows (stride `ldc`) of `n` writable floats.
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn nn_stream<const R: usize>(n: usize, k: usize, a: *const f32, lda: usize, b: *const f32, ldb: usize, c: *mut f32, ldc: usize) {
+    const U: usize = 4;
+    let mut q = 0;
+    while q < k {
+        let u = U.min(k - q);
+        // x[i][t] = A[i][q + t] broadcast (zero past u, so the padded rows of B are never read).
+        let mut x = [[_mm512_setzero_ps(); U]; R];
+        for (i, xi) in x.iter_mut().enumerate() {
+            for (t, xt) in xi.iter_mut().enumerate().take(u) {
+                // SAFETY: row i < R of A, column q + t < k.
+                *xt = _mm512_set1_ps(unsafe { *a.add(i * lda + q + t) });
+            }
+        }
+        let mut j = 0;
+        while j < n {
+            let mk = lane_mask(n - j);
+            let mut bv = [_mm512_setzero_ps(); U];
+            for (t, bt) in bv.iter_mut().enumerate().take(u) {
+                // SAFETY: row q + t < k of B, columns j .. j + 16 (masked to n).
+                *bt = unsafe { _mm512_maskz_loadu_ps(mk, b.add((q + t) * ldb + j)) };
+            }
+            for (i, xi) in x.iter().enumerate() {
+                // SAFETY: row i < R of C, columns j .. j + 16 (masked to n).
+                unsafe {
+                    let p = c.add(i * ldc + j);
+                    let mut v = _mm512_maskz_loadu_ps(mk, p);
+                    for (xt, bt) in xi.iter().zip(&bv) {
+                        v = _mm512_fmadd_ps(*xt, *bt, v);
+                    }
+                    _mm512_mask_storeu_ps(p, mk, v);
+                }
+            }
+            j += 16;
+        }
+        q += u;
+    }
+}
+
+/// `C[m×n] += A[m×k] B`: streamed for a few rows, else on the packed engine (bounds and scratch
+/// checked by the caller).
+#[allow(clippy::too_many_arguments)]
+pub(super) fn gemm_nn(dims: GemmDims, a: &[f32], lda: usize, b: &[f32], ldb: usize, c: &mut [f32], ldc: usize, scratch: &mut [f32]) {
+    let GemmDims { m, n, k } = dims;
+    if m <= NN_STREAM_MAX_M {
+        let (pa, pb, pc) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+        let mut i = 0;
+        while i < m {
+            // SAFETY: AVX-512 F present (this path's precondition); rows i.. of A and C, all of B
+            // lie in the checked slices.
+            unsafe {
+                let (pa, pc) = (pa.add(i * lda), pc.add(i * ldc));
+                match m - i {
+                    1 => nn_stream::<1>(n, k, pa, lda, pb, ldb, pc, ldc),
+                    2 => nn_stream::<2>(n, k, pa, lda, pb, ldb, pc, ldc),
+                    3 => nn_stream::<3>(n, k, pa, lda, pb, ldb, pc, ldc),
+                    _ => nn_stream::<4>(n, k, pa, lda, pb, ldb, pc, ldc),
+                }
+            }
+            i += NN_STREAM_MAX_M;
+        }
+        return;
+    }
+    // SAFETY: this path is only chosen when AVX-512 F is present; slices and scratch checked.
+    unsafe { packed_direct::<false>(dims, a, lda, b, ldb, c, ldc, scratch) }
+}
+
+/// How `gemm_nt` runs a product.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum NtPath {
+    /// The dot-product kernel ([`gemm_nt`]): nothing packed.
+    Dot,
+    /// `C = A · Wᵀ`, `W` transposed while packed.
+    Direct,
+    /// `Cᵀ = W · Aᵀ`, `A` and `C` transposed.
+    Transposed,
+}
+
+/// The cheapest [`NtPath`] for a shape, by a cycle model of this engine: tiles run at one
+/// 16-lane FMA per cycle and port (`m'·n·k / 32`, `m'` the rows the tiles really compute), a
+/// transpose costs a shuffle per float (`/ 4` vector-wide, twice: loads and shuffles share the
+/// ports); the dot kernel runs at about half the tile rate.
+pub(super) fn nt_path(m: usize, n: usize, k: usize) -> NtPath {
+    let tiles = |rows: usize| rows * n * k / 32;
+    let dot = 2 * tiles(m);
+    let direct = tiles(m) + n * k / 4;
+    let transposed = tiles(m.div_ceil(PK_NR) * PK_NR) + m * (n + k) / 4;
+    if dot <= direct && dot <= transposed {
+        NtPath::Dot
+    } else if direct <= transposed {
+        NtPath::Direct
+    } else {
+        NtPath::Transposed
+    }
+}
+
+/// `C[m×n] += A[m×k] Wᵀ` on the packed engine, in the form `path` (bounds and scratch checked by
+/// the caller).
+#[allow(clippy::too_many_arguments)]
+pub(super) fn gemm_nt_packed(path: NtPath, dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: usize, c: &mut [f32], ldc: usize, scratch: &mut [f32]) {
+    match path {
+        // SAFETY (all three): this path is only chosen when AVX-512 F is present; slices and
+        // scratch checked by the caller.
+        NtPath::Transposed => unsafe { packed_transposed(dims, a, lda, w, ldw, c, ldc, scratch) },
+        NtPath::Direct => unsafe { packed_direct::<true>(dims, a, lda, w, ldw, c, ldc, scratch) },
+        NtPath::Dot => gemm_nt(dims, a, lda, w, ldw, c, ldc),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use std::vec;
+    use std::vec::Vec;
+
+    use super::{GemmDims, NtPath, gemm_nn, gemm_nt_packed, packed_scratch_len};
+
+    fn rng_vec(n: usize, seed: &mut u64) -> Vec<f32> {
+        (0..n)
+            .map(|_| {
+                *seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+                #[allow(clippy::cast_precision_loss)]
+                let v = (*seed >> 40) as f32 / (1u64 << 24) as f32;
+                v - 0.5
+            })
+            .collect()
+    }
+
+    /// Every path against an f64 reference on shapes with edges everywhere and (with the small
+    /// test budget) several column and `k` blocks.
+    #[test]
+    fn packed_paths_match_reference() {
+        if !std::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        for &(m, n, k) in &[(37, 75, 530), (12, 33, 17), (50, 300, 260), (3, 40, 9), (1, 17, 33), (64, 64, 256), (97, 130, 300)] {
+            let mut seed = (m * 1000 + n * 10 + k) as u64;
+            let (lda, ldw, ldb, ldc) = (k + 3, k + 1, n + 5, n + 2);
+            let a = rng_vec(m * lda, &mut seed);
+            let w = rng_vec(n * ldw, &mut seed);
+            let b = rng_vec(k * ldb, &mut seed);
+            let c0 = rng_vec(m * ldc, &mut seed);
+            let mut scratch = vec![0.0f32; packed_scratch_len(m, n)];
+            let dims = GemmDims::new(m, n, k);
+            let check = |c: &[f32], f: &dyn Fn(usize, usize) -> f64, what: &str| {
+                for i in 0..m {
+                    for j in 0..n {
+                        let r = f64::from(c0[i * ldc + j]) + (0..k).map(|p| f64::from(a[i * lda + p]) * f(p, j)).sum::<f64>();
+                        let got = f64::from(c[i * ldc + j]);
+                        assert!((got - r).abs() < 1e-4 * (k as f64).sqrt(), "{what} {m}x{n}x{k} at ({i},{j}): {got} vs {r}");
+                    }
+                }
+            };
+            for path in [NtPath::Direct, NtPath::Transposed, NtPath::Dot] {
+                let mut c = c0.clone();
+                gemm_nt_packed(path, dims, &a, lda, &w, ldw, &mut c, ldc, &mut scratch);
+                check(&c, &|p, j| f64::from(w[j * ldw + p]), "nt");
+            }
+            let mut c = c0.clone();
+            gemm_nn(dims, &a, lda, &b, ldb, &mut c, ldc, &mut scratch);
+            check(&c, &|p, j| f64::from(b[p * ldb + j]), "nn");
+        }
     }
 }

@@ -2,10 +2,9 @@
 
 use core::fmt;
 
-/// `k` depth of one packed block in `gemm_nn` (a `NN_KC × NR` micro-panel of `B` stays in L1).
+/// `k` depth of one packed block in the portable `gemm_nn` (a `NN_KC × NR` micro-panel of `B`
+/// stays in L1).
 pub(crate) const NN_KC: usize = 256;
-/// The widest `NR` of any `gemm_nn` path (sizes the `B` panel scratch).
-pub(crate) const NN_NR_MAX: usize = 32;
 
 /// The shape of one product: `C` is `m × n`, the inner dimension is `k`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

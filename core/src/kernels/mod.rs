@@ -126,10 +126,15 @@ pub enum KernelChoice {
 /// when the crate is built with those target features) and a portable fallback written so that
 /// LLVM vectorizes it.
 ///
-/// `gemm_nt` is a dot-product kernel (both operands are contiguous along `k`, so nothing is packed
-/// or transposed: a tile of `A` rows times a tile of `W` rows, reduced across SIMD lanes at the end
-/// of each `k` block); `gemm_nn` is an outer-product kernel over packed panels (`A` packed into
-/// `MR`-row micro-panels, `B` into `NR`-column micro-panels that stay in L1).
+/// The portable `gemm_nt` is a dot-product kernel (both operands are contiguous along `k`, so
+/// nothing is packed: a tile of `A` rows times a tile of `W` rows, reduced across SIMD lanes at the
+/// end of each `k` block) and its `gemm_nn` an outer-product kernel over packed panels. The
+/// AVX-512 path runs both products on one packed outer-product engine (12×32 register tiles, `B`
+/// or `Wᵀ` packed into 32-column panels that stay in L1, the next panel prefetched while one is
+/// used): `gemm_nn` directly, `gemm_nt` either as `C = A Wᵀ` with `W` transposed while packed or
+/// as `Cᵀ = W Aᵀ` (for fewer rows than columns: only `A` and `C` are transposed), chosen by a cost
+/// model; one or a few rows of `A` use a dot-product (`gemm_nt`) or a row-streaming (`gemm_nn`)
+/// kernel that reads the weights once.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Blocked {
     choice: KernelChoice,
@@ -156,23 +161,22 @@ impl Blocked {
     }
 }
 
-/// From this many rows of `A` on, the AVX-512 `gemm_nt` packs `Wᵀ` and runs the outer-product
-/// kernel (measured: 134 vs 88 GFLOP/s at 256×2048×2048); below, the dot-product kernel.
-const NT_PACKED_MIN_M: usize = 32;
-/// Gather offsets are `i32`: row `s < 32` of `W` at `s * ldw` floats must fit.
-const GATHER_MAX_STRIDE: usize = (i32::MAX as usize) / 64;
-
-/// Floats of packing scratch `gemm_nn` needs (for every level: the largest panels of any path),
-/// plus slack to align the panels to 64 bytes.
-const fn nn_scratch_len(m: usize) -> usize {
-    let mr = 8;
-    let m_pad = m.div_ceil(mr) * mr;
-    m_pad * dims::NN_KC + dims::NN_KC * dims::NN_NR_MAX + 32
+/// Floats of packing scratch for products of at most `m` rows and `n` columns (for every level:
+/// the largest need of any path), plus slack to align the panels to 64 bytes.
+const fn scratch_floats(m: usize, n: usize) -> usize {
+    // The portable gemm_nn: 4-row panels of A, one 16-column panel of B.
+    let portable = m.div_ceil(4) * 4 * dims::NN_KC + dims::NN_KC * 16;
+    #[cfg(target_arch = "x86_64")]
+    let simd = avx512::packed_scratch_len(m, n);
+    #[cfg(not(target_arch = "x86_64"))]
+    let simd = 0;
+    let _ = n;
+    (if portable > simd { portable } else { simd }) + 32
 }
 
 impl Matmul for Blocked {
-    fn scratch_len(&self, m: usize, _n: usize, _k: usize) -> usize {
-        nn_scratch_len(m)
+    fn scratch_len(&self, m: usize, n: usize, _k: usize) -> usize {
+        scratch_floats(m, n)
     }
 
     fn gemm_nt(
@@ -189,7 +193,7 @@ impl Matmul for Blocked {
         dims.check("A", a, dims.m, dims.k, lda)?;
         dims.check("W", w, dims.n, dims.k, ldw)?;
         dims.check_mut("C", c, dims.m, dims.n, ldc)?;
-        let needed = nn_scratch_len(dims.m);
+        let needed = scratch_floats(dims.m, dims.n);
         if scratch.len() < needed {
             return Err(MatmulError::Scratch { needed, given: scratch.len() });
         }
@@ -197,13 +201,12 @@ impl Matmul for Blocked {
             return Ok(());
         }
         match self.level() {
-            // Many rows: transpose W into packed panels (gathers), then the outer-product kernel.
+            // The packed outer-product engine, or the dot-product kernel for few rows.
             #[cfg(target_arch = "x86_64")]
-            SimdLevel::Avx512 if dims.m >= NT_PACKED_MIN_M && ldw <= GATHER_MAX_STRIDE => {
-                avx512::gemm_nt_packed(dims, a, lda, w, ldw, c, ldc, dims::align64(scratch));
+            SimdLevel::Avx512 => {
+                let path = avx512::nt_path(dims.m, dims.n, dims.k);
+                avx512::gemm_nt_packed(path, dims, a, lda, w, ldw, c, ldc, dims::align64(scratch));
             }
-            #[cfg(target_arch = "x86_64")]
-            SimdLevel::Avx512 => avx512::gemm_nt(dims, a, lda, w, ldw, c, ldc),
             #[cfg(target_arch = "x86_64")]
             SimdLevel::Avx2 => avx2::gemm_nt(dims, a, lda, w, ldw, c, ldc),
             _ => portable::gemm_nt(dims, a, lda, w, ldw, c, ldc),
@@ -225,7 +228,7 @@ impl Matmul for Blocked {
         dims.check("A", a, dims.m, dims.k, lda)?;
         dims.check("B", b, dims.k, dims.n, ldb)?;
         dims.check_mut("C", c, dims.m, dims.n, ldc)?;
-        let needed = nn_scratch_len(dims.m);
+        let needed = scratch_floats(dims.m, dims.n);
         if scratch.len() < needed {
             return Err(MatmulError::Scratch { needed, given: scratch.len() });
         }
