@@ -265,37 +265,21 @@ impl<'s, 'w, K: Matmul> GuidedSession<'s, 'w, K> {
         chunk: ChunkShape,
         steps: usize,
         schedule: OggSchedule,
-        mut velocity: F,
+        velocity: F,
     ) -> Result<(), GuideError<E>>
     where
         F: FnMut(&[f32], f32, &mut [f32]) -> Result<(), E>,
     {
-        if steps == 0 || schedule.apply_every == 0 || !schedule.eta.is_finite() {
-            return Err(CorrectorError::Param("steps and apply_every must be >= 1, eta finite").into());
+        if schedule.apply_every == 0 || !schedule.eta.is_finite() {
+            return Err(CorrectorError::Param("apply_every must be >= 1, eta finite").into());
         }
         self.check_chunk("x1", x1, chunk)?;
-        let n = chunk.numel();
-        for (what, len) in [("euler output", out.len()), ("velocity scratch", v.len())] {
-            if len != n {
-                return Err(CorrectorError::Shape(ShapeError { what, expected: n, got: len }).into());
-            }
-        }
-        out.copy_from_slice(x1);
-        let dt = euler_dt(steps);
-        for s in 0..steps {
-            let tau = euler_tau(s, steps);
-            velocity(out, tau, v).map_err(GuideError::Velocity)?;
-            if let Some(index) = v.iter().position(|x| !x.is_finite()) {
-                return Err(CorrectorError::NonFinite { what: "velocity", index }.into());
-            }
+        integrate(x1, out, v, steps, velocity, |s, tau, v, x| {
             if s % schedule.apply_every == 0 {
-                self.guide_velocity(v, out, tau, schedule.eta, chunk)?;
+                self.guide_velocity(v, x, tau, schedule.eta, chunk)?;
             }
-            for (x, vv) in out.iter_mut().zip(v.iter()) {
-                *x += dt * vv;
-            }
-        }
-        Ok(())
+            Ok(())
+        })
     }
 }
 
@@ -303,9 +287,19 @@ impl<'s, 'w, K: Matmul> GuidedSession<'s, 'w, K> {
 ///
 /// # Errors
 /// Wrong lengths, `steps` 0, a failing callback or a non-finite velocity.
-pub fn euler<E, F>(x1: &[f32], out: &mut [f32], v: &mut [f32], steps: usize, mut velocity: F) -> Result<(), GuideError<E>>
+pub fn euler<E, F>(x1: &[f32], out: &mut [f32], v: &mut [f32], steps: usize, velocity: F) -> Result<(), GuideError<E>>
 where
     F: FnMut(&[f32], f32, &mut [f32]) -> Result<(), E>,
+{
+    integrate(x1, out, v, steps, velocity, |_, _, _, _| Ok(()))
+}
+
+/// `x = x1`; for `s in 0..steps`: `velocity(x, tau_s, v)`, `adjust(s, tau_s, v, x)`, `x <- x + dt v`;
+/// the final `x` in `out`. `x1`, `out` and `v` have one length.
+fn integrate<E, F, G>(x1: &[f32], out: &mut [f32], v: &mut [f32], steps: usize, mut velocity: F, mut adjust: G) -> Result<(), GuideError<E>>
+where
+    F: FnMut(&[f32], f32, &mut [f32]) -> Result<(), E>,
+    G: FnMut(usize, f32, &mut [f32], &[f32]) -> Result<(), CorrectorError>,
 {
     if steps == 0 {
         return Err(CorrectorError::Param("steps must be >= 1").into());
@@ -319,10 +313,12 @@ where
     out.copy_from_slice(x1);
     let dt = euler_dt(steps);
     for s in 0..steps {
-        velocity(out, euler_tau(s, steps), v).map_err(GuideError::Velocity)?;
+        let tau = euler_tau(s, steps);
+        velocity(out, tau, v).map_err(GuideError::Velocity)?;
         if let Some(index) = v.iter().position(|x| !x.is_finite()) {
             return Err(CorrectorError::NonFinite { what: "velocity", index }.into());
         }
+        adjust(s, tau, v, out)?;
         for (x, vv) in out.iter_mut().zip(v.iter()) {
             *x += dt * vv;
         }
