@@ -103,15 +103,20 @@ impl GemmDims {
         Ok(())
     }
 
-    pub(crate) fn check_mut(
+    /// Checks the three operands of `C[m×n] += A[m×k] · R`, where the right factor `R` is stored
+    /// as `rhs = (name, slice, rows, cols, stride)` (`[n×k]` for `gemm_nt`, `[k×n]` for `gemm_nn`).
+    pub(crate) fn check_product(
         self,
-        operand: &'static str,
-        s: &mut [f32],
-        rows: usize,
-        cols: usize,
-        stride: usize,
+        a: &[f32],
+        lda: usize,
+        rhs: (&'static str, &[f32], usize, usize, usize),
+        c: &[f32],
+        ldc: usize,
     ) -> Result<(), MatmulError> {
-        self.check(operand, s, rows, cols, stride)
+        let (name, r, rows, cols, stride) = rhs;
+        self.check("A", a, self.m, self.k, lda)?;
+        self.check(name, r, rows, cols, stride)?;
+        self.check("C", c, self.m, self.n, ldc)
     }
 }
 

@@ -39,9 +39,7 @@ impl Matmul for Faer {
         _scratch: &mut [f32],
     ) -> Result<(), MatmulError> {
         let GemmDims { m, n, k } = dims;
-        dims.check("A", a, m, k, lda)?;
-        dims.check("W", w, n, k, ldw)?;
-        dims.check_mut("C", c, m, n, ldc)?;
+        dims.check_product(a, lda, ("W", w, n, k, ldw), c, ldc)?;
         if dims.is_empty() {
             return Ok(());
         }
@@ -64,9 +62,7 @@ impl Matmul for Faer {
         _scratch: &mut [f32],
     ) -> Result<(), MatmulError> {
         let GemmDims { m, n, k } = dims;
-        dims.check("A", a, m, k, lda)?;
-        dims.check("B", b, k, n, ldb)?;
-        dims.check_mut("C", c, m, n, ldc)?;
+        dims.check_product(a, lda, ("B", b, k, n, ldb), c, ldc)?;
         if dims.is_empty() {
             return Ok(());
         }

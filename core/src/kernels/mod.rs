@@ -12,8 +12,7 @@
 //! Every matrix is a row-major `f32` slice with a row stride (leading dimension) of at least its
 //! column count; the slices are checked once per call ([`MatmulError`]), so no call can read or
 //! write out of bounds, whatever its arguments.
-// Needs rustc >= 1.89 (AVX-512 intrinsics, `slice::as_chunks`); the workspace `rust-version` is
-// older. Short names follow the formulas in the docs.
+// Short names follow the formulas in the docs.
 #![allow(clippy::many_single_char_names)]
 
 mod detect;
@@ -163,6 +162,7 @@ impl Blocked {
 
 /// Floats of packing scratch for products of at most `m` rows and `n` columns (for every level:
 /// the largest need of any path), plus slack to align the panels to 64 bytes.
+#[cfg_attr(not(target_arch = "x86_64"), allow(unused_variables))]
 const fn scratch_floats(m: usize, n: usize) -> usize {
     // The portable gemm_nn: 4-row panels of A, one 16-column panel of B.
     let portable = m.div_ceil(4) * 4 * dims::NN_KC + dims::NN_KC * 16;
@@ -170,8 +170,17 @@ const fn scratch_floats(m: usize, n: usize) -> usize {
     let simd = avx512::packed_scratch_len(m, n);
     #[cfg(not(target_arch = "x86_64"))]
     let simd = 0;
-    let _ = n;
     (if portable > simd { portable } else { simd }) + 32
+}
+
+/// The 64-byte aligned part of `scratch` for a product of `dims`, after checking its length; `None`
+/// when the product is empty (nothing to do).
+fn aligned_scratch(dims: GemmDims, scratch: &mut [f32]) -> Result<Option<&mut [f32]>, MatmulError> {
+    let needed = scratch_floats(dims.m, dims.n);
+    if scratch.len() < needed {
+        return Err(MatmulError::Scratch { needed, given: scratch.len() });
+    }
+    Ok((!dims.is_empty()).then(|| dims::align64(scratch)))
 }
 
 impl Matmul for Blocked {
@@ -190,22 +199,14 @@ impl Matmul for Blocked {
         ldc: usize,
         scratch: &mut [f32],
     ) -> Result<(), MatmulError> {
-        dims.check("A", a, dims.m, dims.k, lda)?;
-        dims.check("W", w, dims.n, dims.k, ldw)?;
-        dims.check_mut("C", c, dims.m, dims.n, ldc)?;
-        let needed = scratch_floats(dims.m, dims.n);
-        if scratch.len() < needed {
-            return Err(MatmulError::Scratch { needed, given: scratch.len() });
-        }
-        if dims.is_empty() {
-            return Ok(());
-        }
+        dims.check_product(a, lda, ("W", w, dims.n, dims.k, ldw), c, ldc)?;
+        let Some(scratch) = aligned_scratch(dims, scratch)? else { return Ok(()) };
         match self.level() {
             // The packed outer-product engine, or the dot-product kernel for few rows.
             #[cfg(target_arch = "x86_64")]
             SimdLevel::Avx512 => {
                 let path = avx512::nt_path(dims.m, dims.n, dims.k);
-                avx512::gemm_nt_packed(path, dims, a, lda, w, ldw, c, ldc, dims::align64(scratch));
+                avx512::gemm_nt_packed(path, dims, a, lda, w, ldw, c, ldc, scratch);
             }
             #[cfg(target_arch = "x86_64")]
             SimdLevel::Avx2 => avx2::gemm_nt(dims, a, lda, w, ldw, c, ldc),
@@ -225,17 +226,8 @@ impl Matmul for Blocked {
         ldc: usize,
         scratch: &mut [f32],
     ) -> Result<(), MatmulError> {
-        dims.check("A", a, dims.m, dims.k, lda)?;
-        dims.check("B", b, dims.k, dims.n, ldb)?;
-        dims.check_mut("C", c, dims.m, dims.n, ldc)?;
-        let needed = scratch_floats(dims.m, dims.n);
-        if scratch.len() < needed {
-            return Err(MatmulError::Scratch { needed, given: scratch.len() });
-        }
-        if dims.is_empty() {
-            return Ok(());
-        }
-        let scratch = dims::align64(scratch);
+        dims.check_product(a, lda, ("B", b, dims.k, dims.n, ldb), c, ldc)?;
+        let Some(scratch) = aligned_scratch(dims, scratch)? else { return Ok(()) };
         match self.level() {
             #[cfg(target_arch = "x86_64")]
             SimdLevel::Avx512 => avx512::gemm_nn(dims, a, lda, b, ldb, c, ldc, scratch),
