@@ -62,7 +62,16 @@ fn static_library_references_no_allocator() {
     let out = Command::new("nm").arg("--format=posix").arg(lib).output().expect("run nm (binutils)");
     assert!(out.status.success(), "nm failed: {}", String::from_utf8_lossy(&out.stderr));
     let symbols = String::from_utf8(out.stdout).expect("nm prints text");
-    let forbidden = ["__rust_alloc", "__rust_dealloc", "__rust_realloc", "__rust_alloc_zeroed", "malloc", "calloc", "realloc", "free"];
+    let forbidden = [
+        "__rust_alloc",
+        "__rust_dealloc",
+        "__rust_realloc",
+        "__rust_alloc_zeroed",
+        "malloc",
+        "calloc",
+        "realloc",
+        "free",
+    ];
     let mut names = symbols.lines().filter_map(|l| l.split_whitespace().next());
     let found: Vec<&str> = names.by_ref().filter(|name| forbidden.contains(name)).collect();
     assert!(found.is_empty(), "the static library references allocator symbols: {found:?}");
@@ -96,9 +105,7 @@ fn c_program_replays_every_golden_trace() {
     let out = Command::new(&exe).args(&traces).output().expect("run the replay program");
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "C replay failed:\n{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-    let guided: u64 = stdout
-        .lines()
-        .filter_map(|l| l.split(", ").nth(1)?.split_whitespace().next()?.parse::<u64>().ok())
-        .sum();
+    let guided: u64 =
+        stdout.lines().filter_map(|l| l.split(", ").nth(1)?.split_whitespace().next()?.parse::<u64>().ok()).sum();
     assert!(guided > 0, "the C program checked no guidance payload:\n{stdout}");
 }

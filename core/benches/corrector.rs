@@ -13,7 +13,9 @@ use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use vla_corrector_core::Matmul;
-use vla_corrector_core::corrector::{ChunkShape, Corrector, CorrectorConfig, CorrectorWeights, OggSchedule, TensorView};
+use vla_corrector_core::corrector::{
+    ChunkShape, Corrector, CorrectorConfig, CorrectorWeights, OggSchedule, TensorView,
+};
 
 const A: usize = 4;
 const EA: usize = 256;
@@ -73,7 +75,14 @@ struct Inputs {
 }
 
 /// forward, forward + gradient and a 10-step guided replan of `corr`, as `<group><suffix>/<id>`.
-fn bench_ops<K: Matmul>(c: &mut Criterion, suffix: &str, id: &str, corr: &Corrector<'_, K>, inputs: &Inputs, flops: f64) {
+fn bench_ops<K: Matmul>(
+    c: &mut Criterion,
+    suffix: &str,
+    id: &str,
+    corr: &Corrector<'_, K>,
+    inputs: &Inputs,
+    flops: f64,
+) {
     let Inputs { z, a, target, x1, vc, vb } = inputs;
     let l = z.len() / corr.config().token_dim();
     let mut ws = vec![0.0f32; corr.workspace_len(l).unwrap()];
@@ -109,12 +118,20 @@ fn bench_ops<K: Matmul>(c: &mut Criterion, suffix: &str, id: &str, corr: &Correc
         g.bench_function(BenchmarkId::from_parameter(id), |b| {
             b.iter(|| {
                 let mut s = corr.session(black_box(z), target, &mut ws).unwrap();
-                s.guided_euler(x1, &mut xo, &mut v, CHUNK, 10, OggSchedule::default(), |x: &[f32], tau: f32, v: &mut [f32]| {
-                    for (((vv, xv), cv), bv) in v.iter_mut().zip(x).zip(vc).zip(vb) {
-                        *vv = (xv - cv) + tau * bv;
-                    }
-                    Ok::<(), ()>(())
-                })
+                s.guided_euler(
+                    x1,
+                    &mut xo,
+                    &mut v,
+                    CHUNK,
+                    10,
+                    OggSchedule::default(),
+                    |x: &[f32], tau: f32, v: &mut [f32]| {
+                        for (((vv, xv), cv), bv) in v.iter_mut().zip(x).zip(vc).zip(vb) {
+                            *vv = (xv - cv) + tau * bv;
+                        }
+                        Ok::<(), ()>(())
+                    },
+                )
                 .unwrap();
             });
         });

@@ -27,7 +27,8 @@ fn detector_step<const W: usize>(c: &mut Criterion, name: &str) {
     let config = DetectorConfig { window: W, min_scores: W as u32, ..DetectorConfig::reference_eval() };
     let mut detector = Detector::<W>::new(config).expect("valid config");
     // Steady scores around 0.1 with occasional excursions: mostly Normal, sometimes Alert.
-    let scores: Vec<f64> = uniform(7, 4096).into_iter().map(|u| 0.05 + 0.1 * u + if u > 0.97 { 0.8 } else { 0.0 }).collect();
+    let scores: Vec<f64> =
+        uniform(7, 4096).into_iter().map(|u| 0.05 + 0.1 * u + if u > 0.97 { 0.8 } else { 0.0 }).collect();
     for s in &scores[..W] {
         detector.step(Score::Defined(*s)).expect("finite");
     }

@@ -111,7 +111,10 @@ fn main() -> ExitCode {
         }
     };
 
-    println!("episode: k={K}, latent {TOKENS}x{DIM}, {ACTION}-D actions, preset {}, disturbance on steps {}..{}, seed {}", args.preset, args.disturb.0, args.disturb.1, args.seed);
+    println!(
+        "episode: k={K}, latent {TOKENS}x{DIM}, {ACTION}-D actions, preset {}, disturbance on steps {}..{}, seed {}",
+        args.preset, args.disturb.0, args.disturb.1, args.seed
+    );
     println!("   t  E_t     e_t     T_on    T_off   c  state   event      E_t (| marks T_on)");
     let mut z = vec![0.0f32; TOKENS * DIM];
     let mut dz = vec![0.0f32; TOKENS * DIM];

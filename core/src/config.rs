@@ -243,9 +243,9 @@ impl fmt::Display for ConfigError {
             Self::Negative(field) => write!(f, "{field} must not be negative"),
             Self::OutOfRange(field) => write!(f, "{field} is out of range"),
             Self::LambdaOrder => f.write_str("lambda_off must not exceed lambda_on"),
-            Self::EmptyWindow => f.write_str(
-                "min_scores 0 needs the current value in its own window (the first window would be empty)",
-            ),
+            Self::EmptyWindow => {
+                f.write_str("min_scores 0 needs the current value in its own window (the first window would be empty)")
+            }
         }
     }
 }

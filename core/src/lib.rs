@@ -58,14 +58,14 @@ mod window;
 pub mod kernels;
 
 pub use config::{ConfigError, CounterRule, DetectorConfig, HardRetrigger, HistoryMode, MAX_MAGNITUDE};
-pub use detector::{Detector, Event, Report, ScoreError, State};
-pub use lag::{DimsError, LagDims, LatentLag, StorageError};
-pub use monitor::{Guidance, Monitor, MonitorError, Predictor, ScoreErrorKind, StepError};
-pub use score::{Score, ShapeError, Undefined, deviation_score};
 pub use corrector::{
     ChunkShape, Corrector, CorrectorConfig, CorrectorConfigError, CorrectorError, CorrectorPredictor, CorrectorWeights,
     GuideError, GuideStep, GuidedSession, OggSchedule, TensorSource, TensorView, WeightsError,
 };
 #[cfg(feature = "std")]
 pub use corrector::{LoadError, LoadedCorrector};
+pub use detector::{Detector, Event, Report, ScoreError, State};
 pub use kernels::{Blocked, Matmul};
+pub use lag::{DimsError, LagDims, LatentLag, StorageError};
+pub use monitor::{Guidance, Monitor, MonitorError, Predictor, ScoreErrorKind, StepError};
+pub use score::{Score, ShapeError, Undefined, deviation_score};

@@ -75,10 +75,7 @@ pub fn deviation_score(current: &[f32], lagged: &[f32], predicted: &[f32]) -> Re
     let mut dot = [0.0f64; LANES];
     let mut uu = [0.0f64; LANES];
     let mut vv = [0.0f64; LANES];
-    let chunks = current
-        .chunks_exact(LANES)
-        .zip(lagged.chunks_exact(LANES))
-        .zip(predicted.chunks_exact(LANES));
+    let chunks = current.chunks_exact(LANES).zip(lagged.chunks_exact(LANES)).zip(predicted.chunks_exact(LANES));
     for ((c, l), p) in chunks {
         for i in 0..LANES {
             let u = f64::from(c[i]) - f64::from(l[i]);

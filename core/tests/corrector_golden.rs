@@ -7,7 +7,9 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use vla_corrector_core::corrector::{ChunkShape, Corrector, CorrectorConfig, CorrectorWeights, OggSchedule, TensorView, euler};
+use vla_corrector_core::corrector::{
+    ChunkShape, Corrector, CorrectorConfig, CorrectorWeights, OggSchedule, TensorView, euler,
+};
 
 const TOL_FORWARD: f64 = 1e-5;
 const TOL_GRAD: f64 = 1e-4;
@@ -49,9 +51,11 @@ impl Tensors {
 }
 
 fn config_of(dir: &Path) -> CorrectorConfig {
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
     let u = |k: &str| usize::try_from(v[k].as_u64().unwrap()).unwrap();
-    let widths: Vec<usize> = v["widths"].as_array().unwrap().iter().map(|x| usize::try_from(x.as_u64().unwrap()).unwrap()).collect();
+    let widths: Vec<usize> =
+        v["widths"].as_array().unwrap().iter().map(|x| usize::try_from(x.as_u64().unwrap()).unwrap()).collect();
     CorrectorConfig::new(u("token_dim"), u("action_dim"), u("action_embed_dim"), &widths)
         .unwrap()
         .with_layer_norm_eps(v["layer_norm_eps"].as_f64().unwrap() as f32)
@@ -71,7 +75,8 @@ fn assert_close(what: &str, case: &str, x: &[f32], r: &[f32], tol: f64) {
 }
 
 fn cases() -> Vec<String> {
-    let index: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(golden_dir().join("index.json")).unwrap()).unwrap();
+    let index: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(golden_dir().join("index.json")).unwrap()).unwrap();
     assert_eq!(index["format"], "vla-corrector-golden-io/1");
     index["cases"].as_array().unwrap().iter().map(|c| c.as_str().unwrap().to_string()).collect()
 }
@@ -102,7 +107,11 @@ fn run_case(case: &str) {
     let na = config.action_dim();
     let mut g = vec![0.0f32; na];
     let loss = corr.loss_and_grad(z, a, target, &mut g, &mut ws).unwrap();
-    assert!((f64::from(loss) - f64::from(io.scalar("loss"))).abs() < TOL_LOSS, "{case}: loss {loss} vs {}", io.scalar("loss"));
+    assert!(
+        (f64::from(loss) - f64::from(io.scalar("loss"))).abs() < TOL_LOSS,
+        "{case}: loss {loss} vs {}",
+        io.scalar("loss")
+    );
     assert_close("grad_a", case, &g, io.get("grad_a"), TOL_GRAD);
 
     let (tau, eta) = (io.scalar("tau"), io.scalar("eta"));

@@ -14,7 +14,9 @@ fn io(case: &str) -> std::collections::HashMap<String, Vec<f32>> {
     let bytes = std::fs::read(golden(case).join("io.safetensors")).unwrap();
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     st.iter()
-        .map(|(n, v)| (n.to_string(), v.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()))
+        .map(|(n, v)| {
+            (n.to_string(), v.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+        })
         .collect()
 }
 
@@ -48,7 +50,10 @@ fn image(tensors: &[(String, &str, Vec<usize>, Vec<u8>)], pad: usize) -> Vec<u8>
     let mut off = 0;
     let mut data = Vec::new();
     for (name, dtype, shape, raw) in tensors {
-        header.insert(name.clone(), serde_json::json!({"dtype": dtype, "shape": shape, "data_offsets": [off, off + raw.len()]}));
+        header.insert(
+            name.clone(),
+            serde_json::json!({"dtype": dtype, "shape": shape, "data_offsets": [off, off + raw.len()]}),
+        );
         off += raw.len();
         data.extend_from_slice(raw);
     }
@@ -120,7 +125,9 @@ fn broken_files_fail_with_names() {
     assert!(e.to_string().contains("action_proj.bias"), "{e}");
     // config.json.
     assert!(vla_corrector_core::corrector::parse_config("{").is_err());
-    assert!(vla_corrector_core::corrector::parse_config(r#"{"token_dim": 4, "action_dim": 2, "widths": [4]}"#).is_err());
+    assert!(
+        vla_corrector_core::corrector::parse_config(r#"{"token_dim": 4, "action_dim": 2, "widths": [4]}"#).is_err()
+    );
     let c = vla_corrector_core::corrector::parse_config(r#"{"token_dim": 4, "action_dim": 2, "action_embed_dim": 3, "widths": [4, 5], "k_step": 3, "layer_norm_eps": 1e-6}"#).unwrap();
     assert_eq!((c.k_step(), c.layer_norm_eps(), c.widths()), (3, 1e-6, &[4usize, 5][..]));
     assert!(matches!(LoadedCorrector::from_dir("/nonexistent-dir"), Err(LoadError::Io { .. })));

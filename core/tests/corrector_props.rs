@@ -4,7 +4,10 @@
 use std::collections::HashMap;
 
 use proptest::prelude::*;
-use vla_corrector_core::corrector::{ChunkShape, Corrector, CorrectorConfig, CorrectorError, CorrectorPredictor, CorrectorWeights, TensorView, WeightsError};
+use vla_corrector_core::corrector::{
+    ChunkShape, Corrector, CorrectorConfig, CorrectorError, CorrectorPredictor, CorrectorWeights, TensorView,
+    WeightsError,
+};
 use vla_corrector_core::kernels::{Blocked, GemmDims, KernelChoice, Matmul, MatmulError};
 use vla_corrector_core::{DetectorConfig, LagDims, Monitor};
 
@@ -150,13 +153,22 @@ fn bad_inputs_are_errors_and_leave_outputs_alone() {
     let mut out = vec![7.0f32; 8];
     assert!(matches!(corr.forward(&z[..7], &[0.0, 0.0], &mut out[..7], &mut ws), Err(CorrectorError::Tokens { .. })));
     assert!(matches!(corr.forward(&z, &[0.0], &mut out, &mut ws), Err(CorrectorError::Shape(_))));
-    assert!(matches!(corr.forward(&z, &[0.0, f32::NAN], &mut out, &mut ws), Err(CorrectorError::NonFinite { what: "action", index: 1 })));
+    assert!(matches!(
+        corr.forward(&z, &[0.0, f32::NAN], &mut out, &mut ws),
+        Err(CorrectorError::NonFinite { what: "action", index: 1 })
+    ));
     let mut zn = z.clone();
     zn[3] = f32::INFINITY;
-    assert!(matches!(corr.forward(&zn, &[0.0, 0.0], &mut out, &mut ws), Err(CorrectorError::NonFinite { what: "latent", index: 3 })));
+    assert!(matches!(
+        corr.forward(&zn, &[0.0, 0.0], &mut out, &mut ws),
+        Err(CorrectorError::NonFinite { what: "latent", index: 3 })
+    ));
     let short = corr.workspace_len(2).unwrap() - 1;
     assert!(matches!(corr.forward(&z, &[0.0, 0.0], &mut out, &mut ws[..short]), Err(CorrectorError::Workspace { .. })));
-    assert!(matches!(corr.forward(&[0.0; 12], &[0.0, 0.0], &mut [0.0; 12], &mut ws), Err(CorrectorError::Workspace { .. })));
+    assert!(matches!(
+        corr.forward(&[0.0; 12], &[0.0, 0.0], &mut [0.0; 12], &mut ws),
+        Err(CorrectorError::Workspace { .. })
+    ));
     assert!(out.iter().all(|v| *v == 7.0));
     // Huge inputs overflow to a non-finite result: an error, not a NaN output.
     let zb = vec![3e38f32; 8];
@@ -187,7 +199,9 @@ fn monitor_with_corrector_is_the_lvm() {
     let mut ws = vec![0.0f32; corr.workspace_len(l).unwrap()];
     let dims = LagDims::new(2, l, 4, 2).unwrap();
     let mut storage = vec![0.0f32; dims.monitor_storage_len()];
-    let mut monitor = Monitor::<_, 15>::new(dims, DetectorConfig::paper(), CorrectorPredictor::new(corr, &mut ws), &mut storage).unwrap();
+    let mut monitor =
+        Monitor::<_, 15>::new(dims, DetectorConfig::paper(), CorrectorPredictor::new(corr, &mut ws), &mut storage)
+            .unwrap();
     let mut rng = Rng(3);
     for _ in 0..30 {
         let z = rng.vec(l * 4, 1.0, 0.0);
@@ -199,7 +213,16 @@ fn monitor_with_corrector_is_the_lvm() {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn naive(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: impl Fn(usize, usize) -> f32, c: &mut [f32], ldc: usize) {
+fn naive(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    b: impl Fn(usize, usize) -> f32,
+    c: &mut [f32],
+    ldc: usize,
+) {
     for i in 0..m {
         for j in 0..n {
             let mut s = f64::from(c[i * ldc + j]);
@@ -212,7 +235,14 @@ fn naive(m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: impl Fn(usize, 
 }
 
 /// Both products of `kern` against the f64 naive ones, with row strides padded by `pad`.
-fn matches_naive<K: Matmul>(kern: K, m: usize, n: usize, k: usize, pad: (usize, usize, usize), seed: u64) -> Result<(), TestCaseError> {
+fn matches_naive<K: Matmul>(
+    kern: K,
+    m: usize,
+    n: usize,
+    k: usize,
+    pad: (usize, usize, usize),
+    seed: u64,
+) -> Result<(), TestCaseError> {
     let (pa, pw, pc) = pad;
     let mut rng = Rng(seed);
     let (lda, ldw, ldc) = (k + pa, k + pw, n + pc);

@@ -5,8 +5,8 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use vla_corrector_core::{
-    CounterRule, Detector, DetectorConfig, Event, HardRetrigger, HistoryMode, LagDims, Monitor, Predictor,
-    Report, Score, State, StepError, Undefined,
+    CounterRule, Detector, DetectorConfig, Event, HardRetrigger, HistoryMode, LagDims, Monitor, Predictor, Report,
+    Score, State, StepError, Undefined,
 };
 
 const CAPACITY: usize = 64;
@@ -193,7 +193,14 @@ fn parse_trace(path: &Path) -> Trace {
         if line.is_empty() {
             break;
         }
-        let empty = || Step { score_in: None, z: vec![], a: vec![], p: vec![], outcome: Outcome::Error(String::new()), target: None };
+        let empty = || Step {
+            score_in: None,
+            z: vec![],
+            a: vec![],
+            p: vec![],
+            outcome: Outcome::Error(String::new()),
+            target: None,
+        };
         match line[0] {
             "s" => {
                 steps.extend(pending.take());
@@ -310,12 +317,18 @@ fn monitor_traces_match_the_numpy_reference() {
                     guided += 1;
                     let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(f32::MIN_POSITIVE);
                     for (j, (g, w)) in g.target.iter().zip(want).enumerate() {
-                        assert!((g - w).abs() <= 1e-6 * scale, "{} step {i}: target[{j}] {g} vs {w}", trace.path.display());
+                        assert!(
+                            (g - w).abs() <= 1e-6 * scale,
+                            "{} step {i}: target[{j}] {g} vs {w}",
+                            trace.path.display()
+                        );
                     }
                 }
                 (None, None) => {}
                 (None, Some(_)) if matches!(step.outcome, Outcome::Error(_)) => {}
-                (want, got) => panic!("{} step {i}: guidance {want:?} vs {:?}", trace.path.display(), got.map(|g| g.target.len())),
+                (want, got) => {
+                    panic!("{} step {i}: guidance {want:?} vs {:?}", trace.path.display(), got.map(|g| g.target.len()))
+                }
             }
         }
     }

@@ -79,7 +79,8 @@ fn disturbance_interrupts_and_the_guided_replan_moves_only_the_first_action() {
     }
     // Guidance lowers the OGG loss of the first action.
     let mut grad = vec![0.0f32; a_dim];
-    let mut loss = |a: &[f32], grad: &mut [f32]| corrector.loss_and_grad(&latent, a, &target, grad, &mut world_ws).unwrap();
+    let mut loss =
+        |a: &[f32], grad: &mut [f32]| corrector.loss_and_grad(&latent, a, &target, grad, &mut world_ws).unwrap();
     let (guided_loss, plain_loss) = (loss(&guided[..a_dim], &mut grad), loss(&plain[..a_dim], &mut grad));
     assert!(guided_loss < plain_loss, "guided loss {guided_loss} >= plain {plain_loss}");
 }

@@ -6,8 +6,8 @@ use proptest::prelude::*;
 use proptest::test_runner::Config;
 
 use vla_corrector_core::{
-    CounterRule, Detector, DetectorConfig, Event, HardRetrigger, HistoryMode, LagDims, Monitor, Predictor,
-    Report, Score, State, Undefined,
+    CounterRule, Detector, DetectorConfig, Event, HardRetrigger, HistoryMode, LagDims, Monitor, Predictor, Report,
+    Score, State, Undefined,
 };
 
 const W: usize = 32;
@@ -25,7 +25,13 @@ fn valid_config() -> impl Strategy<Value = DetectorConfig> {
     let counts = (1..8u32, proptest::option::of(0.0..0.3f64), 1..8u32, 0..15u32);
     let hard = proptest::option::of((0.0..0.3f64, 1..5u32));
     (thresholds, bounds, smoothing, counts, hard).prop_map(
-        |((window, lambda_on, off_share, mad_scale), (mad_min, floor, min_scores), (alpha, mode, consecutive, margin), (patience, jump, reset_steps, cooldown), hard)| {
+        |(
+            (window, lambda_on, off_share, mad_scale),
+            (mad_min, floor, min_scores),
+            (alpha, mode, consecutive, margin),
+            (patience, jump, reset_steps, cooldown),
+            hard,
+        )| {
             let history = match mode {
                 0 => HistoryMode::IncludesCurrent,
                 1 => HistoryMode::ExcludesCurrent,

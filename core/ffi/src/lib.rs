@@ -226,7 +226,8 @@ impl Predictor for CallbackPredictor {
     fn predict(&mut self, z: &[f32], a: &[f32], out: &mut [f32]) -> Result<(), c_int> {
         // SAFETY: the pointers and lengths come from live slices; the caller of `vlac_monitor_init`
         // promised that the callback reads at most `*_len` floats and writes at most `out_len`.
-        let code = unsafe { (self.predict)(self.ctx, z.as_ptr(), z.len(), a.as_ptr(), a.len(), out.as_mut_ptr(), out.len()) };
+        let code =
+            unsafe { (self.predict)(self.ctx, z.as_ptr(), z.len(), a.as_ptr(), a.len(), out.as_mut_ptr(), out.len()) };
         if code == 0 { Ok(()) } else { Err(code) }
     }
 }
@@ -532,7 +533,8 @@ pub unsafe extern "C" fn vlac_monitor_init(
     out: *mut *mut VlacMonitor,
 ) -> VlacStatus {
     // SAFETY: null-checked by `as_ref`; otherwise valid by the caller's promise.
-    let (Some(config), Some(predict), false, false) = (unsafe { config.as_ref() }, predict, out.is_null(), storage.is_null())
+    let (Some(config), Some(predict), false, false) =
+        (unsafe { config.as_ref() }, predict, out.is_null(), storage.is_null())
     else {
         return VlacStatus::VlacErrNull;
     };

@@ -59,7 +59,12 @@ pub(crate) fn cosine_loss_grad(p: &[f32], t: &[f32], gp: &mut [f32]) -> f64 {
 }
 
 /// From `b.gp = dloss/dp` back to `grad_a = dloss/da`, using the activations `forward` saved.
-pub(crate) fn backward<K: Matmul>(k: &K, w: &CorrectorWeights<'_>, b: &mut Buffers<'_>, grad_a: &mut [f32]) -> Result<(), MatmulError> {
+pub(crate) fn backward<K: Matmul>(
+    k: &K,
+    w: &CorrectorWeights<'_>,
+    b: &mut Buffers<'_>,
+    grad_a: &mut [f32],
+) -> Result<(), MatmulError> {
     let cfg = &w.config;
     let widths = cfg.widths();
     let n = widths.len();

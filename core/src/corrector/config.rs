@@ -44,7 +44,9 @@ impl fmt::Display for CorrectorConfigError {
         match self {
             Self::Zero(what) => write!(f, "corrector {what} must be at least 1"),
             Self::NoBlocks => f.write_str("corrector widths must not be empty"),
-            Self::TooManyBlocks { given } => write!(f, "corrector has {given} blocks, at most {MAX_BLOCKS} are supported"),
+            Self::TooManyBlocks { given } => {
+                write!(f, "corrector has {given} blocks, at most {MAX_BLOCKS} are supported")
+            }
             Self::Eps(e) => write!(f, "layer_norm_eps must be finite and positive, got {e}"),
             Self::TooLarge => f.write_str("corrector dimensions overflow usize"),
         }
@@ -71,7 +73,9 @@ impl CorrectorConfig {
         action_embed_dim: usize,
         widths: &[usize],
     ) -> Result<Self, CorrectorConfigError> {
-        for (v, what) in [(token_dim, "token_dim (D)"), (action_dim, "action_dim (A)"), (action_embed_dim, "action_embed_dim (Ea)")] {
+        for (v, what) in
+            [(token_dim, "token_dim (D)"), (action_dim, "action_dim (A)"), (action_embed_dim, "action_embed_dim (Ea)")]
+        {
             if v == 0 {
                 return Err(CorrectorConfigError::Zero(what));
             }

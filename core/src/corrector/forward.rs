@@ -26,7 +26,14 @@ pub(crate) fn add_bias(y: &mut [f32], bias: &[f32]) {
 }
 
 /// `y = x Wᵀ + b` for `l` rows (`y` overwritten).
-fn linear_fwd<K: Matmul>(k: &K, lin: &Linear<'_>, l: usize, x: &[f32], y: &mut [f32], scratch: &mut [f32]) -> Result<(), MatmulError> {
+fn linear_fwd<K: Matmul>(
+    k: &K,
+    lin: &Linear<'_>,
+    l: usize,
+    x: &[f32],
+    y: &mut [f32],
+    scratch: &mut [f32],
+) -> Result<(), MatmulError> {
     let y = &mut y[..l * lin.out];
     fill_bias(y, lin.bias);
     k.gemm_nt(GemmDims::new(l, lin.out, lin.inp), x, lin.inp, lin.weight, lin.inp, y, lin.out, scratch)
@@ -46,7 +53,12 @@ pub(crate) fn action_terms(w: &CorrectorWeights<'_>, a: &[f32], e: &mut [f32], c
 }
 
 /// `zc = Z W_in[:, :D]ᵀ` (no bias), the action-independent half of `in_proj`.
-pub(crate) fn z_terms<K: Matmul>(k: &K, w: &CorrectorWeights<'_>, b: &mut Buffers<'_>, z: &[f32]) -> Result<(), MatmulError> {
+pub(crate) fn z_terms<K: Matmul>(
+    k: &K,
+    w: &CorrectorWeights<'_>,
+    b: &mut Buffers<'_>,
+    z: &[f32],
+) -> Result<(), MatmulError> {
     let ip = &w.in_proj;
     let d = w.config.token_dim();
     let zc = &mut b.zc[..b.l * ip.out];
@@ -56,7 +68,12 @@ pub(crate) fn z_terms<K: Matmul>(k: &K, w: &CorrectorWeights<'_>, b: &mut Buffer
 
 /// Runs the network from the cached `zc` and the action `a` into `b.p`, saving per layer `x̂`,
 /// `1/σ` and the pre-activations in `b.saves`.
-pub(crate) fn forward<K: Matmul>(k: &K, w: &CorrectorWeights<'_>, b: &mut Buffers<'_>, a: &[f32]) -> Result<(), MatmulError> {
+pub(crate) fn forward<K: Matmul>(
+    k: &K,
+    w: &CorrectorWeights<'_>,
+    b: &mut Buffers<'_>,
+    a: &[f32],
+) -> Result<(), MatmulError> {
     let cfg = &w.config;
     let eps = cfg.layer_norm_eps();
     let widths = cfg.widths();

@@ -130,14 +130,12 @@ impl<'s, 'w, K: Matmul> GuidedSession<'s, 'w, K> {
         let (k, w) = (&self.corrector.kernel, &self.corrector.weights);
         let act = core::mem::take(&mut self.b.act);
         let mut grad = core::mem::take(&mut self.b.act_grad);
-        let r = forward(k, w, &mut self.b, act)
-            .map_err(CorrectorError::from)
-            .and_then(|()| {
-                let n = self.b.l * w.config.token_dim();
-                let loss = cosine_loss_grad(&self.b.p[..n], self.target, &mut self.b.gp[..n]);
-                backward(k, w, &mut self.b, grad)?;
-                Ok(loss)
-            });
+        let r = forward(k, w, &mut self.b, act).map_err(CorrectorError::from).and_then(|()| {
+            let n = self.b.l * w.config.token_dim();
+            let loss = cosine_loss_grad(&self.b.p[..n], self.target, &mut self.b.gp[..n]);
+            backward(k, w, &mut self.b, grad)?;
+            Ok(loss)
+        });
         let ok_grad = grad.iter().all(|v| v.is_finite());
         self.b.act = act;
         self.b.act_grad = core::mem::take(&mut grad);
@@ -204,7 +202,14 @@ impl<'s, 'w, K: Matmul> GuidedSession<'s, 'w, K> {
     ///
     /// # Errors
     /// Wrong lengths, non-finite inputs, `tau` or `eta`, a non-finite result; `v` is unchanged then.
-    pub fn guide_velocity(&mut self, v: &mut [f32], x_tau: &[f32], tau: f32, eta: f32, chunk: ChunkShape) -> Result<GuideStep, CorrectorError> {
+    pub fn guide_velocity(
+        &mut self,
+        v: &mut [f32],
+        x_tau: &[f32],
+        tau: f32,
+        eta: f32,
+        chunk: ChunkShape,
+    ) -> Result<GuideStep, CorrectorError> {
         if !tau.is_finite() || !eta.is_finite() {
             return Err(CorrectorError::Param("tau and eta must be finite"));
         }
@@ -296,7 +301,14 @@ where
 
 /// `x = x1`; for `s in 0..steps`: `velocity(x, tau_s, v)`, `adjust(s, tau_s, v, x)`, `x <- x + dt v`;
 /// the final `x` in `out`. `x1`, `out` and `v` have one length.
-fn integrate<E, F, G>(x1: &[f32], out: &mut [f32], v: &mut [f32], steps: usize, mut velocity: F, mut adjust: G) -> Result<(), GuideError<E>>
+fn integrate<E, F, G>(
+    x1: &[f32],
+    out: &mut [f32],
+    v: &mut [f32],
+    steps: usize,
+    mut velocity: F,
+    mut adjust: G,
+) -> Result<(), GuideError<E>>
 where
     F: FnMut(&[f32], f32, &mut [f32]) -> Result<(), E>,
     G: FnMut(usize, f32, &mut [f32], &[f32]) -> Result<(), CorrectorError>,

@@ -90,7 +90,10 @@ pub struct LoadedCorrector {
 
 impl fmt::Debug for LoadedCorrector {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.debug_struct("LoadedCorrector").field("config", &self.config).field("tensors", &self.entries.len()).finish_non_exhaustive()
+        f.debug_struct("LoadedCorrector")
+            .field("config", &self.config)
+            .field("tensors", &self.entries.len())
+            .finish_non_exhaustive()
     }
 }
 
@@ -201,11 +204,7 @@ impl LoadedCorrector {
     }
 
     fn floats(&self) -> &[f32] {
-        if self.aligned {
-            as_f32(&self.bytes)
-        } else {
-            &self.copied
-        }
+        if self.aligned { as_f32(&self.bytes) } else { &self.copied }
     }
 
     fn view(&self, name: &str) -> Option<TensorView<'_>> {

@@ -37,7 +37,9 @@ pub use guidance::{ChunkShape, GuideError, GuideStep, GuidedSession, OggSchedule
 #[cfg(feature = "std")]
 pub use loader::{LoadError, LoadedCorrector, parse_config};
 pub use predictor::CorrectorPredictor;
-pub use weights::{Block, CorrectorWeights, LayerNorm, Linear, TensorName, TensorSource, TensorView, Transition, WeightsError};
+pub use weights::{
+    Block, CorrectorWeights, LayerNorm, Linear, TensorName, TensorSource, TensorView, Transition, WeightsError,
+};
 
 use crate::kernels::{Blocked, Matmul, MatmulError};
 use crate::score::ShapeError;

@@ -180,7 +180,12 @@ pub struct CorrectorWeights<'w> {
     pub(crate) out_proj: Linear<'w>,
 }
 
-fn get<'w, S: TensorSource<'w> + ?Sized>(src: &S, name: TensorName, shape: &[usize], finite: bool) -> Result<&'w [f32], WeightsError> {
+fn get<'w, S: TensorSource<'w> + ?Sized>(
+    src: &S,
+    name: TensorName,
+    shape: &[usize],
+    finite: bool,
+) -> Result<&'w [f32], WeightsError> {
     let t = src.tensor(name.as_str()).ok_or(WeightsError::Missing(name))?;
     if t.shape != shape {
         let mut expected = [0; 2];
@@ -197,14 +202,25 @@ fn get<'w, S: TensorSource<'w> + ?Sized>(src: &S, name: TensorName, shape: &[usi
     Ok(t.data)
 }
 
-fn linear<'w, S: TensorSource<'w> + ?Sized>(src: &S, prefix: fmt::Arguments<'_>, out: usize, inp: usize, f: bool) -> Result<Linear<'w>, WeightsError> {
+fn linear<'w, S: TensorSource<'w> + ?Sized>(
+    src: &S,
+    prefix: fmt::Arguments<'_>,
+    out: usize,
+    inp: usize,
+    f: bool,
+) -> Result<Linear<'w>, WeightsError> {
     let p = TensorName::new(prefix);
     let weight = get(src, TensorName::new(format_args!("{p}.weight")), &[out, inp], f)?;
     let bias = get(src, TensorName::new(format_args!("{p}.bias")), &[out], f)?;
     Ok(Linear { weight, bias, out, inp })
 }
 
-fn layer_norm<'w, S: TensorSource<'w> + ?Sized>(src: &S, prefix: fmt::Arguments<'_>, width: usize, f: bool) -> Result<LayerNorm<'w>, WeightsError> {
+fn layer_norm<'w, S: TensorSource<'w> + ?Sized>(
+    src: &S,
+    prefix: fmt::Arguments<'_>,
+    width: usize,
+    f: bool,
+) -> Result<LayerNorm<'w>, WeightsError> {
     let p = TensorName::new(prefix);
     let weight = get(src, TensorName::new(format_args!("{p}.weight")), &[width], f)?;
     let bias = get(src, TensorName::new(format_args!("{p}.bias")), &[width], f)?;
@@ -221,12 +237,19 @@ impl<'w> CorrectorWeights<'w> {
     ///
     /// # Errors
     /// The first missing, misshaped or non-finite tensor, by name.
-    pub fn from_tensors<S: TensorSource<'w> + ?Sized>(config: CorrectorConfig, source: &S) -> Result<Self, WeightsError> {
+    pub fn from_tensors<S: TensorSource<'w> + ?Sized>(
+        config: CorrectorConfig,
+        source: &S,
+    ) -> Result<Self, WeightsError> {
         Self::from_tensors_impl(config, source, true)
     }
 
     /// [`CorrectorWeights::from_tensors`], with the finiteness scan only when `finite`.
-    pub(crate) fn from_tensors_impl<S: TensorSource<'w> + ?Sized>(config: CorrectorConfig, source: &S, f: bool) -> Result<Self, WeightsError> {
+    pub(crate) fn from_tensors_impl<S: TensorSource<'w> + ?Sized>(
+        config: CorrectorConfig,
+        source: &S,
+        f: bool,
+    ) -> Result<Self, WeightsError> {
         let (d, a, ea) = (config.token_dim(), config.action_dim(), config.action_embed_dim());
         let w = config.widths();
         let action_proj = linear(source, format_args!("action_proj"), ea, a, f)?;

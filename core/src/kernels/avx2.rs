@@ -34,7 +34,16 @@ pub(super) fn gemm_nn(
 ) {
     #[target_feature(enable = "avx2,fma")]
     #[allow(clippy::too_many_arguments)]
-    fn imp(dims: GemmDims, a: &[f32], lda: usize, b: &[f32], ldb: usize, c: &mut [f32], ldc: usize, scratch: &mut [f32]) {
+    fn imp(
+        dims: GemmDims,
+        a: &[f32],
+        lda: usize,
+        b: &[f32],
+        ldb: usize,
+        c: &mut [f32],
+        ldc: usize,
+        scratch: &mut [f32],
+    ) {
         portable::gemm_nn(dims, a, lda, b, ldb, c, ldc, scratch);
     }
     // SAFETY: this path is only chosen when AVX2 and FMA are present.

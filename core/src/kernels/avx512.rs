@@ -5,11 +5,11 @@
 //! the raw-pointer arithmetic below stays inside the slices.
 
 use core::arch::x86_64::{
-    _MM_HINT_T1, _mm_prefetch,
-    __m128, __m512, __mmask16, _mm_add_ps, _mm_loadu_ps, _mm_storeu_ps, _mm512_add_ps, _mm512_castps512_ps128,
-    _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_mask_storeu_ps, _mm512_maskz_loadu_ps, _mm512_permute_ps,
-    _mm512_permutexvar_ps, _mm512_reduce_add_ps, _mm512_set1_ps, _mm512_setr_epi32, _mm512_setzero_ps,
-    _mm512_shuffle_f32x4, _mm512_shuffle_ps, _mm512_storeu_ps, _mm512_unpackhi_ps, _mm512_unpacklo_ps,
+    __m128, __m512, __mmask16, _MM_HINT_T1, _mm_add_ps, _mm_loadu_ps, _mm_prefetch, _mm_storeu_ps, _mm512_add_ps,
+    _mm512_castps512_ps128, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_mask_storeu_ps, _mm512_maskz_loadu_ps,
+    _mm512_permute_ps, _mm512_permutexvar_ps, _mm512_reduce_add_ps, _mm512_set1_ps, _mm512_setr_epi32,
+    _mm512_setzero_ps, _mm512_shuffle_f32x4, _mm512_shuffle_ps, _mm512_storeu_ps, _mm512_unpackhi_ps,
+    _mm512_unpacklo_ps,
 };
 
 use super::dims::GemmDims;
@@ -110,7 +110,17 @@ unsafe fn nt_tile<const MR: usize, const NR: usize>(
 #[inline]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn nt_dispatch(mr: usize, nr: usize, kc: usize, a: *const f32, lda: usize, w: *const f32, ldw: usize, c: *mut f32, ldc: usize) {
+unsafe fn nt_dispatch(
+    mr: usize,
+    nr: usize,
+    kc: usize,
+    a: *const f32,
+    lda: usize,
+    w: *const f32,
+    ldw: usize,
+    c: *mut f32,
+    ldc: usize,
+) {
     macro_rules! go {
         ($($m:literal, $n:literal);* $(;)?) => {
             match (mr, nr) {
@@ -308,7 +318,14 @@ impl Prefetch {
         let per = total.div_ceil(parts);
         let l0 = (part * per).min(total);
         let count = per.min(total - l0);
-        Self { base: base.wrapping_add(l0 / lines * ld), ld, lines, line: l0 % lines, count, every: (kc / per.max(1)).max(1) }
+        Self {
+            base: base.wrapping_add(l0 / lines * ld),
+            ld,
+            lines,
+            line: l0 % lines,
+            count,
+            every: (kc / per.max(1)).max(1),
+        }
     }
 }
 
@@ -380,7 +397,17 @@ unsafe fn micro<const H: usize, const LK: usize>(
 #[inline]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn micro_h<const LK: usize>(h: usize, kc: usize, lp: *const f32, rp: *const f32, p: *mut f32, ldp: usize, nr: usize, accumulate: bool, pf: Prefetch) {
+unsafe fn micro_h<const LK: usize>(
+    h: usize,
+    kc: usize,
+    lp: *const f32,
+    rp: *const f32,
+    p: *mut f32,
+    ldp: usize,
+    nr: usize,
+    accumulate: bool,
+    pf: Prefetch,
+) {
     macro_rules! go {
         ($($h:literal)*) => {
             match h {
@@ -553,7 +580,13 @@ unsafe fn packed_direct<const TRANS: bool>(
                     }
                 }
                 // While this panel is used, prefetch the source of the next one (in loop order).
-                let (njr, nkb) = if jr + nr < jn { (jr + nr, kb) } else if kb + kc < k { (jc, kb + kc) } else { (jn, 0) };
+                let (njr, nkb) = if jr + nr < jn {
+                    (jr + nr, kb)
+                } else if kb + kc < k {
+                    (jc, kb + kc)
+                } else {
+                    (jn, 0)
+                };
                 let tiles = m.div_ceil(PK_MR);
                 let next = |t: usize| {
                     if njr >= n {
@@ -571,7 +604,9 @@ unsafe fn packed_direct<const TRANS: bool>(
                     let h = panel_height(m, i);
                     // SAFETY: rows i..i+h of the L block, the R panel, rows i..i+h and columns
                     // jr..jr+nr of C.
-                    unsafe { micro_h::<PK_KC>(h, kc, lp.add(i * PK_KC), rp, pc.add(i * ldc + jr), ldc, nr, true, next(t)) };
+                    unsafe {
+                        micro_h::<PK_KC>(h, kc, lp.add(i * PK_KC), rp, pc.add(i * ldc + jr), ldc, nr, true, next(t))
+                    };
                     i += h;
                     t += 1;
                 }
@@ -627,19 +662,45 @@ unsafe fn packed_transposed(
                 // SAFETY: rows jb+i .. jb+i+h < n of W, columns kb..kb+kc; h <= PK_MR rows of lbuf.
                 unsafe { pack_rows::<PK_KT>(h, kc, pw.add((jb + i) * ldw + kb), ldw, lbuf) };
                 // Prefetch the next panel of W rows (in loop order) while this one is used.
-                let (ni, nkb) = if i + h < nbl { (jb + i + h, kb) } else if kb + kc < k { (jb, kb + kc) } else { (jb + nbl, 0) };
+                let (ni, nkb) = if i + h < nbl {
+                    (jb + i + h, kb)
+                } else if kb + kc < k {
+                    (jb, kb + kc)
+                } else {
+                    (jb + nbl, 0)
+                };
                 let parts = m.div_ceil(PK_NR);
                 let mut ir = 0;
                 while ir < m {
                     let pf = if ni < n {
                         // The next panel has at most PK_MR rows.
                         let rows = PK_MR.min(n - ni);
-                        Prefetch::share(pw.wrapping_add(ni * ldw + nkb), ldw, rows, PK_KT.min(k - nkb), ir / PK_NR, parts, kc)
+                        Prefetch::share(
+                            pw.wrapping_add(ni * ldw + nkb),
+                            ldw,
+                            rows,
+                            PK_KT.min(k - nkb),
+                            ir / PK_NR,
+                            parts,
+                            kc,
+                        )
                     } else {
                         Prefetch::NONE
                     };
                     // SAFETY: rows i..i+h < nb of the Cᵀ block, columns ir..ir+nr <= m <= ldt.
-                    unsafe { micro_h::<PK_KT>(h, kc, lbuf, rpk.add(ir * PK_KT), ct.add(i * ldt + ir), ldt, PK_NR.min(m - ir), kb > 0, pf) };
+                    unsafe {
+                        micro_h::<PK_KT>(
+                            h,
+                            kc,
+                            lbuf,
+                            rpk.add(ir * PK_KT),
+                            ct.add(i * ldt + ir),
+                            ldt,
+                            PK_NR.min(m - ir),
+                            kb > 0,
+                            pf,
+                        )
+                    };
                     ir += PK_NR;
                 }
                 i += h;
@@ -664,7 +725,16 @@ const NN_STREAM_MAX_M: usize = 4;
 /// `c` `R` rows (stride `ldc`) of `n` writable floats.
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn nn_stream<const R: usize>(n: usize, k: usize, a: *const f32, lda: usize, b: *const f32, ldb: usize, c: *mut f32, ldc: usize) {
+unsafe fn nn_stream<const R: usize>(
+    n: usize,
+    k: usize,
+    a: *const f32,
+    lda: usize,
+    b: *const f32,
+    ldb: usize,
+    c: *mut f32,
+    ldc: usize,
+) {
     const U: usize = 4;
     let mut q = 0;
     while q < k {
@@ -705,7 +775,16 @@ unsafe fn nn_stream<const R: usize>(n: usize, k: usize, a: *const f32, lda: usiz
 /// `C[m×n] += A[m×k] B`: streamed for a few rows, else on the packed engine (bounds and scratch
 /// checked by the caller).
 #[allow(clippy::too_many_arguments)]
-pub(super) fn gemm_nn(dims: GemmDims, a: &[f32], lda: usize, b: &[f32], ldb: usize, c: &mut [f32], ldc: usize, scratch: &mut [f32]) {
+pub(super) fn gemm_nn(
+    dims: GemmDims,
+    a: &[f32],
+    lda: usize,
+    b: &[f32],
+    ldb: usize,
+    c: &mut [f32],
+    ldc: usize,
+    scratch: &mut [f32],
+) {
     let GemmDims { m, n, k } = dims;
     if m <= NN_STREAM_MAX_M {
         let (pa, pb, pc) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
@@ -762,7 +841,17 @@ pub(super) fn nt_path(m: usize, n: usize, k: usize) -> NtPath {
 /// `C[m×n] += A[m×k] Wᵀ` on the packed engine, in the form `path` (bounds and scratch checked by
 /// the caller).
 #[allow(clippy::too_many_arguments)]
-pub(super) fn gemm_nt_packed(path: NtPath, dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: usize, c: &mut [f32], ldc: usize, scratch: &mut [f32]) {
+pub(super) fn gemm_nt_packed(
+    path: NtPath,
+    dims: GemmDims,
+    a: &[f32],
+    lda: usize,
+    w: &[f32],
+    ldw: usize,
+    c: &mut [f32],
+    ldc: usize,
+    scratch: &mut [f32],
+) {
     match path {
         // SAFETY (all three): this path is only chosen when AVX-512 F is present; slices and
         // scratch checked by the caller.
@@ -798,7 +887,9 @@ mod tests {
         if !std::is_x86_feature_detected!("avx512f") {
             return;
         }
-        for &(m, n, k) in &[(37, 75, 530), (12, 33, 17), (50, 300, 260), (3, 40, 9), (1, 17, 33), (64, 64, 256), (97, 130, 300)] {
+        for &(m, n, k) in
+            &[(37, 75, 530), (12, 33, 17), (50, 300, 260), (3, 40, 9), (1, 17, 33), (64, 64, 256), (97, 130, 300)]
+        {
             let mut seed = (m * 1000 + n * 10 + k) as u64;
             let (lda, ldw, ldb, ldc) = (k + 3, k + 1, n + 5, n + 2);
             let a = rng_vec(m * lda, &mut seed);
@@ -810,9 +901,13 @@ mod tests {
             let check = |c: &[f32], f: &dyn Fn(usize, usize) -> f64, what: &str| {
                 for i in 0..m {
                     for j in 0..n {
-                        let r = f64::from(c0[i * ldc + j]) + (0..k).map(|p| f64::from(a[i * lda + p]) * f(p, j)).sum::<f64>();
+                        let r = f64::from(c0[i * ldc + j])
+                            + (0..k).map(|p| f64::from(a[i * lda + p]) * f(p, j)).sum::<f64>();
                         let got = f64::from(c[i * ldc + j]);
-                        assert!((got - r).abs() < 1e-4 * (k as f64).sqrt(), "{what} {m}x{n}x{k} at ({i},{j}): {got} vs {r}");
+                        assert!(
+                            (got - r).abs() < 1e-4 * (k as f64).sqrt(),
+                            "{what} {m}x{n}x{k} at ({i},{j}): {got} vs {r}"
+                        );
                     }
                 }
             };

@@ -81,10 +81,11 @@ impl GemmDims {
         if rows == 0 || cols == 0 {
             return Ok(0);
         }
-        (rows - 1)
-            .checked_mul(stride)
-            .and_then(|x| x.checked_add(cols))
-            .ok_or(MatmulError::Len { operand, needed: usize::MAX, given: 0 })
+        (rows - 1).checked_mul(stride).and_then(|x| x.checked_add(cols)).ok_or(MatmulError::Len {
+            operand,
+            needed: usize::MAX,
+            given: 0,
+        })
     }
 
     #[allow(clippy::unused_self)] // a method so call sites read `dims.check(...)`

@@ -15,15 +15,15 @@
 // Short names follow the formulas in the docs.
 #![allow(clippy::many_single_char_names)]
 
-mod detect;
-mod dims;
-mod portable;
-#[cfg(target_arch = "x86_64")]
-mod avx512;
 #[cfg(target_arch = "x86_64")]
 mod avx2;
+#[cfg(target_arch = "x86_64")]
+mod avx512;
+mod detect;
+mod dims;
 #[cfg(feature = "faer")]
 mod faer_backend;
+mod portable;
 
 pub use detect::{SimdLevel, simd_level};
 pub use dims::{GemmDims, MatmulError};

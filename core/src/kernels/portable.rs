@@ -155,7 +155,15 @@ pub(super) fn pack_a<const MR: usize>(m: usize, kb: usize, kc: usize, a: &[f32],
 /// (`bp[q * NR + s] = B[kb + q][jb + s]`, zero past column `jb + nr`).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(super) fn pack_b<const NR: usize>(kb: usize, kc: usize, jb: usize, nr: usize, b: &[f32], ldb: usize, bp: &mut [f32]) {
+pub(super) fn pack_b<const NR: usize>(
+    kb: usize,
+    kc: usize,
+    jb: usize,
+    nr: usize,
+    b: &[f32],
+    ldb: usize,
+    bp: &mut [f32],
+) {
     for q in 0..kc {
         let dst = &mut bp[q * NR..(q + 1) * NR];
         let src = &b[(kb + q) * ldb + jb..(kb + q) * ldb + jb + nr];
