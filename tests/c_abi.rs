@@ -16,22 +16,55 @@ fn ffi_dir() -> PathBuf {
     repo_root().join("core/ffi")
 }
 
-/// Builds `libvla_corrector.a` in release mode (the way a C user would), once per test run, in a
-/// target directory of its own so that it does not wait on the lock of the outer `cargo test`.
+/// Builds `libvla_corrector.a` in release mode with `features` (the way a C user would), in a target
+/// directory of its own (`name`) so that it does not wait on the lock of the outer `cargo test`.
+fn build_static_library(name: &str, features: &[&str]) -> PathBuf {
+    let target = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.args(["build", "--release", "--quiet", "-p", "vla-corrector-ffi", "--target-dir"]).arg(&target);
+    if !features.is_empty() {
+        cmd.arg("--features").arg(features.join(","));
+    }
+    let status = cmd.current_dir(repo_root()).status().expect("run cargo");
+    assert!(status.success(), "building the static library ({name}) failed");
+    target.join("release/libvla_corrector.a")
+}
+
+/// The shipped static library, built once per test run.
 fn static_library() -> &'static Path {
     static LIB: OnceLock<PathBuf> = OnceLock::new();
-    LIB.get_or_init(|| {
-        let target = Path::new(env!("CARGO_TARGET_TMPDIR")).join("ffi");
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let status = Command::new(cargo)
-            .args(["build", "--release", "--quiet", "-p", "vla-corrector-ffi", "--target-dir"])
-            .arg(&target)
-            .current_dir(repo_root())
-            .status()
-            .expect("run cargo");
-        assert!(status.success(), "building the static library failed");
-        target.join("release/libvla_corrector.a")
-    })
+    LIB.get_or_init(|| build_static_library("ffi", &[]))
+}
+
+/// `nm --format=posix` of `lib`: `(name, type)` per symbol.
+fn symbols(lib: &Path) -> Vec<(String, String)> {
+    let out = Command::new("nm").arg("--format=posix").arg(lib).output().expect("run nm (binutils)");
+    assert!(out.status.success(), "nm failed: {}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).expect("nm prints text");
+    text.lines()
+        .filter_map(|l| {
+            let mut fields = l.split_whitespace();
+            Some((fields.next()?.to_owned(), fields.next()?.to_owned()))
+        })
+        .collect()
+}
+
+/// Links an empty C program against `lib`, keeping the exported functions `roots` alive
+/// (`--undefined`), with or without `--gc-sections`; the linker's complaint on failure.
+fn link_keeping(lib: &Path, roots: &[&str], gc_sections: bool) -> Result<(), String> {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    let main = dir.join("empty_main.c");
+    std::fs::write(&main, "int main(void) { return 0; }\n").expect("write empty_main.c");
+    let cc = std::env::var("CC").unwrap_or_else(|_| "cc".into());
+    let mut cmd = Command::new(cc);
+    cmd.arg(&main).arg("-o").arg(dir.join("empty_main"));
+    if gc_sections {
+        cmd.arg("-Wl,--gc-sections");
+    }
+    cmd.args(roots.iter().map(|r| format!("-Wl,--undefined={r}"))).arg(lib).arg("-lm");
+    let out = cmd.output().expect("run the C compiler");
+    if out.status.success() { Ok(()) } else { Err(String::from_utf8_lossy(&out.stderr).into_owned()) }
 }
 
 #[test]
@@ -58,10 +91,7 @@ fn committed_header_is_what_cbindgen_generates() {
 
 #[test]
 fn static_library_references_no_allocator() {
-    let lib = static_library();
-    let out = Command::new("nm").arg("--format=posix").arg(lib).output().expect("run nm (binutils)");
-    assert!(out.status.success(), "nm failed: {}", String::from_utf8_lossy(&out.stderr));
-    let symbols = String::from_utf8(out.stdout).expect("nm prints text");
+    let symbols = symbols(static_library());
     let forbidden = [
         "__rust_alloc",
         "__rust_dealloc",
@@ -72,10 +102,54 @@ fn static_library_references_no_allocator() {
         "realloc",
         "free",
     ];
-    let mut names = symbols.lines().filter_map(|l| l.split_whitespace().next());
-    let found: Vec<&str> = names.by_ref().filter(|name| forbidden.contains(name)).collect();
+    let found: Vec<&str> =
+        symbols.iter().map(|(name, _)| name.as_str()).filter(|name| forbidden.contains(name)).collect();
     assert!(found.is_empty(), "the static library references allocator symbols: {found:?}");
-    assert!(symbols.contains("vlac_monitor_step"), "nm saw no exported symbol: wrong file?");
+    assert!(symbols.iter().any(|(name, _)| name == "vlac_monitor_step"), "nm saw no exported symbol: wrong file?");
+}
+
+/// The exported `vlac_*` functions of `lib`.
+fn exported_functions(lib: &Path) -> Vec<String> {
+    symbols(lib).into_iter().filter(|(name, kind)| name.starts_with("vlac_") && kind == "T").map(|(n, _)| n).collect()
+}
+
+/// The link check of the feature `panic-never`: `Ok` when no exported function reaches a panic, or the
+/// exported functions that do (each linked alone) with the linker's message.
+///
+/// With `panic-never` the library's panic handler calls `vlac_error_a_panic_path_is_reachable`, which
+/// exists nowhere. Linked with `--gc-sections` and every exported function kept alive (`--undefined`),
+/// the handler's code survives, and the link fails, exactly when some exported function can reach a
+/// panic (fat LTO removes the handler from the library altogether when nothing reaches it).
+fn panic_reachability(lib: &Path) -> Result<(), (Vec<String>, String)> {
+    let exported = exported_functions(lib);
+    let roots: Vec<&str> = exported.iter().map(String::as_str).collect();
+    link_keeping(lib, &roots, true).map_err(|message| {
+        let reaching = roots.iter().filter(|f| link_keeping(lib, &[f], true).is_err()).map(|f| (*f).to_owned());
+        (reaching.collect(), message)
+    })
+}
+
+const PANIC_MARKER: &str = "vlac_error_a_panic_path_is_reachable";
+
+/// Panic freedom of the whole C API as a link-time fact.
+#[test]
+fn no_panic_path_is_reachable_from_any_exported_function() {
+    let lib = build_static_library("ffi-panic-never", &["panic-never"]);
+    let exported = exported_functions(&lib);
+    assert!(exported.len() >= 15, "expected the whole C API to be exported, found {exported:?}");
+    if let Err((reaching, message)) = panic_reachability(&lib) {
+        panic!("a panic path is reachable from {reaching:?} (find it with `objdump -dr` of the library):\n{message}");
+    }
+}
+
+/// The control: a build that exports one function with a reachable panic (feature `panic-probe`) fails
+/// the same check, naming that function and only it.
+#[test]
+fn the_panic_check_catches_a_reachable_panic() {
+    let lib = build_static_library("ffi-panic-probe", &["panic-never", "panic-probe"]);
+    let (reaching, message) = panic_reachability(&lib).expect_err("vlac_panic_probe can panic: the link must fail");
+    assert_eq!(reaching, ["vlac_panic_probe"], "linker said:\n{message}");
+    assert!(message.contains(PANIC_MARKER), "the link failed for another reason:\n{message}");
 }
 
 #[test]

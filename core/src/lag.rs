@@ -1,6 +1,7 @@
 //! `Z_{t-k} ..= Z_t` and the predictions still waiting for their step, over caller-provided storage.
 
 use core::fmt;
+use core::num::NonZeroU64;
 
 use crate::score::{Score, Undefined, deviation_score};
 
@@ -96,6 +97,13 @@ impl LagDims {
         self.tokens * self.dim
     }
 
+    /// The ring slot of `step`: `step mod (k + 1)`. The divisor is never zero (`k + 1` fits in `usize`,
+    /// an invariant of [`LagDims::new`]), which the `NonZero` type states to the compiler too.
+    #[allow(clippy::cast_possible_truncation)] // the remainder is below k + 1, a usize
+    fn slot_index(&self, step: u64) -> usize {
+        (step % NonZeroU64::MIN.saturating_add(self.k as u64)) as usize
+    }
+
     /// Floats a [`LatentLag`] needs: `2 (k + 1) L D` (`k + 1` latent slots and `k + 1` prediction
     /// slots, one of each free to stage the current step without touching live data).
     #[must_use]
@@ -155,7 +163,7 @@ impl<'s> LatentLag<'s> {
         let Some(storage) = storage.get_mut(..needed) else {
             return Err(StorageError { needed, given });
         };
-        let (latents, predictions) = storage.split_at_mut(needed / 2);
+        let (latents, predictions) = storage.split_at_mut_checked(needed / 2).ok_or(StorageError { needed, given })?;
         Ok(Self { dims, latents, predictions, steps: 0 })
     }
 
@@ -177,25 +185,31 @@ impl<'s> LatentLag<'s> {
         self.steps = 0;
     }
 
-    #[allow(clippy::cast_possible_truncation)] // the remainder is below k + 1, a usize
-    fn slot(&self, step: u64) -> core::ops::Range<usize> {
-        let i = (step % (self.dims.k as u64 + 1)) as usize;
-        let n = self.dims.latent_len();
-        i * n..(i + 1) * n
+    /// The floats of ring slot `step mod (k + 1)`. `k + 1` cannot overflow (a [`LagDims`] invariant), and
+    /// a slot past the storage, which construction rules out, reads as absent rather than panicking.
+    fn slot(ring: &[f32], dims: LagDims, step: u64) -> Option<&[f32]> {
+        let n = dims.latent_len();
+        ring.get(dims.slot_index(step).checked_mul(n)?..)?.get(..n)
+    }
+
+    /// [`LatentLag::slot`], mutably.
+    fn slot_mut(ring: &mut [f32], dims: LagDims, step: u64) -> Option<&mut [f32]> {
+        let n = dims.latent_len();
+        ring.get_mut(dims.slot_index(step).checked_mul(n)?..)?.get_mut(..n)
     }
 
     /// `Z_{t-k}` for the next step `t`, once `t >= k`.
     #[must_use]
     pub fn lagged(&self) -> Option<&[f32]> {
         let t = self.steps.checked_sub(self.dims.k as u64)?;
-        self.latents.get(self.slot(t))
+        Self::slot(self.latents, self.dims, t)
     }
 
     /// The prediction made at `t - k` for the next step `t`, once `t >= k`.
     #[must_use]
     pub fn expected(&self) -> Option<&[f32]> {
         let made = self.steps.checked_sub(self.dims.k as u64)?;
-        self.predictions.get(self.slot(made))
+        Self::slot(self.predictions, self.dims, made)
     }
 
     /// The score of the next step for the latent `current` (SPEC section 2): undefined before `t = k`.
@@ -215,9 +229,12 @@ impl<'s> LatentLag<'s> {
 
     /// The free slots of the next step: `(latent slot, prediction slot)`, both `L * D` floats. Writing
     /// them does not change the logical state; [`LatentLag::commit`] makes them live.
-    pub fn staging(&mut self) -> (&mut [f32], &mut [f32]) {
-        let range = self.slot(self.steps);
-        (&mut self.latents[range.clone()], &mut self.predictions[range])
+    ///
+    /// Always `Some` for a lag built by [`LatentLag::new`] (the storage was checked then); the `Option`
+    /// keeps the access panic-free without `unsafe`.
+    pub fn staging(&mut self) -> Option<(&mut [f32], &mut [f32])> {
+        let (dims, t) = (self.dims, self.steps);
+        Some((Self::slot_mut(self.latents, dims, t)?, Self::slot_mut(self.predictions, dims, t)?))
     }
 
     /// Makes the staged latent `Z_t` and prediction for `t + k` live: `t <- t + 1`.
@@ -229,13 +246,13 @@ impl<'s> LatentLag<'s> {
     /// staging.
     pub(crate) fn last(&self) -> Option<(&[f32], Option<&[f32]>)> {
         let t = self.steps.checked_sub(1)?;
-        let lagged = t.checked_sub(self.dims.k as u64).map(|s| &self.latents[self.slot(s)]);
-        Some((&self.latents[self.slot(t)], lagged))
+        let lagged = t.checked_sub(self.dims.k as u64).and_then(|s| Self::slot(self.latents, self.dims, s));
+        Some((Self::slot(self.latents, self.dims, t)?, lagged))
     }
 
     /// The prediction consumed by the last committed step (made at `t - k` for `t`), if any.
     pub(crate) fn last_expected(&self) -> Option<&[f32]> {
         let made = self.steps.checked_sub(1)?.checked_sub(self.dims.k as u64)?;
-        self.predictions.get(self.slot(made))
+        Self::slot(self.predictions, self.dims, made)
     }
 }

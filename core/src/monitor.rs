@@ -68,6 +68,9 @@ pub enum StepError<E> {
     },
     /// The predictor failed.
     Predictor(E),
+    /// The storage no longer holds the slots its dimensions need. Cannot happen for storage checked by
+    /// [`Monitor::new`]; reported instead of panicking, should it ever.
+    Storage,
     /// The detector refused the score (cannot happen for scores this monitor computes, which lie in
     /// `[0, 2]`; kept so that no path can panic).
     Score(ScoreErrorKind),
@@ -99,6 +102,7 @@ impl<E: fmt::Display> fmt::Display for StepError<E> {
             Self::NonFiniteAction { index } => write!(f, "action value {index} is not finite"),
             Self::Predictor(e) => write!(f, "predictor failed: {e}"),
             Self::Score(kind) => write!(f, "the detector refused the score ({kind:?})"),
+            Self::Storage => f.write_str("the monitor storage is shorter than its dimensions need"),
         }
     }
 }
@@ -192,9 +196,10 @@ impl<'s, P: Predictor, const W: usize> Monitor<'s, P, W> {
             return Err(MonitorError::Storage(StorageError { needed, given }));
         };
         let n = dims.latent_len();
-        let (lag_storage, guidance) = storage.split_at_mut(dims.lag_storage_len());
-        let (expected, rest) = guidance.split_at_mut(n);
-        let (deviation, target) = rest.split_at_mut(n);
+        let too_short = MonitorError::Storage(StorageError { needed, given });
+        let (lag_storage, guidance) = storage.split_at_mut_checked(dims.lag_storage_len()).ok_or(too_short)?;
+        let (expected, rest) = guidance.split_at_mut_checked(n).ok_or(too_short)?;
+        let (deviation, target) = rest.split_at_mut_checked(n).ok_or(too_short)?;
         let lag = LatentLag::new(dims, lag_storage).map_err(MonitorError::Storage)?;
         Ok(Self { lag, detector, predictor, expected, deviation, target, guidance_ready: false })
     }
@@ -252,8 +257,8 @@ impl<'s, P: Predictor, const W: usize> Monitor<'s, P, W> {
         let mut detector = self.detector;
         let report = detector.step(score).map_err(|e| StepError::Score(e.into()))?;
 
-        let (latent_slot, prediction_slot) = self.lag.staging();
-        latent_slot.copy_from_slice(z);
+        let (latent_slot, prediction_slot) = self.lag.staging().ok_or(StepError::Storage)?;
+        latent_slot.iter_mut().zip(z).for_each(|(slot, z)| *slot = *z); // same length: checked above
         // A non-finite prediction is kept: the score it meets `k` steps later is undefined (SPEC 2).
         self.predictor.predict(z, a, prediction_slot).map_err(StepError::Predictor)?;
 

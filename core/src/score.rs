@@ -75,8 +75,9 @@ pub fn deviation_score(current: &[f32], lagged: &[f32], predicted: &[f32]) -> Re
     let mut dot = [0.0f64; LANES];
     let mut uu = [0.0f64; LANES];
     let mut vv = [0.0f64; LANES];
-    let chunks = current.chunks_exact(LANES).zip(lagged.chunks_exact(LANES)).zip(predicted.chunks_exact(LANES));
-    for ((c, l), p) in chunks {
+    let (c, l, p) = (current.chunks_exact(LANES), lagged.chunks_exact(LANES), predicted.chunks_exact(LANES));
+    let tail = c.remainder().iter().zip(l.remainder()).zip(p.remainder());
+    for ((c, l), p) in c.zip(l).zip(p) {
         for i in 0..LANES {
             let u = f64::from(c[i]) - f64::from(l[i]);
             let v = f64::from(p[i]);
@@ -85,10 +86,9 @@ pub fn deviation_score(current: &[f32], lagged: &[f32], predicted: &[f32]) -> Re
             vv[i] += v * v;
         }
     }
-    let tail = n - n % LANES;
-    for i in tail..n {
-        let u = f64::from(current[i]) - f64::from(lagged[i]);
-        let v = f64::from(predicted[i]);
+    for ((c, l), p) in tail {
+        let u = f64::from(*c) - f64::from(*l);
+        let v = f64::from(*p);
         dot[0] += u * v;
         uu[0] += u * u;
         vv[0] += v * v;

@@ -22,79 +22,92 @@ impl<const W: usize> SortedWindow<W> {
     }
 
     /// Pushes `x` (finite), dropping the oldest value when the window is full. O(len).
+    ///
+    /// Panic-free by construction: every index is clamped into the range its invariant already
+    /// guarantees (`head < cap`, `len <= cap <= W`), which costs a compare each and lets the compiler
+    /// drop every bounds check.
     pub(crate) fn push(&mut self, x: f64) {
-        if self.cap == 0 {
+        let cap = self.cap.min(W);
+        if cap == 0 {
             return;
         }
-        if self.len == self.cap {
-            let old = self.ring[self.head];
-            self.ring[self.head] = x;
-            self.head = (self.head + 1) % self.cap;
-            let at = self.sorted[..self.len].partition_point(|v| *v < old);
-            self.sorted.copy_within(at + 1..self.len, at);
-            self.len -= 1;
+        let mut len = self.len.min(cap);
+        let head = if self.head < cap { self.head } else { 0 };
+        if len == cap {
+            // Full: the new value takes the oldest one's ring slot, and leaves the sorted run.
+            let Some(slot) = self.ring.get_mut(head) else { return };
+            let old = core::mem::replace(slot, x);
+            self.head = if head + 1 == cap { 0 } else { head + 1 };
+            len -= 1;
+            let live = self.sorted.get_mut(..=len).unwrap_or_default();
+            let at = live.partition_point(|v| *v < old);
+            shift_left_from(live, at);
         } else {
-            self.ring[(self.head + self.len) % self.cap] = x;
+            let i = head + len;
+            let i = if i >= cap { i - cap } else { i };
+            if let Some(slot) = self.ring.get_mut(i) {
+                *slot = x;
+            }
         }
-        let at = self.sorted[..self.len].partition_point(|v| *v < x);
-        self.sorted.copy_within(at..self.len, at + 1);
-        self.sorted[at] = x;
-        self.len += 1;
+        // `len < cap <= W`: the sorted run has room for one more value.
+        let live = self.sorted.get_mut(..=len).unwrap_or_default();
+        let at = live.get(..len).unwrap_or_default().partition_point(|v| *v < x);
+        insert_at(live, at, x);
+        self.len = len + 1;
     }
 
     /// The live values in ascending order.
     fn values(&self) -> &[f64] {
-        &self.sorted[..self.len]
+        self.sorted.get(..self.len).unwrap_or_default()
     }
 
     /// `(median, median(|x - median|))` of the live values, numpy's definition (the mean of the two
     /// middle values for even counts); `None` when the window is empty.
     pub(crate) fn median_and_mad(&self) -> Option<(f64, f64)> {
         let s = self.values();
-        let n = s.len();
-        if n == 0 {
-            return None;
-        }
-        let median = middle(n, |i| s[i]);
-        // Deviations of the values <= median grow leftwards from `split - 1`, those of the values
-        // > median grow rightwards from `split`: merging the two runs yields them in ascending order.
-        let split = s.partition_point(|v| *v <= median);
-        let (mut left, mut right) = (split, split);
-        let mut next = || {
-            let dl = left.checked_sub(1).map(|i| (s[i] - median).abs());
-            let dr = s.get(right).map(|v| (v - median).abs());
-            match (dl, dr) {
-                (Some(l), Some(r)) if r < l => {
-                    right += 1;
-                    r
-                }
-                (Some(l), _) => {
-                    left -= 1;
-                    l
-                }
-                (None, Some(r)) => {
-                    right += 1;
-                    r
-                }
-                (None, None) => f64::NAN,
-            }
-        };
+        let median = middle(s)?;
+        // Deviations of the values <= median grow leftwards from `split`, those of the values > median
+        // grow rightwards from it: merging the two runs yields them in ascending order.
+        let (below, above) = s.split_at(s.partition_point(|v| *v <= median));
+        let mut left = below.iter().rev().map(|v| (v - median).abs()).peekable();
+        let mut right = above.iter().map(|v| (v - median).abs()).peekable();
+        let mut merged = core::iter::from_fn(|| match (left.peek(), right.peek()) {
+            (Some(l), Some(r)) if r < l => right.next(),
+            (Some(_), _) => left.next(),
+            (None, _) => right.next(),
+        });
         // Walk the merged deviations up to the middle one(s).
-        for _ in 0..(n - 1) / 2 {
-            next();
-        }
-        let lower = next();
+        let n = s.len();
+        let lower = merged.nth((n - 1) / 2)?;
         // `(a + b) / 2` as numpy computes it (not `f64::midpoint`): the values are bounded, no overflow.
         #[allow(clippy::manual_midpoint)]
-        let mad = if n % 2 == 1 { lower } else { (lower + next()) / 2.0 };
+        let mad = if n % 2 == 1 { lower } else { (lower + merged.next()?) / 2.0 };
         Some((median, mad))
     }
 }
 
-/// The median of an ascending sequence of `n >= 1` values read through `at`, as numpy computes it.
+/// Removes `s[at]` by moving every later value one place to the left (the last slot keeps a stale
+/// copy). Does nothing when `at` is past the end.
+fn shift_left_from(s: &mut [f64], at: usize) {
+    let tail = s.get_mut(at..).unwrap_or_default();
+    if let Some(&last) = tail.last() {
+        tail.iter_mut().rev().fold(last, |carry, v| core::mem::replace(v, carry));
+    }
+}
+
+/// Writes `x` at `at`, moving the values after it one place to the right (the last value falls off).
+/// Does nothing when `at` is past the end.
+fn insert_at(s: &mut [f64], at: usize, x: f64) {
+    let tail = s.get_mut(at..).unwrap_or_default();
+    tail.iter_mut().fold(x, |carry, v| core::mem::replace(v, carry));
+}
+
+/// The median of an ascending run as numpy computes it; `None` when it is empty.
 #[allow(clippy::manual_midpoint)]
-fn middle(n: usize, at: impl Fn(usize) -> f64) -> f64 {
-    if n % 2 == 1 { at(n / 2) } else { (at(n / 2 - 1) + at(n / 2)) / 2.0 }
+fn middle(s: &[f64]) -> Option<f64> {
+    let n = s.len();
+    let upper = *s.get(n / 2)?;
+    Some(if n % 2 == 1 { upper } else { (*s.get(n / 2 - 1)? + upper) / 2.0 })
 }
 
 #[cfg(test)]

@@ -601,6 +601,7 @@ pub unsafe extern "C" fn vlac_monitor_step(
         Err(StepError::NonFiniteAction { .. }) => VlacStatus::VlacErrNonfiniteAction,
         Err(StepError::Predictor(_)) => VlacStatus::VlacErrPredictor,
         Err(StepError::Score(_)) => VlacStatus::VlacErrScore,
+        Err(StepError::Storage) => VlacStatus::VlacErrStorageTooSmall,
     }
 }
 
@@ -687,14 +688,40 @@ pub extern "C" fn vlac_status_message(status: c_int) -> *const c_char {
     text.as_ptr().cast()
 }
 
-#[cfg(not(test))]
+/// Check build only (feature `panic-probe`): an exported function with a reachable panic (an index
+/// the compiler cannot prove in bounds), the control that shows the `panic-never` link check fails
+/// when it should. Not in the header; never ship this build.
+#[cfg(feature = "panic-probe")]
+#[unsafe(no_mangle)]
+pub extern "C" fn vlac_panic_probe(index: usize) -> u8 {
+    b"probe"[index]
+}
+
+/// The panic handler of a `no_std` build. The core returns errors as values and no panic path is
+/// reachable from an exported function (`tests/c_abi.rs` proves it at link time with the feature
+/// `panic-never`); should one be reached anyway, the process stops the way C stops, never unwinding
+/// into C frames. Builds in which the core links `std` (its feature `std`, however it was enabled) use
+/// std's handler instead: the build script sets `vlac_core_std` then.
+#[cfg(all(not(test), not(vlac_core_std), not(feature = "panic-never")))]
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
-    // The core returns errors as values and has no reachable panic; should one happen anyway, stop the
-    // process the way C does rather than unwind into C frames.
     unsafe extern "C" {
         fn abort() -> !;
     }
     // SAFETY: `abort` is the C library's, which every program linking this library has.
     unsafe { abort() }
+}
+
+/// The panic handler of the `panic-never` check: it calls a symbol that exists nowhere, so a program
+/// linked with `--gc-sections` against this library fails to link exactly when some exported function
+/// can reach a panic (the `no-panic` / `panic-never` technique). Never ship this build.
+#[cfg(all(not(test), not(vlac_core_std), feature = "panic-never"))]
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
+    unsafe extern "C" {
+        /// Deliberately undefined: see above.
+        fn vlac_error_a_panic_path_is_reachable() -> !;
+    }
+    // SAFETY: never executed; a program that could reach this call does not link.
+    unsafe { vlac_error_a_panic_path_is_reachable() }
 }
