@@ -75,9 +75,9 @@ pub fn deviation_score(current: &[f32], lagged: &[f32], predicted: &[f32]) -> Re
     let mut dot = [0.0f64; LANES];
     let mut uu = [0.0f64; LANES];
     let mut vv = [0.0f64; LANES];
-    let (c, l, p) = (current.chunks_exact(LANES), lagged.chunks_exact(LANES), predicted.chunks_exact(LANES));
-    let tail = c.remainder().iter().zip(l.remainder()).zip(p.remainder());
-    for ((c, l), p) in c.zip(l).zip(p) {
+    let (cur, lag, pred) = (current.chunks_exact(LANES), lagged.chunks_exact(LANES), predicted.chunks_exact(LANES));
+    let tail = cur.remainder().iter().zip(lag.remainder()).zip(pred.remainder());
+    for ((c, l), p) in cur.zip(lag).zip(pred) {
         for i in 0..LANES {
             let u = f64::from(c[i]) - f64::from(l[i]);
             let v = f64::from(p[i]);

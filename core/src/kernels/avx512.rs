@@ -605,8 +605,8 @@ unsafe fn packed_direct<const TRANS: bool>(
                     // SAFETY: rows i..i+h of the L block, the R panel, rows i..i+h and columns
                     // jr..jr+nr of C.
                     unsafe {
-                        micro_h::<PK_KC>(h, kc, lp.add(i * PK_KC), rp, pc.add(i * ldc + jr), ldc, nr, true, next(t))
-                    };
+                        micro_h::<PK_KC>(h, kc, lp.add(i * PK_KC), rp, pc.add(i * ldc + jr), ldc, nr, true, next(t));
+                    }
                     i += h;
                     t += 1;
                 }
@@ -699,8 +699,8 @@ unsafe fn packed_transposed(
                             PK_NR.min(m - ir),
                             kb > 0,
                             pf,
-                        )
-                    };
+                        );
+                    }
                     ir += PK_NR;
                 }
                 i += h;
