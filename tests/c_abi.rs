@@ -183,3 +183,43 @@ fn c_program_replays_every_golden_trace() {
         stdout.lines().filter_map(|l| l.split(", ").nth(1)?.split_whitespace().next()?.parse::<u64>().ok()).sum();
     assert!(guided > 0, "the C program checked no guidance payload:\n{stdout}");
 }
+
+/// The C block of README.md after `<!-- readme-c-example -->`, as a user would paste it.
+fn readme_c_example() -> String {
+    let readme = std::fs::read_to_string(repo_root().join("README.md")).expect("README.md");
+    let after = readme.split_once("<!-- readme-c-example -->").expect("README.md has the C example marker").1;
+    let body = after.split_once("```c\n").expect("a ```c block follows the marker").1;
+    body.split_once("\n```").expect("the C block ends").0.to_owned()
+}
+
+/// README's C example compiles warning-free as shown, links the shipped library and does what the
+/// README says: interrupts only while the world does not follow the model (steps 80..89, plus the
+/// `k = 2` steps its lagged score needs and the few steps the smoothed score takes to decay).
+#[test]
+fn readme_c_example_compiles_and_runs() {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    let (src, exe) = (dir.join("readme_example.c"), dir.join("readme_example"));
+    std::fs::write(&src, readme_c_example()).expect("write the example");
+    let cc = std::env::var("CC").unwrap_or_else(|_| "cc".into());
+    let compiled = Command::new(cc)
+        .args(["-std=c11", "-Wall", "-Wextra", "-Werror", "-I"])
+        .arg(ffi_dir().join("include"))
+        .arg(&src)
+        .arg(static_library())
+        .args(["-lm", "-o"])
+        .arg(&exe)
+        .output()
+        .expect("run the C compiler");
+    assert!(
+        compiled.status.success(),
+        "README's C example does not compile:\n{}",
+        String::from_utf8_lossy(&compiled.stderr)
+    );
+    let out = Command::new(&exe).output().expect("run the example");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "the example failed:\n{stdout}{}", String::from_utf8_lossy(&out.stderr));
+    let steps: Vec<u32> =
+        stdout.lines().filter_map(|l| l.strip_prefix("step ")?.split_once(": interrupt")?.0.parse().ok()).collect();
+    assert!(!steps.is_empty(), "the example printed no interrupt:\n{stdout}");
+    assert!(steps.iter().all(|&t| (80..96).contains(&t)), "interrupts outside steps 80..95:\n{stdout}");
+}

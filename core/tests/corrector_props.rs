@@ -1,5 +1,8 @@
 //! Corrector properties: gradient against central finite differences, weight validation errors,
 //! no panic on any input, kernel products against a naive reference, Monitor + Corrector.
+//!
+//! Every property runs `PROPTEST_CASES` cases (10,000 unless the variable says otherwise), as the
+//! detector properties of `props.rs` do.
 
 use std::collections::HashMap;
 
@@ -10,6 +13,12 @@ use vla_corrector_core::corrector::{
 };
 use vla_corrector_core::kernels::{Blocked, GemmDims, KernelChoice, Matmul, MatmulError};
 use vla_corrector_core::{DetectorConfig, LagDims, Monitor};
+
+/// The proptest configuration of every property here (see the module docs for the count).
+fn cases() -> ProptestConfig {
+    let cases = std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(10_000);
+    ProptestConfig { cases, ..ProptestConfig::default() }
+}
 
 type Model = HashMap<String, (Vec<usize>, Vec<f32>)>;
 
@@ -268,7 +277,7 @@ fn matches_naive<K: Matmul>(
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+    #![proptest_config(cases())]
 
     #[test]
     fn kernels_match_naive(m in 1usize..40, n in 1usize..70, k in 1usize..300, pa in 0usize..3, pw in 0usize..3, pc in 0usize..3, choice in 0u8..3, seed in any::<u64>()) {
