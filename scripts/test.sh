@@ -1,15 +1,32 @@
 #!/usr/bin/env bash
-# The whole test suite, as CI runs it:
-#   1. the Python references' own tests (numpy monitor, torch corrector),
+# The whole test suite, as CI runs it (`.ci/run` calls this script):
+#   1. the Python references' own tests (numpy monitor, torch corrector), in the project's own
+#      virtual environment (.venv, Python 3.12 from pyenv; created and filled here, never the system's),
 #   2. the committed golden files are byte for byte what the references generate,
-#   3. every Rust test: unit, golden replays, property tests (PROPTEST_CASES, default 10,000 each),
-#      and the C ABI end to end (header, allocator-free static library, C replay program).
-# It first makes sure the pinned Python requirements are installed (a no-op when they are).
+#   3. formatting, and the workspace with every feature built and linted with warnings as errors,
+#   4. every Rust test: unit, golden replays, property tests (PROPTEST_CASES, default 10,000 each),
+#      README examples, the C ABI end to end (header, allocator- and panic-free static library,
+#      C replay program, README's C example),
+#   5. the core and the C ABI for a bare-metal target, and a firmware run on QEMU (scripts/bare-metal.sh).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-py=${PYTHON:-python3}
 
-echo "== Python requirements (fixtures/requirements*.txt)"
+venv=.venv
+if [ ! -x "$venv/bin/python" ]; then
+  py312=""
+  for candidate in "${PYTHON:-}" "$(pyenv root 2>/dev/null)/versions/3.12.1/bin/python3.12" python3.12; do
+    if [ -n "$candidate" ] && command -v "$candidate" >/dev/null 2>&1; then py312=$candidate; break; fi
+  done
+  if [ -z "$py312" ]; then
+    echo "error: no Python 3.12 found (tried \$PYTHON, pyenv's 3.12.1, python3.12 on PATH)" >&2
+    exit 1
+  fi
+  echo "== Creating $venv with $py312"
+  "$py312" -m venv "$venv"
+fi
+py=$venv/bin/python
+
+echo "== Python requirements into $venv (fixtures/requirements*.txt)"
 "$py" -m pip install --quiet --disable-pip-version-check -r fixtures/requirements.txt -r fixtures/requirements-torch.txt
 
 echo "== Python references"
@@ -19,8 +36,21 @@ echo "== Golden files are what the references generate"
 "$py" fixtures/gen_golden.py --check
 "$py" fixtures/gen_corrector_golden.py --check
 
+echo "== Formatting (rustfmt.toml)"
+cargo fmt --all -- --check
+
+echo "== Every feature builds; clippy with warnings as errors"
+cargo build --workspace --all-features --locked
+cargo clippy --workspace --all-targets --all-features --locked -- -D warnings
+
 echo "== Rust workspace"
 cargo test --workspace --locked
-echo "== Rust core with std and faer: the safetensors loader, the end-to-end LVM, the faer backend"
-cargo test -p vla-corrector-core --features faer --locked \
+echo "== Rust core with std and faer: the safetensors loader, the end-to-end LVM, the faer backend, doctests"
+# The corrector properties again, now with the faer kernel among the choices: 1,000 cases each here
+# (10,000 ran above), which keeps the suite within its time budget.
+PROPTEST_CASES=1000 cargo test -p vla-corrector-core --features faer --locked \
   --test corrector_golden --test corrector_props --test corrector_loader --test lvm
+cargo test -p vla-corrector-core --features faer --locked --doc
+
+echo "== Bare metal (thumbv7em-none-eabihf)"
+scripts/bare-metal.sh

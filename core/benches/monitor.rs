@@ -1,5 +1,6 @@
-//! Monitor hot paths: one detector step at windows 15 and 64, and the deviation score at the paper's
-//! latent size (256 x 2048) and a single-token one (1 x 512).
+//! Monitor hot paths: one detector step at windows 15 and 64, the deviation score at the paper's
+//! latent size (256 x 2048) and a single-token one (1 x 512), and one whole monitor step (checks,
+//! score, detector, staging, a trivial predictor) at 16 x 64.
 //!
 //! `cargo bench -p vla-corrector-core --bench monitor`; `python3 fixtures/bench_ref.py` then prints
 //! the numpy reference on the same shapes beside these figures.
@@ -7,7 +8,7 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use vla_corrector_core::{Detector, DetectorConfig, Score, deviation_score};
+use vla_corrector_core::{Detector, DetectorConfig, LagDims, Monitor, Predictor, Score, deviation_score};
 
 /// A fixed pseudo-random sequence (SplitMix64), so every run measures the same inputs.
 fn uniform(seed: u64, n: usize) -> Vec<f64> {
@@ -57,5 +58,34 @@ fn score(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, detector, score);
+/// A predictor that costs one pass over its output: the monitor's own work dominates.
+struct Scaled;
+
+impl Predictor for Scaled {
+    type Error = core::convert::Infallible;
+
+    fn predict(&mut self, z: &[f32], _a: &[f32], out: &mut [f32]) -> Result<(), Self::Error> {
+        out.iter_mut().zip(z).for_each(|(o, z)| *o = 0.01 * z);
+        Ok(())
+    }
+}
+
+fn monitor(c: &mut Criterion) {
+    let dims = LagDims::new(2, 16, 64, 7).expect("valid dims");
+    let mut storage = vec![0.0f32; dims.monitor_storage_len()];
+    let mut monitor = Monitor::<_, 15>::new(dims, DetectorConfig::reference_eval(), Scaled, &mut storage).unwrap();
+    let latents: Vec<Vec<f32>> = (0..64)
+        .map(|seed| uniform(seed + 10, dims.latent_len()).into_iter().map(|u| (u - 0.5) as f32).collect())
+        .collect();
+    let action = [0.1f32; 7];
+    let mut i = 0;
+    c.bench_function("monitor_step/16x64", |b| {
+        b.iter(|| {
+            i = (i + 1) % latents.len();
+            black_box(monitor.step(black_box(&latents[i]), &action)).ok()
+        });
+    });
+}
+
+criterion_group!(benches, detector, score, monitor);
 criterion_main!(benches);

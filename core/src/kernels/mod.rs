@@ -200,6 +200,8 @@ impl Matmul for Blocked {
         scratch: &mut [f32],
     ) -> Result<(), MatmulError> {
         dims.check_product(a, lda, ("W", w, dims.n, dims.k, ldw), c, ldc)?;
+        // Checked on every target (the contract of `scratch_len`), packed into only by AVX-512.
+        #[cfg_attr(not(target_arch = "x86_64"), expect(unused_variables, reason = "only AVX-512 packs here"))]
         let Some(scratch) = aligned_scratch(dims, scratch)? else { return Ok(()) };
         match self.level() {
             // The packed outer-product engine, or the dot-product kernel for few rows.

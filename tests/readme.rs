@@ -1,0 +1,3 @@
+//! README.md's Rust examples, compiled (and, but for `no_run` ones, run) as doctests:
+//! `cargo test -p vla-corrector-tests --doc`. Nothing else lives here.
+#![doc = include_str!("../README.md")]
