@@ -75,9 +75,8 @@ pub fn deviation_score(current: &[f32], lagged: &[f32], predicted: &[f32]) -> Re
     let mut dot = [0.0f64; LANES];
     let mut uu = [0.0f64; LANES];
     let mut vv = [0.0f64; LANES];
-    let (cur, lag, pred) = (current.chunks_exact(LANES), lagged.chunks_exact(LANES), predicted.chunks_exact(LANES));
-    let tail = cur.remainder().iter().zip(lag.remainder()).zip(pred.remainder());
-    for ((c, l), p) in cur.zip(lag).zip(pred) {
+    let chunks = current.chunks_exact(LANES).zip(lagged.chunks_exact(LANES)).zip(predicted.chunks_exact(LANES));
+    for ((c, l), p) in chunks {
         for i in 0..LANES {
             let u = f64::from(c[i]) - f64::from(l[i]);
             let v = f64::from(p[i]);
@@ -86,7 +85,9 @@ pub fn deviation_score(current: &[f32], lagged: &[f32], predicted: &[f32]) -> Re
             vv[i] += v * v;
         }
     }
-    for ((c, l), p) in tail {
+    let split = n - n % LANES;
+    let [cur, lag, pred] = [current, lagged, predicted].map(|s| s.get(split..).unwrap_or_default());
+    for ((c, l), p) in cur.iter().zip(lag).zip(pred) {
         let u = f64::from(*c) - f64::from(*l);
         let v = f64::from(*p);
         dot[0] += u * v;

@@ -23,36 +23,44 @@ impl<const W: usize> SortedWindow<W> {
 
     /// Pushes `x` (finite), dropping the oldest value when the window is full. O(len).
     ///
-    /// Panic-free by construction: every index is clamped into the range its invariant already
-    /// guarantees (`head < cap`, `len <= cap <= W`), which costs a compare each and lets the compiler
-    /// drop every bounds check.
+    /// Panic-free by construction: indices are clamped into the range their invariant already
+    /// guarantees (`head < cap`, `len <= cap <= W`) and slices are taken with `get`, which costs a
+    /// compare each and lets the compiler drop every bounds check.
     pub(crate) fn push(&mut self, x: f64) {
         let cap = self.cap.min(W);
         if cap == 0 {
             return;
         }
-        let mut len = self.len.min(cap);
+        let len = self.len.min(cap);
         let head = if self.head < cap { self.head } else { 0 };
         if len == cap {
-            // Full: the new value takes the oldest one's ring slot, and leaves the sorted run.
+            // Full: `x` takes the oldest value's ring slot and its place in the sorted run, from
+            // which it moves to its own place, shifting only the values in between.
             let Some(slot) = self.ring.get_mut(head) else { return };
             let old = core::mem::replace(slot, x);
             self.head = if head + 1 == cap { 0 } else { head + 1 };
-            len -= 1;
-            let live = self.sorted.get_mut(..=len).unwrap_or_default();
-            let at = live.partition_point(|v| *v < old);
-            shift_left_from(live, at);
-        } else {
-            let i = head + len;
-            let i = if i >= cap { i - cap } else { i };
-            if let Some(slot) = self.ring.get_mut(i) {
-                *slot = x;
+            let live = self.sorted.get_mut(..len).unwrap_or_default();
+            let (from, to) = (live.partition_point(|v| *v < old), live.partition_point(|v| *v < x));
+            if to > from {
+                // live[from + 1..to] move one place left, `x` lands at to - 1.
+                let between = live.get_mut(from..to).unwrap_or_default();
+                between.iter_mut().rev().fold(x, |carry, v| core::mem::replace(v, carry));
+            } else {
+                // live[to..from] move one place right, `x` lands at to.
+                let between = live.get_mut(to..=from).unwrap_or_default();
+                between.iter_mut().fold(x, |carry, v| core::mem::replace(v, carry));
             }
+            return;
         }
-        // `len < cap <= W`: the sorted run has room for one more value.
+        let i = head + len;
+        if let Some(slot) = self.ring.get_mut(if i >= cap { i - cap } else { i }) {
+            *slot = x;
+        }
+        // `len < cap <= W`: the sorted run has room for one more value; the values from `x`'s place
+        // on move one place right.
         let live = self.sorted.get_mut(..=len).unwrap_or_default();
         let at = live.get(..len).unwrap_or_default().partition_point(|v| *v < x);
-        insert_at(live, at, x);
+        live.get_mut(at..).unwrap_or_default().iter_mut().fold(x, |carry, v| core::mem::replace(v, carry));
         self.len = len + 1;
     }
 
@@ -68,38 +76,37 @@ impl<const W: usize> SortedWindow<W> {
         let median = middle(s)?;
         // Deviations of the values <= median grow leftwards from `split`, those of the values > median
         // grow rightwards from it: merging the two runs yields them in ascending order.
-        let (below, above) = s.split_at(s.partition_point(|v| *v <= median));
-        let mut left = below.iter().rev().map(|v| (v - median).abs()).peekable();
-        let mut right = above.iter().map(|v| (v - median).abs()).peekable();
-        let mut merged = core::iter::from_fn(|| match (left.peek(), right.peek()) {
-            (Some(l), Some(r)) if r < l => right.next(),
-            (Some(_), _) => left.next(),
-            (None, _) => right.next(),
-        });
+        let split = s.partition_point(|v| *v <= median);
+        let (mut left, mut right) = (split, split);
+        let mut next = || {
+            let dl = left.checked_sub(1).and_then(|i| s.get(i)).map(|v| (v - median).abs());
+            let dr = s.get(right).map(|v| (v - median).abs());
+            match (dl, dr) {
+                (Some(l), Some(r)) if r < l => {
+                    right += 1;
+                    Some(r)
+                }
+                (Some(l), _) => {
+                    left -= 1;
+                    Some(l)
+                }
+                (None, r) => {
+                    right += 1;
+                    r
+                }
+            }
+        };
         // Walk the merged deviations up to the middle one(s).
         let n = s.len();
-        let lower = merged.nth((n - 1) / 2)?;
+        for _ in 0..(n - 1) / 2 {
+            next();
+        }
+        let lower = next()?;
         // `(a + b) / 2` as numpy computes it (not `f64::midpoint`): the values are bounded, no overflow.
         #[allow(clippy::manual_midpoint)]
-        let mad = if n % 2 == 1 { lower } else { (lower + merged.next()?) / 2.0 };
+        let mad = if n % 2 == 1 { lower } else { (lower + next()?) / 2.0 };
         Some((median, mad))
     }
-}
-
-/// Removes `s[at]` by moving every later value one place to the left (the last slot keeps a stale
-/// copy). Does nothing when `at` is past the end.
-fn shift_left_from(s: &mut [f64], at: usize) {
-    let tail = s.get_mut(at..).unwrap_or_default();
-    if let Some(&last) = tail.last() {
-        tail.iter_mut().rev().fold(last, |carry, v| core::mem::replace(v, carry));
-    }
-}
-
-/// Writes `x` at `at`, moving the values after it one place to the right (the last value falls off).
-/// Does nothing when `at` is past the end.
-fn insert_at(s: &mut [f64], at: usize, x: f64) {
-    let tail = s.get_mut(at..).unwrap_or_default();
-    tail.iter_mut().fold(x, |carry, v| core::mem::replace(v, carry));
 }
 
 /// The median of an ascending run as numpy computes it; `None` when it is empty.
