@@ -1,8 +1,9 @@
 //! # vla-corrector-core
 //!
-//! The detect half of VLA-Corrector as a `#![no_std]`, allocation-free library: it watches how a
-//! policy's visual latents `Z_t` evolve against what a dynamics predictor expected, and says when an
-//! action chunk has gone stale.
+//! VLA-Corrector's detect-and-correct core as a `#![no_std]`, allocation-free library: it watches how
+//! a policy's visual latents `Z_t` evolve against what a dynamics predictor expected, says when an
+//! action chunk has gone stale, and guides the replan that follows with the corrector MLP's gradient
+//! (Online Gradient Guidance).
 //!
 //! One control step `t` (SPEC section 1):
 //!
@@ -18,9 +19,13 @@
 //! * [`LatentLag`]: `Z_{t-k} ..= Z_t` and the pending predictions over caller-provided storage.
 //! * [`Monitor`]: lag + detector + a [`Predictor`], one [`Monitor::step`] per control step, and the
 //!   [`Guidance`] payload for Online Gradient Guidance after an Interrupt.
+//! * [`corrector`]: the corrector MLP `M(Z, a) = dZ_hat` of SPEC section 4 over borrowed weights
+//!   ([`Corrector`]: forward, the input gradient of the OGG loss, guided sessions and Euler loops), as a
+//!   [`Predictor`] ([`CorrectorPredictor`]); [`kernels`]: its matrix products (run-time AVX-512).
 //!
 //! Nothing here allocates, performs I/O or panics on any input: every failure is an error value, and a
-//! call that fails leaves the state exactly as it was.
+//! call that fails leaves the state exactly as it was. No panic path is reachable from the C ABI or
+//! from a bare-metal build: the workspace's tests check both at link time.
 //!
 //! ```
 //! use vla_corrector_core::{Detector, DetectorConfig, Score, Event};

@@ -1,8 +1,10 @@
 //! C ABI of `vla-corrector-core`: the detector and the monitor as opaque handles that live in memory
 //! the caller provides, so the library never allocates.
 //!
-//! Every function checks its pointers and lengths and returns a [`VlacStatus`]; on any status other
-//! than [`VlacStatus::VlacOk`] nothing was changed. The header `include/vla_corrector.h` is generated
+//! Every function that can fail checks its pointers and lengths and returns a [`VlacStatus`]; on any
+//! status other than [`VlacStatus::VlacOk`] nothing was changed. The `*_size` / `*_align` queries return
+//! `size_t`, [`vlac_status_message`] a static string. No panic path is reachable from any exported
+//! function (`tests/c_abi.rs` links the library with the feature `panic-never` to prove it). The header `include/vla_corrector.h` is generated
 //! from this file by cbindgen.
 //!
 //! ```c
