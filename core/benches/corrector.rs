@@ -14,7 +14,7 @@ use std::time::Duration;
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use vla_corrector_core::Matmul;
 use vla_corrector_core::corrector::{
-    ChunkShape, Corrector, CorrectorConfig, CorrectorWeights, OggSchedule, TensorView,
+    ChunkShape, Corrector, CorrectorConfig, CorrectorWeights, OggSchedule, TensorView, WeightSource,
 };
 
 const A: usize = 4;
@@ -75,11 +75,11 @@ struct Inputs {
 }
 
 /// forward, forward + gradient and a 10-step guided replan of `corr`, as `<group><suffix>/<id>`.
-fn bench_ops<K: Matmul>(
+fn bench_ops<Wt: WeightSource, K: Matmul>(
     c: &mut Criterion,
     suffix: &str,
     id: &str,
-    corr: &Corrector<'_, K>,
+    corr: &Corrector<Wt, K>,
     inputs: &Inputs,
     flops: f64,
 ) {

@@ -73,7 +73,7 @@ impl Predictor for Scaled {
 fn monitor(c: &mut Criterion) {
     let dims = LagDims::new(2, 16, 64, 7).expect("valid dims");
     let mut storage = vec![0.0f32; dims.monitor_storage_len()];
-    let mut monitor = Monitor::<_, 15>::new(dims, DetectorConfig::reference_eval(), Scaled, &mut storage).unwrap();
+    let mut monitor = Monitor::<_, _, 15>::new(dims, DetectorConfig::reference_eval(), Scaled, &mut storage).unwrap();
     let latents: Vec<Vec<f32>> = (0..64)
         .map(|seed| uniform(seed + 10, dims.latent_len()).into_iter().map(|u| (u - 0.5) as f32).collect())
         .collect();

@@ -137,36 +137,26 @@ impl fmt::Display for StorageError {
 impl core::error::Error for StorageError {}
 
 /// The latents `Z_{t-k} ..= Z_{t-1}` and the predictions for steps `t ..= t+k-1`, in rings of `k + 1`
-/// slots over borrowed storage.
+/// slots over storage of type `S`.
+///
+/// `S` is anything that derefs to floats: `&mut [f32]` or a `static` buffer for an embedded controller
+/// with no allocator, `Vec<f32>` or `Box<[f32]>` for a host that wants one plain, owning struct. The
+/// lag uses the first [`LagDims::lag_storage_len`] floats: the latent ring, then the prediction ring.
 ///
 /// `Z_s` and the prediction made at step `s` (for `s + k`) both live in slot `s mod (k+1)` of their
 /// ring. At step `t` the slots `t mod (k+1)` hold dead data (`Z_{t-k-1}` and the prediction made at
 /// `t-k-1`, consumed at `t-1`), so staging the current step there and committing only on success
 /// leaves the logical state untouched by a failed step. After the commit, the data of `t` and `t-k`
 /// stay readable until the next staging overwrites slot `(t+1) mod (k+1)`.
-#[derive(Debug)]
-pub struct LatentLag<'s> {
+#[derive(Clone, Debug)]
+pub struct LatentLag<S> {
     dims: LagDims,
-    latents: &'s mut [f32],
-    predictions: &'s mut [f32],
+    storage: S,
     /// Committed steps since the last reset.
     steps: u64,
 }
 
-impl<'s> LatentLag<'s> {
-    /// A lag with no steps yet, over the first [`LagDims::lag_storage_len`] floats of `storage`.
-    ///
-    /// # Errors
-    /// `storage` is too short.
-    pub fn new(dims: LagDims, storage: &'s mut [f32]) -> Result<Self, StorageError> {
-        let (needed, given) = (dims.lag_storage_len(), storage.len());
-        let Some(storage) = storage.get_mut(..needed) else {
-            return Err(StorageError { needed, given });
-        };
-        let (latents, predictions) = storage.split_at_mut_checked(needed / 2).ok_or(StorageError { needed, given })?;
-        Ok(Self { dims, latents, predictions, steps: 0 })
-    }
-
+impl<S> LatentLag<S> {
     /// The dimensions.
     #[must_use]
     pub const fn dims(&self) -> LagDims {
@@ -185,6 +175,16 @@ impl<'s> LatentLag<'s> {
         self.steps = 0;
     }
 
+    /// Makes the staged latent `Z_t` and prediction for `t + k` live: `t <- t + 1`.
+    pub fn commit(&mut self) {
+        self.steps = self.steps.saturating_add(1);
+    }
+
+    /// The storage back, for reuse.
+    pub fn into_storage(self) -> S {
+        self.storage
+    }
+
     /// The floats of ring slot `step mod (k + 1)`. `k + 1` cannot overflow (a [`LagDims`] invariant), and
     /// a slot past the storage, which construction rules out, reads as absent rather than panicking.
     fn slot(ring: &[f32], dims: LagDims, step: u64) -> Option<&[f32]> {
@@ -197,19 +197,48 @@ impl<'s> LatentLag<'s> {
         let n = dims.latent_len();
         ring.get_mut(dims.slot_index(step).checked_mul(n)?..)?.get_mut(..n)
     }
+}
+
+impl<S: AsRef<[f32]>> LatentLag<S> {
+    /// A lag with no steps yet, over the first [`LagDims::lag_storage_len`] floats of `storage`.
+    ///
+    /// # Errors
+    /// `storage` is too short.
+    pub fn new(dims: LagDims, storage: S) -> Result<Self, StorageError> {
+        let (needed, given) = (dims.lag_storage_len(), storage.as_ref().len());
+        if given < needed {
+            return Err(StorageError { needed, given });
+        }
+        Ok(Self { dims, storage, steps: 0 })
+    }
+
+    /// `(latent ring, prediction ring)`, each `(k + 1) L D` floats; empty should `S` have shrunk since
+    /// construction (a misbehaving `AsRef`), so that every read is `None` rather than a panic.
+    fn rings(&self) -> (&[f32], &[f32]) {
+        let half = self.dims.lag_storage_len() / 2;
+        let storage = self.storage.as_ref();
+        let latents = storage.get(..half).unwrap_or_default();
+        let predictions = storage.get(half..2 * half).unwrap_or_default();
+        (latents, predictions)
+    }
+
+    /// The floats after the lag's own: the rest of the storage.
+    pub(crate) fn spare(&self) -> &[f32] {
+        self.storage.as_ref().get(self.dims.lag_storage_len()..).unwrap_or_default()
+    }
 
     /// `Z_{t-k}` for the next step `t`, once `t >= k`.
     #[must_use]
     pub fn lagged(&self) -> Option<&[f32]> {
         let t = self.steps.checked_sub(self.dims.k as u64)?;
-        Self::slot(self.latents, self.dims, t)
+        Self::slot(self.rings().0, self.dims, t)
     }
 
     /// The prediction made at `t - k` for the next step `t`, once `t >= k`.
     #[must_use]
     pub fn expected(&self) -> Option<&[f32]> {
         let made = self.steps.checked_sub(self.dims.k as u64)?;
-        Self::slot(self.predictions, self.dims, made)
+        Self::slot(self.rings().1, self.dims, made)
     }
 
     /// The score of the next step for the latent `current` (SPEC section 2): undefined before `t = k`.
@@ -227,32 +256,40 @@ impl<'s> LatentLag<'s> {
         }
     }
 
-    /// The free slots of the next step: `(latent slot, prediction slot)`, both `L * D` floats. Writing
-    /// them does not change the logical state; [`LatentLag::commit`] makes them live.
-    ///
-    /// Always `Some` for a lag built by [`LatentLag::new`] (the storage was checked then); the `Option`
-    /// keeps the access panic-free without `unsafe`.
-    pub fn staging(&mut self) -> Option<(&mut [f32], &mut [f32])> {
-        let (dims, t) = (self.dims, self.steps);
-        Some((Self::slot_mut(self.latents, dims, t)?, Self::slot_mut(self.predictions, dims, t)?))
-    }
-
-    /// Makes the staged latent `Z_t` and prediction for `t + k` live: `t <- t + 1`.
-    pub fn commit(&mut self) {
-        self.steps = self.steps.saturating_add(1);
-    }
-
     /// `Z_t` of the last committed step, and `Z_{t-k}` if it exists: both stay readable until the next
     /// staging.
     pub(crate) fn last(&self) -> Option<(&[f32], Option<&[f32]>)> {
         let t = self.steps.checked_sub(1)?;
-        let lagged = t.checked_sub(self.dims.k as u64).and_then(|s| Self::slot(self.latents, self.dims, s));
-        Some((Self::slot(self.latents, self.dims, t)?, lagged))
+        let latents = self.rings().0;
+        let lagged = t.checked_sub(self.dims.k as u64).and_then(|s| Self::slot(latents, self.dims, s));
+        Some((Self::slot(latents, self.dims, t)?, lagged))
     }
 
     /// The prediction consumed by the last committed step (made at `t - k` for `t`), if any.
     pub(crate) fn last_expected(&self) -> Option<&[f32]> {
         let made = self.steps.checked_sub(1)?.checked_sub(self.dims.k as u64)?;
-        Self::slot(self.predictions, self.dims, made)
+        Self::slot(self.rings().1, self.dims, made)
+    }
+}
+
+impl<S: AsRef<[f32]> + AsMut<[f32]>> LatentLag<S> {
+    /// The free slots of the next step: `(latent slot, prediction slot)`, both `L * D` floats. Writing
+    /// them does not change the logical state; [`LatentLag::commit`] makes them live.
+    ///
+    /// `None` only if `S` has shrunk since [`LatentLag::new`] checked it (a misbehaving `AsMut`); the
+    /// `Option` keeps the access panic-free without `unsafe`.
+    pub fn staging(&mut self) -> Option<(&mut [f32], &mut [f32])> {
+        let (dims, t) = (self.dims, self.steps);
+        let half = dims.lag_storage_len() / 2;
+        let (latents, rest) = self.storage.as_mut().split_at_mut_checked(half)?;
+        Some((Self::slot_mut(latents, dims, t)?, Self::slot_mut(rest.get_mut(..half)?, dims, t)?))
+    }
+
+    /// A read-only view of the lag and the spare floats after it, mutably, at once.
+    pub(crate) fn split_spare_mut(&mut self) -> (LatentLag<&[f32]>, &mut [f32]) {
+        let (dims, steps) = (self.dims, self.steps);
+        let storage = self.storage.as_mut();
+        let (lag, spare) = storage.split_at_mut_checked(dims.lag_storage_len()).unwrap_or_default();
+        (LatentLag { dims, storage: &*lag, steps }, spare)
     }
 }

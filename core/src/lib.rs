@@ -65,7 +65,7 @@ pub mod kernels;
 pub use config::{ConfigError, CounterRule, DetectorConfig, HardRetrigger, HistoryMode, MAX_MAGNITUDE};
 pub use corrector::{
     ChunkShape, Corrector, CorrectorConfig, CorrectorConfigError, CorrectorError, CorrectorPredictor, CorrectorWeights,
-    GuideError, GuideStep, GuidedSession, OggSchedule, TensorSource, TensorView, WeightsError,
+    GuideError, GuideStep, GuidedSession, OggSchedule, TensorSource, TensorView, WeightSource, WeightsError,
 };
 #[cfg(feature = "std")]
 pub use corrector::{LoadError, LoadedCorrector};

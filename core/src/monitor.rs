@@ -125,7 +125,12 @@ pub struct Guidance<'a> {
     pub target: &'a [f32],
 }
 
-/// The Latent-space Vision Monitor over caller-provided storage, with a detector window capacity `W`.
+/// The Latent-space Vision Monitor over storage of type `S`, with a detector window capacity `W`.
+///
+/// `S` is `&mut [f32]` or a `static` buffer for a controller with no allocator, or an owned
+/// `Vec<f32>` / `Box<[f32]>` for a host that holds one plain struct (any `AsRef<[f32]> + AsMut<[f32]>`
+/// of at least [`LagDims::monitor_storage_len`] floats): the lag rings, then `dZ_exp`, `dZ_dev` and the
+/// target of the guidance payload.
 ///
 /// Each [`Monitor::step`] validates `(Z_t, a_t)`, scores `Z_t` against the prediction made at `t - k`,
 /// runs the detector, asks the predictor for `dZ_hat_{t+k}` and commits; a failed step changes nothing.
@@ -146,7 +151,7 @@ pub struct Guidance<'a> {
 /// let dims = LagDims::new(2, 4, 8, 2).unwrap(); // k, L, D, A
 /// let mut storage = [0.0f32; 288];               // dims.monitor_storage_len() = (2 (k + 1) + 3) L D
 /// assert_eq!(storage.len(), dims.monitor_storage_len());
-/// let mut monitor = Monitor::<_, 15>::new(dims, DetectorConfig::paper(), Model, &mut storage).unwrap();
+/// let mut monitor = Monitor::<_, _, 15>::new(dims, DetectorConfig::paper(), Model, &mut storage).unwrap();
 ///
 /// let mut z = [0.0f32; 32];
 /// for t in 0..40 {
@@ -166,42 +171,33 @@ pub struct Guidance<'a> {
 /// assert!(monitor.step(&z, &[f32::NAN, 0.0]).is_err());
 /// assert_eq!(monitor.steps(), 40);
 /// ```
-#[derive(Debug)]
-pub struct Monitor<'s, P, const W: usize> {
-    lag: LatentLag<'s>,
+#[derive(Clone, Debug)]
+pub struct Monitor<P, S, const W: usize> {
+    lag: LatentLag<S>,
     detector: Detector<W>,
     predictor: P,
-    expected: &'s mut [f32],
-    deviation: &'s mut [f32],
-    target: &'s mut [f32],
     /// The last successful step fired an Interrupt, so the guidance buffers are current.
     guidance_ready: bool,
 }
 
-impl<'s, P: Predictor, const W: usize> Monitor<'s, P, W> {
+impl<P: Predictor, S: AsRef<[f32]> + AsMut<[f32]>, const W: usize> Monitor<P, S, W> {
     /// A monitor with no steps, over the first [`LagDims::monitor_storage_len`] floats of `storage`.
     ///
     /// # Errors
     /// Invalid detector configuration, or `storage` too short.
-    pub fn new(
-        dims: LagDims,
-        config: DetectorConfig,
-        predictor: P,
-        storage: &'s mut [f32],
-    ) -> Result<Self, MonitorError> {
+    pub fn new(dims: LagDims, config: DetectorConfig, predictor: P, storage: S) -> Result<Self, MonitorError> {
         let detector = Detector::new(config).map_err(MonitorError::Config)?;
-        let needed = dims.monitor_storage_len();
-        let given = storage.len();
-        let Some(storage) = storage.get_mut(..needed) else {
+        let (needed, given) = (dims.monitor_storage_len(), storage.as_ref().len());
+        if given < needed {
             return Err(MonitorError::Storage(StorageError { needed, given }));
-        };
-        let n = dims.latent_len();
-        let too_short = MonitorError::Storage(StorageError { needed, given });
-        let (lag_storage, guidance) = storage.split_at_mut_checked(dims.lag_storage_len()).ok_or(too_short)?;
-        let (expected, rest) = guidance.split_at_mut_checked(n).ok_or(too_short)?;
-        let (deviation, target) = rest.split_at_mut_checked(n).ok_or(too_short)?;
-        let lag = LatentLag::new(dims, lag_storage).map_err(MonitorError::Storage)?;
-        Ok(Self { lag, detector, predictor, expected, deviation, target, guidance_ready: false })
+        }
+        let lag = LatentLag::new(dims, storage).map_err(MonitorError::Storage)?;
+        Ok(Self { lag, detector, predictor, guidance_ready: false })
+    }
+
+    /// The predictor and the storage back, for reuse.
+    pub fn into_parts(self) -> (P, S) {
+        (self.predictor, self.lag.into_storage())
     }
 
     /// The dimensions.
@@ -273,11 +269,16 @@ impl<'s, P: Predictor, const W: usize> Monitor<'s, P, W> {
     }
 
     /// Copies `dZ_exp` and fills `deviation = Z_t - Z_{t-k}`, `target = dZ_exp - deviation` for the
-    /// step just committed, into buffers no later staging touches.
+    /// step just committed, into the spare floats after the lag, which no staging touches.
     fn write_guidance(&mut self) {
+        let n = self.lag.dims().latent_len();
+        let (lag, spare) = self.lag.split_spare_mut();
+        let (expected_out, rest) = spare.split_at_mut_checked(n).unwrap_or_default();
+        let (deviation_out, rest) = rest.split_at_mut_checked(n).unwrap_or_default();
+        let target_out = rest.get_mut(..n).unwrap_or_default();
         // An Interrupt needs a defined score, so `Z_{t-k}` and `dZ_exp` exist.
-        if let (Some((current, Some(lagged))), Some(expected)) = (self.lag.last(), self.lag.last_expected()) {
-            let out = self.expected.iter_mut().zip(self.deviation.iter_mut()).zip(self.target.iter_mut());
+        if let (Some((current, Some(lagged))), Some(expected)) = (lag.last(), lag.last_expected()) {
+            let out = expected_out.iter_mut().zip(deviation_out.iter_mut()).zip(target_out.iter_mut());
             for (((exp, dev), tgt), ((c, l), e)) in out.zip(current.iter().zip(lagged).zip(expected)) {
                 *exp = *e;
                 *dev = c - l;
@@ -289,24 +290,25 @@ impl<'s, P: Predictor, const W: usize> Monitor<'s, P, W> {
     /// The guidance payload of the last step, if it fired an Interrupt; valid until the next step.
     #[must_use]
     pub fn guidance(&self) -> Option<Guidance<'_>> {
-        if !self.guidance_ready {
-            return None;
-        }
-        let (latent, _) = self.lag.last()?;
-        Some(Guidance { latent, expected: self.expected, deviation: self.deviation, target: self.target })
+        self.guidance_ready.then(|| payload(&self.lag)).flatten()
     }
 
     /// The guidance payload together with the predictor, mutably: what a guided replan needs at once
     /// (for the corrector, `predictor.session(g.latent, g.target)`), without copying the payload.
     /// `None` when the last step fired no Interrupt.
     pub fn guided(&mut self) -> Option<(Guidance<'_>, &mut P)> {
-        if !self.guidance_ready {
-            return None;
-        }
-        let (latent, _) = self.lag.last()?;
-        let guidance = Guidance { latent, expected: self.expected, deviation: self.deviation, target: self.target };
+        let guidance = self.guidance_ready.then(|| payload(&self.lag)).flatten()?;
         Some((guidance, &mut self.predictor))
     }
+}
+
+/// `Z_t` of the last step and the payload buffers `(dZ_exp, dZ_dev, target)` in the spare floats.
+fn payload<S: AsRef<[f32]>>(lag: &LatentLag<S>) -> Option<Guidance<'_>> {
+    let n = lag.dims().latent_len();
+    let (latent, _) = lag.last()?;
+    let (expected, rest) = lag.spare().split_at_checked(n)?;
+    let (deviation, rest) = rest.split_at_checked(n)?;
+    Some(Guidance { latent, expected, deviation, target: rest.get(..n)? })
 }
 
 enum Check {

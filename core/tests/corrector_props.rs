@@ -209,7 +209,7 @@ fn monitor_with_corrector_is_the_lvm() {
     let dims = LagDims::new(2, l, 4, 2).unwrap();
     let mut storage = vec![0.0f32; dims.monitor_storage_len()];
     let mut monitor =
-        Monitor::<_, 15>::new(dims, DetectorConfig::paper(), CorrectorPredictor::new(corr, &mut ws), &mut storage)
+        Monitor::<_, _, 15>::new(dims, DetectorConfig::paper(), CorrectorPredictor::new(corr, &mut ws), &mut storage)
             .unwrap();
     let mut rng = Rng(3);
     for _ in 0..30 {

@@ -294,7 +294,7 @@ fn monitor_traces_match_the_numpy_reference() {
         let dims = trace.dims.expect("monitor dims");
         let mut storage = vec![0.0f32; dims.monitor_storage_len()];
         let mut monitor =
-            Monitor::<_, CAPACITY>::new(dims, trace.config, Replay { next: vec![] }, &mut storage).expect("monitor");
+            Monitor::<_, _, CAPACITY>::new(dims, trace.config, Replay { next: vec![] }, &mut storage).expect("monitor");
         for (i, step) in trace.steps.iter().enumerate() {
             monitor.predictor_mut().next.clone_from(&step.p);
             let before = monitor.steps();

@@ -29,7 +29,7 @@ fn disturbance_interrupts_and_the_guided_replan_moves_only_the_first_action() {
     let dims = LagDims::new(1, tokens, d, a_dim).unwrap();
     let mut storage = vec![0.0f32; dims.monitor_storage_len()];
     let predictor = CorrectorPredictor::new(corrector, &mut workspace);
-    let mut monitor = Monitor::<_, 15>::new(dims, DetectorConfig::paper(), predictor, &mut storage).unwrap();
+    let mut monitor = Monitor::<_, _, 15>::new(dims, DetectorConfig::paper(), predictor, &mut storage).unwrap();
 
     // The world moves as the corrector predicts (plus noise) until step 40, then against it.
     let mut rng = Rng(11);
@@ -83,4 +83,60 @@ fn disturbance_interrupts_and_the_guided_replan_moves_only_the_first_action() {
         |a: &[f32], grad: &mut [f32]| corrector.loss_and_grad(&latent, a, &target, grad, &mut world_ws).unwrap();
     let (guided_loss, plain_loss) = (loss(&guided[..a_dim], &mut grad), loss(&plain[..a_dim], &mut grad));
     assert!(guided_loss < plain_loss, "guided loss {guided_loss} >= plain {plain_loss}");
+}
+
+/// What a long-lived host object (a Python class, a ROS node) holds: one plain, `'static` value that
+/// owns its weights, workspace and storage, with no lifetimes, leaks or self-references.
+type OwnedMonitor = Monitor<CorrectorPredictor<LoadedCorrector, Vec<f32>>, Vec<f32>, 15>;
+
+#[test]
+fn an_owned_monitor_matches_the_borrowed_one_step_for_step() {
+    fn hold<T: 'static>(value: T) -> T {
+        value
+    }
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/golden/corrector/w_change");
+    let loaded = LoadedCorrector::from_dir(&dir).expect("golden corrector loads");
+    let borrowed_corrector = Corrector::new(loaded.weights().expect("weights"));
+    let (d, a_dim) = (borrowed_corrector.config().token_dim(), borrowed_corrector.config().action_dim());
+    let tokens = 2;
+    let dims = LagDims::new(1, tokens, d, a_dim).unwrap();
+    let ws_len = borrowed_corrector.workspace_len(tokens).unwrap();
+
+    let mut workspace = vec![0.0f32; ws_len];
+    let mut storage = vec![0.0f32; dims.monitor_storage_len()];
+    let predictor = CorrectorPredictor::new(borrowed_corrector, &mut workspace[..]);
+    let mut borrowed = Monitor::<_, _, 15>::new(dims, DetectorConfig::paper(), predictor, &mut storage[..]).unwrap();
+
+    let owned_loaded = LoadedCorrector::from_dir(&dir).expect("golden corrector loads");
+    let predictor = CorrectorPredictor::new(Corrector::new(owned_loaded), vec![0.0f32; ws_len]);
+    let mut owned: OwnedMonitor =
+        hold(Monitor::new(dims, DetectorConfig::paper(), predictor, vec![0.0f32; dims.monitor_storage_len()]).unwrap());
+
+    let world = Corrector::new(loaded.weights().expect("weights"));
+    let mut world_ws = vec![0.0f32; ws_len];
+    let mut rng = Rng(5);
+    let mut z: Vec<f32> = (0..tokens * d).map(|_| rng.next()).collect();
+    let mut dz = vec![0.0f32; z.len()];
+    let mut interrupts = 0;
+    for t in 0..50 {
+        let a: Vec<f32> = (0..a_dim).map(|i| (0.2 * t as f32 + i as f32).sin()).collect();
+        let report = borrowed.step(&z, &a).unwrap();
+        assert_eq!(owned.step(&z, &a).unwrap(), report, "step {t}");
+        if report.event == Event::Interrupt {
+            interrupts += 1;
+            let (g, p) = owned.guided().unwrap();
+            let target = g.target.to_vec();
+            assert_eq!(target, borrowed.guidance().unwrap().target);
+            let mut grad = vec![0.0f32; a_dim];
+            let owned_loss = p.session(g.latent, g.target).unwrap().loss_and_grad(&a, &mut grad).unwrap();
+            let (g, p) = borrowed.guided().unwrap();
+            let borrowed_loss = p.session(g.latent, g.target).unwrap().loss_and_grad(&a, &mut grad).unwrap();
+            assert_eq!(owned_loss.to_bits(), borrowed_loss.to_bits());
+        }
+        // The world moves as the corrector predicts (plus noise) until step 30, then against it.
+        world.forward(&z, &a, &mut dz, &mut world_ws).unwrap();
+        let sign = if t < 30 { 1.0 } else { -1.0 };
+        z.iter_mut().zip(&dz).for_each(|(v, d)| *v += sign * d + 0.01 * rng.next());
+    }
+    assert!(interrupts > 0, "the episode should interrupt at least once");
 }

@@ -214,9 +214,9 @@ proptest! {
     ) {
         let dims = LagDims::new(2, 2, 3, 2).unwrap();
         let mut tested_storage = vec![0.0; dims.monitor_storage_len()];
-        let mut twin_storage = vec![0.0; dims.monitor_storage_len()];
-        let mut tested = Monitor::<_, W>::new(dims, config, Linear, &mut tested_storage).unwrap();
-        let mut twin = Monitor::<_, W>::new(dims, config, Linear, &mut twin_storage).unwrap();
+        let mut tested = Monitor::<_, _, W>::new(dims, config, Linear, &mut tested_storage).unwrap();
+        // The twin owns its storage (a `Vec` moved in): owned and borrowed storage behave the same.
+        let mut twin = Monitor::<_, _, W>::new(dims, config, Linear, vec![0.0; dims.monitor_storage_len()]).unwrap();
         for (z, a) in &steps {
             match tested.step(z, a) {
                 Ok(r) => prop_assert_eq!(Ok(r), twin.step(z, a).map_err(|_| ())),

@@ -185,7 +185,7 @@ pub fn simulate(setup: &Setup) -> Result<Episode, SimError> {
     let disturbed = Response::random(&mut rng);
     let mut storage = vec![0.0f32; DIMS.monitor_storage_len()];
     let mut monitor =
-        Monitor::<_, WINDOW>::new(DIMS, setup.preset.config(), nominal, &mut storage).map_err(SimError::Monitor)?;
+        Monitor::<_, _, WINDOW>::new(DIMS, setup.preset.config(), nominal, &mut storage).map_err(SimError::Monitor)?;
     let mut z = vec![0.0f32; DIMS.latent_len()];
     let mut rows = Vec::with_capacity(setup.steps);
     for t in 0..setup.steps {

@@ -214,7 +214,7 @@ pub type VlacPredictFn = Option<
 pub struct VlacDetector(Detector<CAPACITY>);
 
 /// Opaque monitor handle.
-pub struct VlacMonitor(Monitor<'static, CallbackPredictor, CAPACITY>);
+pub struct VlacMonitor(Monitor<CallbackPredictor, &'static mut [f32], CAPACITY>);
 
 /// A predictor that calls back into C.
 struct CallbackPredictor {

@@ -10,7 +10,7 @@ use core::fmt;
 use super::backward::{backward, cosine_loss_grad};
 use super::forward::forward;
 use super::workspace::Buffers;
-use super::{Corrector, CorrectorError, check_finite};
+use super::{CorrectorError, CorrectorWeights, check_finite};
 use crate::kernels::Matmul;
 use crate::score::ShapeError;
 
@@ -96,23 +96,26 @@ pub fn euler_dt(n: usize) -> f32 {
     (-1.0 / n as f64) as f32
 }
 
-/// One guided call's state: the corrector, the workspace with `Z W_in[:, :D]ᵀ` already computed
-/// (it does not depend on the action), and the target `dZ_corr`. Made by [`Corrector::session`].
-pub struct GuidedSession<'s, 'w, K> {
-    corrector: &'s Corrector<'w, K>,
+/// One guided call's state: the corrector's weights and kernel, the workspace with `Z W_in[:, :D]ᵀ`
+/// already computed (it does not depend on the action), and the target `dZ_corr`. Made by
+/// [`Corrector::session`](super::Corrector::session).
+pub struct GuidedSession<'s, K> {
+    weights: CorrectorWeights<'s>,
+    kernel: &'s K,
     b: Buffers<'s>,
     target: &'s [f32],
 }
 
-impl<K> fmt::Debug for GuidedSession<'_, '_, K> {
+impl<K> fmt::Debug for GuidedSession<'_, K> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("GuidedSession").field("tokens", &self.b.l).finish_non_exhaustive()
     }
 }
 
-impl<'s, 'w, K: Matmul> GuidedSession<'s, 'w, K> {
-    pub(crate) fn new(corrector: &'s Corrector<'w, K>, b: Buffers<'s>, target: &'s [f32]) -> Self {
-        Self { corrector, b, target }
+impl<'s, K: Matmul> GuidedSession<'s, K> {
+    #[allow(clippy::large_types_passed_by_value, reason = "moved into the session, which owns it")]
+    pub(crate) fn new(weights: CorrectorWeights<'s>, kernel: &'s K, b: Buffers<'s>, target: &'s [f32]) -> Self {
+        Self { weights, kernel, b, target }
     }
 
     /// `L`, the tokens of this call.
@@ -122,12 +125,12 @@ impl<'s, 'w, K: Matmul> GuidedSession<'s, 'w, K> {
     }
 
     fn a_dim(&self) -> usize {
-        self.corrector.config().action_dim()
+        self.weights.config.action_dim()
     }
 
     /// Loss at `self.b.act`, `dloss/da` into `self.b.act_grad`; both checked finite.
     fn eval_act(&mut self) -> Result<f32, CorrectorError> {
-        let (k, w) = (&self.corrector.kernel, &self.corrector.weights);
+        let (k, w) = (self.kernel, &self.weights);
         let act = core::mem::take(&mut self.b.act);
         let mut grad = core::mem::take(&mut self.b.act_grad);
         let r = forward(k, w, &mut self.b, act).map_err(CorrectorError::from).and_then(|()| {
@@ -156,14 +159,14 @@ impl<'s, 'w, K: Matmul> GuidedSession<'s, 'w, K> {
     /// # Errors
     /// Wrong lengths, a non-finite `a` or result; `out` is written only on success.
     pub fn predict(&mut self, a: &[f32], out: &mut [f32]) -> Result<(), CorrectorError> {
-        let n = self.b.l * self.corrector.config().token_dim();
+        let n = self.b.l * self.weights.config.token_dim();
         check_finite("action", a, self.a_dim())?;
         if out.len() != n {
             return Err(CorrectorError::Shape(ShapeError { what: "corrector output", expected: n, got: out.len() }));
         }
         self.b.act.copy_from_slice(a);
         let act = core::mem::take(&mut self.b.act);
-        let r = forward(&self.corrector.kernel, &self.corrector.weights, &mut self.b, act);
+        let r = forward(self.kernel, &self.weights, &mut self.b, act);
         self.b.act = act;
         r?;
         if self.b.p[..n].iter().any(|v| !v.is_finite()) {

@@ -11,7 +11,7 @@ use std::string::{String, ToString};
 use std::vec::Vec;
 
 use super::config::{CorrectorConfig, CorrectorConfigError};
-use super::weights::{CorrectorWeights, TensorView, WeightsError};
+use super::weights::{CorrectorWeights, TensorView, WeightSource, WeightsError};
 
 /// Why loading failed; each names the file, key or tensor at fault.
 #[derive(Debug)]
@@ -231,6 +231,18 @@ impl LoadedCorrector {
 }
 
 /// `&[u32]` as `&[f32]` (same size and alignment, every bit pattern valid for both).
+/// An owned source: the data was checked in full when it was loaded, so [`WeightSource::weights`] only
+/// looks the views up again (a binary search per tensor, no data scanned).
+impl WeightSource for LoadedCorrector {
+    fn config(&self) -> &CorrectorConfig {
+        &self.config
+    }
+
+    fn weights(&self) -> Result<CorrectorWeights<'_>, WeightsError> {
+        Self::weights(self)
+    }
+}
+
 #[allow(unsafe_code)]
 fn as_f32(words: &[u32]) -> &[f32] {
     // SAFETY: u32 and f32 have the same size (4) and alignment (4), and every 32-bit pattern is a

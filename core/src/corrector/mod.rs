@@ -38,7 +38,8 @@ pub use guidance::{ChunkShape, GuideError, GuideStep, GuidedSession, OggSchedule
 pub use loader::{LoadError, LoadedCorrector, parse_config};
 pub use predictor::CorrectorPredictor;
 pub use weights::{
-    Block, CorrectorWeights, LayerNorm, Linear, TensorName, TensorSource, TensorView, Transition, WeightsError,
+    Block, CorrectorWeights, LayerNorm, Linear, TensorName, TensorSource, TensorView, Transition, WeightSource,
+    WeightsError,
 };
 
 use crate::kernels::{Blocked, Matmul, MatmulError};
@@ -77,6 +78,8 @@ pub enum CorrectorError {
     },
     /// The matrix kernel refused a product (a bug in a custom [`Matmul`]).
     Kernel(MatmulError),
+    /// The weight source could not give its views (a custom [`WeightSource`] that lost a tensor).
+    Weights(WeightsError),
 }
 
 impl fmt::Display for CorrectorError {
@@ -91,6 +94,7 @@ impl fmt::Display for CorrectorError {
             Self::NonFiniteResult(what) => write!(f, "the {what} is not finite"),
             Self::Workspace { needed, given } => write!(f, "corrector workspace: needs {needed} floats, got {given}"),
             Self::Kernel(e) => write!(f, "matrix kernel: {e}"),
+            Self::Weights(e) => write!(f, "weights: {e}"),
         }
     }
 }
@@ -113,37 +117,43 @@ pub(crate) fn check_finite(what: &'static str, v: &[f32], expected: usize) -> Re
     }
 }
 
-/// A corrector: checked weights plus a matrix kernel `K` ([`Blocked`] by default).
+/// A corrector: a source of checked weights `Wt` ([`WeightSource`]: borrowed [`CorrectorWeights`], or
+/// an owned [`LoadedCorrector`]) plus a matrix kernel `K` ([`Blocked`] by default).
 #[derive(Clone, Copy, Debug)]
-pub struct Corrector<'w, K = Blocked> {
-    weights: CorrectorWeights<'w>,
+pub struct Corrector<Wt, K = Blocked> {
+    source: Wt,
     kernel: K,
 }
 
-impl<'w> Corrector<'w, Blocked> {
+impl<Wt: WeightSource> Corrector<Wt, Blocked> {
     /// A corrector on the default kernel.
     #[must_use]
-    pub const fn new(weights: CorrectorWeights<'w>) -> Self {
-        Self { weights, kernel: Blocked::new() }
+    pub const fn new(weights: Wt) -> Self {
+        Self { source: weights, kernel: Blocked::new() }
     }
 }
 
-impl<'w, K: Matmul> Corrector<'w, K> {
+impl<Wt: WeightSource, K: Matmul> Corrector<Wt, K> {
     /// A corrector on the kernel `kernel`.
-    pub const fn with_kernel(weights: CorrectorWeights<'w>, kernel: K) -> Self {
-        Self { weights, kernel }
+    pub const fn with_kernel(weights: Wt, kernel: K) -> Self {
+        Self { source: weights, kernel }
     }
 
     /// The configuration.
     #[must_use]
-    pub const fn config(&self) -> &CorrectorConfig {
-        &self.weights.config
+    pub fn config(&self) -> &CorrectorConfig {
+        self.source.config()
     }
 
-    /// The weights.
+    /// The source of the weights.
     #[must_use]
-    pub const fn weights(&self) -> &CorrectorWeights<'w> {
-        &self.weights
+    pub const fn source(&self) -> &Wt {
+        &self.source
+    }
+
+    /// The weight views, from the source.
+    fn weights(&self) -> Result<CorrectorWeights<'_>, CorrectorError> {
+        self.source.weights().map_err(CorrectorError::Weights)
     }
 
     /// The kernel.
@@ -156,7 +166,7 @@ impl<'w, K: Matmul> Corrector<'w, K> {
     /// scratch; see the `workspace` layout). `None` if that overflows `usize`.
     #[must_use]
     pub fn workspace_len(&self, tokens: usize) -> Option<usize> {
-        let cfg = &self.weights.config;
+        let cfg = self.config();
         let base = workspace::checked_len(cfg, tokens)?;
         let wide = cfg.max_width().max(cfg.token_dim());
         base.checked_add(self.kernel.scratch_len(tokens, wide, wide))?.checked_add(16)
@@ -189,8 +199,9 @@ impl<'w, K: Matmul> Corrector<'w, K> {
         if out.len() != n {
             return Err(CorrectorError::Shape(ShapeError { what: "corrector output", expected: n, got: out.len() }));
         }
-        forward::z_terms(&self.kernel, &self.weights, &mut b, z)?;
-        forward::forward(&self.kernel, &self.weights, &mut b, a)?;
+        let weights = self.weights()?;
+        forward::z_terms(&self.kernel, &weights, &mut b, z)?;
+        forward::forward(&self.kernel, &weights, &mut b, a)?;
         if b.p.iter().any(|v| !v.is_finite()) {
             return Err(CorrectorError::NonFiniteResult("prediction"));
         }
@@ -226,10 +237,11 @@ impl<'w, K: Matmul> Corrector<'w, K> {
         z: &[f32],
         target: &'s [f32],
         workspace: &'s mut [f32],
-    ) -> Result<GuidedSession<'s, 'w, K>, CorrectorError> {
+    ) -> Result<GuidedSession<'s, K>, CorrectorError> {
         let mut b = self.buffers(z, workspace)?;
         check_finite("target", target, z.len())?;
-        forward::z_terms(&self.kernel, &self.weights, &mut b, z)?;
-        Ok(GuidedSession::new(self, b, target))
+        let weights = self.weights()?;
+        forward::z_terms(&self.kernel, &weights, &mut b, z)?;
+        Ok(GuidedSession::new(weights, &self.kernel, b, target))
     }
 }

@@ -78,7 +78,7 @@ impl fmt::Debug for TensorName {
 }
 
 /// Why a set of tensors is not a corrector of the given configuration. Each names the tensor.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum WeightsError {
     /// The tensor is missing.
     Missing(TensorName),
@@ -306,5 +306,45 @@ impl<'w> CorrectorWeights<'w> {
     #[must_use]
     pub const fn config(&self) -> &CorrectorConfig {
         &self.config
+    }
+}
+
+/// Where a [`Corrector`](super::Corrector)'s weights live: borrowed views ([`CorrectorWeights`], for
+/// an embedded controller with weights in `static` arrays) or a host type that owns them
+/// ([`LoadedCorrector`](super::LoadedCorrector), feature `std`), so that a long-lived host object holds
+/// one plain `Corrector<LoadedCorrector>` instead of a struct borrowing from a sibling field.
+///
+/// Invariant: the views that [`WeightSource::weights`] returns were checked against
+/// [`WeightSource::config`] (shapes, lengths, finite values) when the source was made; fetching them
+/// again copies no data and scans no values.
+pub trait WeightSource {
+    /// The configuration the weights were checked against.
+    fn config(&self) -> &CorrectorConfig;
+
+    /// The weight views, borrowed from `self`.
+    ///
+    /// # Errors
+    /// A source that looks its tensors up again on each call reports one it can no longer find
+    /// (cannot happen for the sources of this crate, whose data is immutable once checked).
+    fn weights(&self) -> Result<CorrectorWeights<'_>, WeightsError>;
+}
+
+impl WeightSource for CorrectorWeights<'_> {
+    fn config(&self) -> &CorrectorConfig {
+        &self.config
+    }
+
+    fn weights(&self) -> Result<CorrectorWeights<'_>, WeightsError> {
+        Ok(*self)
+    }
+}
+
+impl<T: WeightSource + ?Sized> WeightSource for &T {
+    fn config(&self) -> &CorrectorConfig {
+        (**self).config()
+    }
+
+    fn weights(&self) -> Result<CorrectorWeights<'_>, WeightsError> {
+        (**self).weights()
     }
 }

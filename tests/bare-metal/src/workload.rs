@@ -276,7 +276,7 @@ impl World {
     }
 }
 
-/// [`MONITOR_STEPS`] steps of a `Monitor::<_, WINDOW>` with the `paper` preset over `storage` (at least
+/// [`MONITOR_STEPS`] steps of a `Monitor::<_, _, WINDOW>` with the `paper` preset over `storage` (at least
 /// [`MONITOR_STORAGE`] floats), each `Monitor::step` timed.
 ///
 /// # Errors
@@ -284,7 +284,7 @@ impl World {
 pub fn monitor_run(storage: &mut [f32], watch: &mut impl Stopwatch) -> Result<Tally, Failure> {
     let dims = LagDims::new(K, TOKENS, DIM, ACTION).map_err(|_| Failure::MonitorNew)?;
     let mut monitor =
-        Monitor::<_, WINDOW>::new(dims, DetectorConfig::paper(), Model, storage).map_err(|_| Failure::MonitorNew)?;
+        Monitor::<_, _, WINDOW>::new(dims, DetectorConfig::paper(), Model, storage).map_err(|_| Failure::MonitorNew)?;
     let mut world = World::new();
     let mut tally = Tally::EMPTY;
     for _ in 0..MONITOR_STEPS {
