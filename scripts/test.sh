@@ -2,7 +2,8 @@
 # The whole test suite, as CI runs it (`.ci/run` calls this script):
 #   1. the Python references' own tests (numpy monitor, torch corrector), in the project's own
 #      virtual environment (.venv, Python 3.12 from pyenv; created and filled here, never the system's),
-#   2. the committed golden files are byte for byte what the references generate,
+#   2. the Python package vla_corrector (host-py/) installed into that environment and its tests,
+#      the committed golden files are byte for byte what the references generate,
 #   3. formatting, and the workspace with every feature built and linted with warnings as errors,
 #   4. every Rust test: unit, golden replays, property tests (PROPTEST_CASES, default 10,000 each),
 #      README examples, the C ABI end to end (header, allocator- and panic-free static library,
@@ -31,6 +32,9 @@ echo "== Python requirements into $venv (fixtures/requirements*.txt)"
 
 echo "== Python references"
 "$py" -m pytest -q fixtures
+
+echo "== Python package vla_corrector (host-py): pip install into $venv, pytest"
+host-py/test.sh "$py"
 
 echo "== Golden files are what the references generate"
 "$py" fixtures/gen_golden.py --check

@@ -1,0 +1,38 @@
+"""VLA-Corrector for Python: detect when an action chunk has gone stale, and guide the replan.
+
+A policy's visual latents ``Z_t`` (``L`` tokens of ``D`` dims, float32 arrays of shape ``(L, D)``) are
+compared against what a dynamics model predicted ``k`` steps earlier::
+
+    E_t = 1 - cos(dZ_hat, Z_t - Z_{t-k})            over all L*D numbers (``deviation_score``)
+    e_t = alpha * E_t + (1 - alpha) * e_{t-1}       smoothing (``ewma_alpha``)
+    T_on  = max(floor, M + lambda_on * MAD)         M, MAD: median / MAD of the last ``window`` values
+    T_off = min(T_on, max(floor, M + lambda_off * MAD))
+
+``patience`` smoothed scores over ``T_on`` fire an Interrupt (``Detector``, ``Monitor``): drop the rest
+of the chunk and replan, guided by ``Monitor.guidance()["target"] = dZ_exp - dZ_dev``. The corrector MLP
+``M(Z, a) = dZ_hat`` (``Corrector``) gives the Online Gradient Guidance loss
+``1 - cos(flat(M(Z, a_hat)), flat(target))`` and its gradient with respect to the action.
+
+Everything is the Rust core ``vla-corrector-core``; arrays are float32, C-contiguous, read in place or
+copied once where the GIL is released (monitor and corrector calls), and every bad input raises ``TypeError`` / ``ValueError`` naming the argument, changing no state.
+"""
+
+from vla_corrector._native import (
+    DETECTOR_CAPACITY,
+    Corrector,
+    Detector,
+    DetectorConfig,
+    Monitor,
+    Report,
+    deviation_score,
+)
+
+__all__ = [
+    "DETECTOR_CAPACITY",
+    "Corrector",
+    "Detector",
+    "DetectorConfig",
+    "Monitor",
+    "Report",
+    "deviation_score",
+]

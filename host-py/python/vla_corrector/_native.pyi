@@ -1,0 +1,166 @@
+"""Type stubs of the extension module ``vla_corrector._native`` (the Rust core through PyO3)."""
+
+from collections.abc import Callable
+from os import PathLike
+
+import numpy as np
+import numpy.typing as npt
+
+F32 = npt.NDArray[np.float32]
+
+DETECTOR_CAPACITY: int
+"""The largest ``window`` a detector made from Python accepts (64)."""
+
+class DetectorConfig:
+    """Every option of the detector (SPEC section 3); the defaults are the ``paper`` preset.
+
+    ``T_on = max(floor, M + lambda_on * MAD)``, ``T_off = min(T_on, max(floor, M + lambda_off * MAD))``,
+    ``MAD = max(mad_min, mad_scale * median(|x - M|))``, ``e_t = ewma_alpha * E_t + (1 - ewma_alpha) * e_{t-1}``.
+    Invalid values raise ``ValueError`` naming the option.
+    """
+
+    def __init__(
+        self,
+        *,
+        window: int = 15,
+        lambda_on: float = 3.0,
+        lambda_off: float = 2.0,
+        mad_scale: float = 1.0,
+        mad_min: float = 0.0,
+        floor: float = 0.0,
+        min_scores: int = 15,
+        warmup_threshold: float = ...,
+        ewma_alpha: float = 1.0,
+        window_includes_current: bool = True,
+        clip_history_in_alert: bool = False,
+        counter_rule: str = "hysteresis",
+        trigger_margin: float = 0.0,
+        patience: int = 5,
+        jump_trigger: float | None = None,
+        reset_steps: int = 5,
+        cooldown: int = 10,
+        hard_retrigger: tuple[float, int] | None = None,
+    ) -> None: ...
+    @classmethod
+    def paper(cls) -> DetectorConfig:
+        """The paper's preset."""
+    @classmethod
+    def reference_eval(cls) -> DetectorConfig:
+        """The preset of the authors' evaluation code (floor 0.25, EWMA 0.35, jump and hard rules)."""
+    @property
+    def window(self) -> int: ...
+    @property
+    def lambda_on(self) -> float: ...
+    @property
+    def lambda_off(self) -> float: ...
+    @property
+    def mad_scale(self) -> float: ...
+    @property
+    def mad_min(self) -> float: ...
+    @property
+    def floor(self) -> float: ...
+    @property
+    def min_scores(self) -> int: ...
+    @property
+    def warmup_threshold(self) -> float: ...
+    @property
+    def ewma_alpha(self) -> float: ...
+    @property
+    def window_includes_current(self) -> bool: ...
+    @property
+    def clip_history_in_alert(self) -> bool: ...
+    @property
+    def counter_rule(self) -> str: ...
+    @property
+    def trigger_margin(self) -> float: ...
+    @property
+    def patience(self) -> int: ...
+    @property
+    def jump_trigger(self) -> float | None: ...
+    @property
+    def reset_steps(self) -> int: ...
+    @property
+    def cooldown(self) -> int: ...
+    @property
+    def hard_retrigger(self) -> tuple[float, int] | None: ...
+
+class Report:
+    """What one step decided: ``E_t`` (None if undefined), ``e_t``, ``T_on``, ``T_off``, ``c``, state, event."""
+
+    @property
+    def score(self) -> float | None: ...
+    @property
+    def smoothed(self) -> float | None: ...
+    @property
+    def t_on(self) -> float: ...
+    @property
+    def t_off(self) -> float: ...
+    @property
+    def counter(self) -> int: ...
+    @property
+    def state(self) -> str:
+        """``"warmup"``, ``"normal"`` or ``"alert"``."""
+    @property
+    def event(self) -> str:
+        """``"none"``, ``"interrupt"`` or ``"recovered"``."""
+    @property
+    def interrupt(self) -> bool:
+        """``event == "interrupt"``."""
+
+class Detector:
+    """The median/MAD hysteresis detector (window capacity 64)."""
+
+    def __init__(self, config: DetectorConfig) -> None: ...
+    def step(self, score: float | None, /) -> Report:
+        """One step with ``E_t`` (``None``: undefined, changes nothing). NaN/inf raise ``ValueError``."""
+    def reset(self) -> None:
+        """Episode start: a fresh detector."""
+    @property
+    def config(self) -> DetectorConfig: ...
+
+def deviation_score(current: F32, lagged: F32, predicted: F32) -> float | None:
+    """``E = 1 - cos(predicted, current - lagged)`` over all numbers, in f64; ``None`` when a norm is 0 or not finite."""
+
+class Corrector:
+    """The corrector MLP ``dZ_hat = M(Z, a)``; ``z`` is ``(L, D)`` float32, ``a`` is ``(A,)``."""
+
+    @classmethod
+    def load(cls, path: str | PathLike[str]) -> Corrector:
+        """Loads ``path/model.safetensors`` + ``path/config.json``."""
+    @property
+    def token_dim(self) -> int: ...
+    @property
+    def action_dim(self) -> int: ...
+    @property
+    def action_embed_dim(self) -> int: ...
+    @property
+    def widths(self) -> list[int]: ...
+    @property
+    def k_step(self) -> int: ...
+    def forward(self, z: F32, a: F32) -> F32:
+        """``M(z, a)``, shape ``(L, D)``."""
+    def loss_and_grad(self, z: F32, a: F32, target: F32) -> tuple[float, F32]:
+        """``loss = 1 - cos(flat(M(z, a)), flat(target))`` and ``dloss/da`` (shape ``(A,)``)."""
+
+class Monitor:
+    """Lag + score + detector + predictor: ``E_t = 1 - cos(dZ_hat, Z_t - Z_{t-k})`` per step."""
+
+    def __init__(
+        self,
+        k: int,
+        tokens: int,
+        dim: int,
+        action: int,
+        config: DetectorConfig,
+        predictor: Corrector | Callable[[F32, F32], F32],
+    ) -> None: ...
+    def step(self, z: F32, a: F32) -> Report:
+        """One control step: ``z`` is ``Z_t`` ``(L, D)``, ``a`` is ``a_t`` ``(A,)``."""
+    def guidance(self) -> dict[str, F32] | None:
+        """After an Interrupt: ``latent``, ``expected``, ``deviation``, ``target`` (each ``(L, D)``)."""
+    def reset(self) -> None:
+        """Episode start."""
+    @property
+    def steps(self) -> int: ...
+    @property
+    def config(self) -> DetectorConfig: ...

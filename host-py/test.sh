@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Builds and installs the Python package vla_corrector (host-py/) into the virtual environment of the
+# Python given as $1, then runs its tests:
+#   host-py/test.sh /work/main/.venv/bin/python
+# The environment needs numpy >= 2 and pytest; pip fetches maturin (pinned in pyproject.toml) into an
+# isolated build environment. Cargo's target directory is $CARGO_TARGET_DIR when set.
+set -euo pipefail
+
+if [[ $# -ne 1 ]]; then
+    echo "usage: $0 PYTHON   (a virtual environment's python with numpy and pytest)" >&2
+    exit 2
+fi
+python=$1
+here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
+cd "$here/.."
+
+start=$SECONDS
+"$python" -m pip install --quiet --disable-pip-version-check "$here"
+echo "host-py: installed vla_corrector in $((SECONDS - start)) s"
+# The sources (host-py/python) are not on sys.path from the workspace root: the installed package is tested.
+"$python" -m pytest -q -p no:cacheprovider "$here/tests"

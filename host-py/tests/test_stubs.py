@@ -1,0 +1,29 @@
+"""The type stubs (``_native.pyi``) describe exactly what the extension module has."""
+
+import ast
+from pathlib import Path
+
+import vla_corrector as vc
+from vla_corrector import _native
+
+STUBS = Path(vc.__file__).with_name("_native.pyi")
+
+
+def test_stubs_match_the_module():
+    tree = ast.parse(STUBS.read_text())
+    stubbed = {}
+    for node in tree.body:
+        if isinstance(node, ast.ClassDef):
+            stubbed[node.name] = {n.name for n in node.body if isinstance(n, ast.FunctionDef)} - {"__init__"}
+        elif isinstance(node, ast.FunctionDef):
+            stubbed[node.name] = set()
+        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and node.target.id != "F32":
+            stubbed[node.target.id] = set()
+    public = {name for name in dir(_native) if not name.startswith("_")}
+    assert set(stubbed) == public
+    for name, members in stubbed.items():
+        actual = {m for m in dir(getattr(_native, name)) if not m.startswith("_")} if members else set()
+        if isinstance(getattr(_native, name), type):
+            assert members == actual, name
+    assert set(vc.__all__) == public
+    assert (Path(vc.__file__).parent / "py.typed").exists()
