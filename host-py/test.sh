@@ -2,7 +2,8 @@
 # Builds and installs the Python package vla_corrector (host-py/) into the virtual environment of the
 # Python given as $1, then runs its tests:
 #   host-py/test.sh /work/main/.venv/bin/python
-# The environment needs numpy >= 2 and pytest; pip fetches maturin (pinned in pyproject.toml) into an
+# The environment needs numpy >= 2 and pytest (torch, when present, is tested too); the test tools of
+# requirements-test.txt (mypy) are installed first. pip fetches maturin (pinned in pyproject.toml) into an
 # isolated build environment. Cargo's target directory is $CARGO_TARGET_DIR when set.
 set -euo pipefail
 
@@ -14,6 +15,7 @@ python=$1
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 cd "$here/.."
 
+"$python" -m pip install --quiet --disable-pip-version-check -r "$here/requirements-test.txt"
 start=$SECONDS
 "$python" -m pip install --quiet --disable-pip-version-check "$here"
 echo "host-py: installed vla_corrector in $((SECONDS - start)) s"

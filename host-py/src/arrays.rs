@@ -55,12 +55,15 @@ pub fn shape_str(shape: &[usize]) -> String {
 }
 
 /// Borrows `obj` (the argument `name`) as a float32 C-contiguous array of shape `axes`, without a copy.
+/// A torch CPU tensor is taken as the numpy array that shares its memory (`tensor.detach().numpy()`).
 ///
 /// # Errors
-/// `TypeError` when `obj` is not a numpy array or not float32; `ValueError` for a wrong shape or a
+/// `TypeError` when `obj` is not a numpy array (or a CPU tensor) or not float32; `ValueError` for a wrong shape or a
 /// non-C-contiguous layout. Every message names the argument, the expected shape and what was given.
 pub fn borrow_f32<'py>(obj: &Bound<'py, PyAny>, name: &str, axes: &[Axis]) -> PyResult<PyReadonlyArrayDyn<'py, f32>> {
     let want = describe(axes);
+    let array = torch_as_numpy(obj, name, &want)?;
+    let obj = array.as_ref().unwrap_or(obj);
     let untyped = obj.cast::<PyUntypedArray>().map_err(|_| {
         let given = obj.get_type().name().map_or_else(|_| "?".to_owned(), |n| n.to_string());
         PyTypeError::new_err(format!("{name}: expected a numpy float32 array of shape {want}, got {given}"))
@@ -84,6 +87,28 @@ pub fn borrow_f32<'py>(obj: &Bound<'py, PyAny>, name: &str, axes: &[Axis]) -> Py
     }
     let typed = untyped.cast::<PyArrayDyn<f32>>().map_err(|e| PyTypeError::new_err(format!("{name}: {e}")))?;
     typed.try_readonly().map_err(|e| PyValueError::new_err(format!("{name}: {e}")))
+}
+
+/// For a torch tensor, the numpy array sharing its memory (`tensor.detach().numpy()`, no copy); `None`
+/// for anything else, which the caller checks as a numpy array.
+///
+/// # Errors
+/// `TypeError` for a tensor that is not on the CPU (naming its device).
+fn torch_as_numpy<'py>(obj: &Bound<'py, PyAny>, name: &str, want: &str) -> PyResult<Option<Bound<'py, PyAny>>> {
+    let is_tensor =
+        obj.get_type().fully_qualified_name().is_ok_and(|n| n.to_cow().is_ok_and(|n| n.starts_with("torch.")))
+            && obj.hasattr("detach")?
+            && obj.hasattr("device")?;
+    if !is_tensor {
+        return Ok(None);
+    }
+    let device = obj.getattr("device")?.getattr("type")?.extract::<String>()?;
+    if device != "cpu" {
+        return Err(PyTypeError::new_err(format!(
+            "{name}: expected a float32 array or CPU tensor of shape {want}, got a tensor on {device} (use .cpu())"
+        )));
+    }
+    obj.call_method0("detach")?.call_method0("numpy").map(Some)
 }
 
 /// The C-order index tuple of the flat index `flat` in `shape`: `[1, 3]` for 15 in `(L, 12)`.

@@ -1,6 +1,8 @@
 """The type stubs (``_native.pyi``) describe exactly what the extension module has."""
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import vla_corrector as vc
@@ -27,3 +29,14 @@ def test_stubs_match_the_module():
             assert members == actual, name
     assert set(vc.__all__) == public
     assert (Path(vc.__file__).parent / "py.typed").exists()
+
+
+def test_mypy_strict_accepts_a_usage_file():
+    """``typing_usage.py`` (a user's code) type-checks with ``mypy --strict`` against the stubs."""
+    usage = Path(__file__).with_name("typing_usage.py")
+    result = subprocess.run(
+        [sys.executable, "-m", "mypy", "--strict", "--no-incremental", "--cache-dir", "/dev/null", str(usage)],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
