@@ -12,6 +12,11 @@ if [[ $# -ne 1 ]]; then
     exit 2
 fi
 python=$1
+# Never into a system interpreter: only a virtual environment's python (its prefix is not the base one).
+if ! "$python" -c 'import sys; sys.exit(sys.prefix == sys.base_prefix)'; then
+    echo "error: $python is not the python of a virtual environment; refusing to pip-install into it" >&2
+    exit 2
+fi
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 cd "$here/.."
 
