@@ -1,4 +1,4 @@
-//! `Z_{t-k} ..= Z_t` and the predictions still waiting for their step, over caller-provided storage.
+//! `Z_{t-k} ..= Z_t` and the predictions still waiting for their step, over storage of the caller's type.
 
 use core::fmt;
 use core::num::NonZeroU64;

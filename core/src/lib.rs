@@ -16,12 +16,14 @@
 //! * [`Detector`]: the event-triggered truncation state machine of SPEC section 3, with a window
 //!   capacity fixed at compile time and every option validated at construction ([`DetectorConfig`]).
 //! * [`deviation_score`]: the cosine deviation score of SPEC section 2, accumulated in f64.
-//! * [`LatentLag`]: `Z_{t-k} ..= Z_t` and the pending predictions over caller-provided storage.
+//! * [`LatentLag`]: `Z_{t-k} ..= Z_t` and the pending predictions over storage of the caller's type
+//!   (`&mut [f32]`, a `static` buffer, a `Vec<f32>`: any `AsRef<[f32]> + AsMut<[f32]>`).
 //! * [`Monitor`]: lag + detector + a [`Predictor`], one [`Monitor::step`] per control step, and the
 //!   [`Guidance`] payload for Online Gradient Guidance after an Interrupt.
-//! * [`corrector`]: the corrector MLP `M(Z, a) = dZ_hat` of SPEC section 4 over borrowed weights
-//!   ([`Corrector`]: forward, the input gradient of the OGG loss, guided sessions and Euler loops), as a
-//!   [`Predictor`] ([`CorrectorPredictor`]); [`kernels`]: its matrix products (run-time AVX-512).
+//! * [`corrector`]: the corrector MLP `M(Z, a) = dZ_hat` of SPEC section 4 ([`Corrector`]: forward,
+//!   the input gradient of the OGG loss, guided sessions and Euler loops) over borrowed or owned
+//!   weights ([`WeightSource`]), and as a [`Predictor`] ([`CorrectorPredictor`]); [`kernels`]: its
+//!   matrix products (run-time AVX-512).
 //!
 //! Nothing here allocates, performs I/O or panics on any input: every failure is an error value, and a
 //! call that fails leaves the state exactly as it was. No panic path is reachable from the C ABI or

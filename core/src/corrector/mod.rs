@@ -1,6 +1,7 @@
 //! The corrector `M(Z, a) -> dZ` of SPEC section 4 and Online Gradient Guidance (OGG), without
-//! allocation: weights are borrowed views ([`CorrectorWeights`]), every buffer comes from a
-//! caller-provided workspace of [`Corrector::workspace_len`] floats.
+//! allocation: weights come from a [`WeightSource`] (borrowed views, [`CorrectorWeights`], or an owned
+//! `LoadedCorrector` with the feature `std`), every buffer from a caller-provided workspace of
+//! [`Corrector::workspace_len`] floats.
 //!
 //! Per token `z_l` (`L` tokens of `D` dims), with the action `a` (`A` dims) broadcast:
 //! ```text
@@ -118,7 +119,7 @@ pub(crate) fn check_finite(what: &'static str, v: &[f32], expected: usize) -> Re
 }
 
 /// A corrector: a source of checked weights `Wt` ([`WeightSource`]: borrowed [`CorrectorWeights`], or
-/// an owned [`LoadedCorrector`]) plus a matrix kernel `K` ([`Blocked`] by default).
+/// an owned `LoadedCorrector`, feature `std`) plus a matrix kernel `K` ([`Blocked`] by default).
 #[derive(Clone, Copy, Debug)]
 pub struct Corrector<Wt, K = Blocked> {
     source: Wt,

@@ -311,7 +311,7 @@ impl<'w> CorrectorWeights<'w> {
 
 /// Where a [`Corrector`](super::Corrector)'s weights live: borrowed views ([`CorrectorWeights`], for
 /// an embedded controller with weights in `static` arrays) or a host type that owns them
-/// ([`LoadedCorrector`](super::LoadedCorrector), feature `std`), so that a long-lived host object holds
+/// (`LoadedCorrector`, feature `std`), so that a long-lived host object holds
 /// one plain `Corrector<LoadedCorrector>` instead of a struct borrowing from a sibling field.
 ///
 /// Invariant: the views that [`WeightSource::weights`] returns were checked against
