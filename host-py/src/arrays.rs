@@ -3,7 +3,8 @@
 use std::fmt::Write as _;
 
 use numpy::{
-    PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray, PyUntypedArrayMethods,
+    PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyReadwriteArrayDyn, PyUntypedArray,
+    PyUntypedArrayMethods,
 };
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -61,6 +62,39 @@ pub fn shape_str(shape: &[usize]) -> String {
 /// `TypeError` when `obj` is not a numpy array (or a CPU tensor) or not float32; `ValueError` for a wrong shape or a
 /// non-C-contiguous layout. Every message names the argument, the expected shape and what was given.
 pub fn borrow_f32<'py>(obj: &Bound<'py, PyAny>, name: &str, axes: &[Axis]) -> PyResult<PyReadonlyArrayDyn<'py, f32>> {
+    let typed = checked_f32(obj, name, axes)?;
+    typed.try_readonly().map_err(|e| PyValueError::new_err(format!("{name}: {e}")))
+}
+
+/// As [`borrow_f32`], writable: for the arrays that guidance updates in place.
+///
+/// # Errors
+/// As [`borrow_f32`], and `ValueError` for a read-only array.
+pub fn borrow_f32_mut<'py>(
+    obj: &Bound<'py, PyAny>,
+    name: &str,
+    axes: &[Axis],
+) -> PyResult<PyReadwriteArrayDyn<'py, f32>> {
+    let typed = checked_f32(obj, name, axes)?;
+    typed.try_readwrite().map_err(|e| PyValueError::new_err(format!("{name}: expected a writable array ({e})")))
+}
+
+/// The latent axes for `obj`: `(L, D)`, or `(L*D,)` for a flat array (`L` = `tokens`, or any
+/// multiple of `D` when `tokens` is `None`). What a wrong shape is checked against afterwards.
+pub fn latent_axes(obj: &Bound<'_, PyAny>, tokens: Option<usize>, dim: usize) -> Vec<Axis> {
+    let ndim = obj.getattr("ndim").and_then(|n| n.extract::<usize>()).unwrap_or(2);
+    let len = obj.getattr("size").and_then(|n| n.extract::<usize>()).unwrap_or(0);
+    match (ndim, tokens) {
+        (1, Some(l)) => vec![Axis::fixed("L*D", l * dim)],
+        // Any whole number of tokens; otherwise the message asks for the next multiple of `D`.
+        (1, None) => vec![Axis::fixed("L*D", if len > 0 && len.is_multiple_of(dim) { len } else { dim * (len / dim + 1) })],
+        (_, Some(l)) => vec![Axis::fixed("L", l), Axis::fixed("D", dim)],
+        (_, None) => vec![Axis::any("L"), Axis::fixed("D", dim)],
+    }
+}
+
+/// `obj` as a float32 C-contiguous array of shape `axes` (see [`borrow_f32`]).
+fn checked_f32<'py>(obj: &Bound<'py, PyAny>, name: &str, axes: &[Axis]) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
     let want = describe(axes);
     let array = torch_as_numpy(obj, name, &want)?;
     let obj = array.as_ref().unwrap_or(obj);
@@ -85,8 +119,7 @@ pub fn borrow_f32<'py>(obj: &Bound<'py, PyAny>, name: &str, axes: &[Axis]) -> Py
             "{name}: expected a C-contiguous array of shape {want}, got a strided view (use numpy.ascontiguousarray)"
         )));
     }
-    let typed = untyped.cast::<PyArrayDyn<f32>>().map_err(|e| PyTypeError::new_err(format!("{name}: {e}")))?;
-    typed.try_readonly().map_err(|e| PyValueError::new_err(format!("{name}: {e}")))
+    untyped.cast::<PyArrayDyn<f32>>().map_err(|e| PyTypeError::new_err(format!("{name}: {e}"))).cloned()
 }
 
 /// For a torch tensor, the numpy array sharing its memory (`tensor.detach().numpy()`, no copy); `None`

@@ -2,7 +2,7 @@
 //! loss with its input gradient.
 
 use std::path::PathBuf;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyOSError, PyValueError};
@@ -13,7 +13,8 @@ use vla_corrector_core::corrector::{
     WeightsError,
 };
 
-use crate::arrays::{Axis, borrow_f32, non_finite};
+use crate::arrays::{Axis, borrow_f32, latent_axes, non_finite};
+use crate::session::PyGuidedSession;
 
 /// Loaded weights shared by a Python `Corrector` and every `Monitor` it predicts for.
 #[derive(Clone, Debug)]
@@ -35,12 +36,15 @@ impl WeightSource for SharedWeights {
 /// `loss_and_grad` is the Online Gradient Guidance objective `loss = 1 - cos(flat(M(Z, a)),
 /// flat(target))` (each norm clamped at 1e-8) and `dloss/da` (summed over tokens). Arrays are float32,
 /// C-contiguous: `z` and `target` of shape `(L, D)`, `a` of shape `(A,)`. The GIL is released while
-/// the corrector runs.
+/// the corrector runs. `z` may also be flat, `(L*D,)`; outputs then have the shape of `z`.
 #[pyclass(name = "Corrector", module = "vla_corrector._native", frozen, from_py_object)]
 #[derive(Clone, Debug)]
 pub struct PyCorrector {
     /// The corrector over the shared weights, on the default kernel.
     pub inner: Corrector<SharedWeights>,
+    /// A workspace kept between calls (grown to the largest `L` seen). A call that finds it in use
+    /// by another thread allocates its own.
+    workspace: Arc<Mutex<Vec<f32>>>,
 }
 
 /// A corrector error as a Python exception; `NonFinite` names the Python argument and its index.
@@ -60,23 +64,42 @@ pub fn corrector_err(e: CorrectorError, z_shape: &[usize], a_len: usize) -> PyEr
 }
 
 impl PyCorrector {
-    /// The expected shape of `z` / `target`: any `L`, `D` fixed.
-    fn latent_axes(&self) -> [Axis; 2] {
-        [Axis::any("L"), Axis::fixed("D", self.inner.config().token_dim())]
-    }
-
     /// The expected shape of `a`.
     fn action_axes(&self) -> [Axis; 1] {
         [Axis::fixed("A", self.inner.config().action_dim())]
     }
 
-    /// A zeroed workspace for `tokens` tokens.
-    fn workspace(&self, tokens: usize) -> PyResult<Vec<f32>> {
+    /// Checks `z` (`(L, D)` or `(L*D,)`) and copies it, with its shape and `L`: the copy is what the
+    /// corrector reads once the GIL is released (another Python thread could write `z` meanwhile).
+    fn latent(&self, z: &Bound<'_, PyAny>) -> PyResult<(Vec<f32>, Vec<usize>, usize)> {
+        let d = self.inner.config().token_dim();
+        let view = borrow_f32(z, "z", &latent_axes(z, None, d))?;
+        let shape = view.shape().to_vec();
+        let data = view.as_slice()?.to_vec();
+        let tokens = data.len() / d;
+        Ok((data, shape, tokens))
+    }
+
+    /// Runs `f` with a workspace for `tokens` tokens: the cached one when no other thread holds it.
+    fn with_workspace<T>(&self, tokens: usize, f: impl FnOnce(&mut [f32]) -> T) -> PyResult<T> {
         let len = self
             .inner
             .workspace_len(tokens)
             .ok_or_else(|| PyValueError::new_err(format!("z: {tokens} tokens need a workspace larger than memory")))?;
-        Ok(vec![0.0; len])
+        if let Ok(mut cached) = self.workspace.try_lock() {
+            if cached.len() < len {
+                cached.resize(len, 0.0);
+            }
+            return Ok(f(&mut cached[..len]));
+        }
+        Ok(f(&mut vec![0.0; len]))
+    }
+}
+
+impl PyCorrector {
+    /// A corrector over `loaded`, with an empty workspace cache.
+    pub fn from_loaded(loaded: LoadedCorrector) -> Self {
+        Self { inner: Corrector::new(SharedWeights(Arc::new(loaded))), workspace: Arc::default() }
     }
 }
 
@@ -91,7 +114,7 @@ impl PyCorrector {
             LoadError::Io { .. } => PyOSError::new_err(e.to_string()),
             other => PyValueError::new_err(other.to_string()),
         })?;
-        Ok(Self { inner: Corrector::new(SharedWeights(Arc::new(loaded))) })
+        Ok(Self::from_loaded(loaded))
     }
 
     /// `D`, the token dimension.
@@ -124,23 +147,15 @@ impl PyCorrector {
         self.inner.config().k_step()
     }
 
-    /// `dZ_hat = M(z, a)`: float32 of shape `(L, D)` for `z` of shape `(L, D)` and `a` of shape `(A,)`.
-    fn forward<'py>(
-        &self,
-        py: Python<'py>,
-        z: &Bound<'py, PyAny>,
-        a: &Bound<'py, PyAny>,
-    ) -> PyResult<Bound<'py, numpy::PyArray2<f32>>> {
-        let z = borrow_f32(z, "z", &self.latent_axes())?;
-        let a = borrow_f32(a, "a", &self.action_axes())?;
-        let shape = z.shape().to_vec();
-        let mut workspace = self.workspace(shape[0])?;
-        // Copied before the GIL is released: another Python thread could write the arrays meanwhile.
-        let (zs, as_) = (z.as_slice()?.to_vec(), a.as_slice()?.to_vec());
+    /// `dZ_hat = M(z, a)`: float32 of the shape of `z` (`(L, D)`, or `(L*D,)` flat) for `a` of shape
+    /// `(A,)`.
+    fn forward<'py>(&self, py: Python<'py>, z: &Bound<'py, PyAny>, a: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+        let (zs, shape, tokens) = self.latent(z)?;
+        let as_ = borrow_f32(a, "a", &self.action_axes())?.as_slice()?.to_vec();
         let mut out = vec![0.0f32; zs.len()];
-        py.detach(|| self.inner.forward(&zs, &as_, &mut out, &mut workspace))
+        py.detach(|| self.with_workspace(tokens, |ws| self.inner.forward(&zs, &as_, &mut out, ws)))?
             .map_err(|e| corrector_err(e, &shape, as_.len()))?;
-        PyArray1::from_vec(py, out).reshape([shape[0], shape[1]])
+        Ok(PyArray1::from_vec(py, out).reshape(shape)?.into_any())
     }
 
     /// `(loss, grad_a)`: `loss = 1 - cos(flat(M(z, a)), flat(target))` (norms clamped at 1e-8) and
@@ -153,18 +168,25 @@ impl PyCorrector {
         a: &Bound<'py, PyAny>,
         target: &Bound<'py, PyAny>,
     ) -> PyResult<(f32, Bound<'py, PyArray1<f32>>)> {
-        let z = borrow_f32(z, "z", &self.latent_axes())?;
-        let a = borrow_f32(a, "a", &self.action_axes())?;
-        let shape = z.shape().to_vec();
-        let target = borrow_f32(target, "target", &[Axis::fixed("L", shape[0]), Axis::fixed("D", shape[1])])?;
-        let mut workspace = self.workspace(shape[0])?;
-        // Copied before the GIL is released: another Python thread could write the arrays meanwhile.
-        let (zs, as_, ts) = (z.as_slice()?.to_vec(), a.as_slice()?.to_vec(), target.as_slice()?.to_vec());
+        let (zs, shape, tokens) = self.latent(z)?;
+        let as_ = borrow_f32(a, "a", &self.action_axes())?.as_slice()?.to_vec();
+        let target_axes: Vec<Axis> = shape.iter().map(|&n| Axis::fixed("", n)).collect();
+        let ts = borrow_f32(target, "target", &target_axes)?.as_slice()?.to_vec();
         let mut grad = vec![0.0f32; as_.len()];
         let loss = py
-            .detach(|| self.inner.loss_and_grad(&zs, &as_, &ts, &mut grad, &mut workspace))
+            .detach(|| self.with_workspace(tokens, |ws| self.inner.loss_and_grad(&zs, &as_, &ts, &mut grad, ws)))?
             .map_err(|e| corrector_err(e, &shape, as_.len()))?;
         Ok((loss, PyArray1::from_vec(py, grad)))
+    }
+
+    /// A guided call's session: `z` (`Z_t`) and `target` (`dZ_corr`) of one shape, the action-free
+    /// half of `in_proj` computed once here, then one update per denoising step
+    /// (`GuidedSession.guide_velocity` / `guide_x0`) without recomputing it.
+    fn session(&self, py: Python<'_>, z: &Bound<'_, PyAny>, target: &Bound<'_, PyAny>) -> PyResult<PyGuidedSession> {
+        let (zs, shape, _) = self.latent(z)?;
+        let target_axes: Vec<Axis> = shape.iter().map(|&n| Axis::fixed("", n)).collect();
+        let ts = borrow_f32(target, "target", &target_axes)?.as_slice()?.to_vec();
+        PyGuidedSession::new(py, self.inner.clone(), &zs, &ts, shape)
     }
 
     /// `Corrector(D=.., A=.., Ea=.., widths=[..], k_step=..)`.

@@ -16,6 +16,7 @@ mod corrector;
 mod detector;
 mod monitor;
 mod report;
+mod session;
 
 use pyo3::prelude::*;
 
@@ -27,6 +28,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<detector::PyDetector>()?;
     m.add_class::<corrector::PyCorrector>()?;
     m.add_class::<monitor::PyMonitor>()?;
+    m.add_class::<session::PyGuidedSession>()?;
     m.add_function(wrap_pyfunction!(detector::deviation_score, m)?)?;
     m.add("DETECTOR_CAPACITY", config::CAPACITY)?;
     Ok(())

@@ -7,7 +7,7 @@ use pyo3::types::PyDict;
 use vla_corrector_core::corrector::{CorrectorError, CorrectorPredictor};
 use vla_corrector_core::{LagDims, Monitor, MonitorError, Predictor, StepError};
 
-use crate::arrays::{Axis, borrow_f32, non_finite, shape_str};
+use crate::arrays::{Axis, borrow_f32, latent_axes, non_finite, shape_str};
 use crate::config::{CAPACITY, PyDetectorConfig};
 use crate::corrector::{PyCorrector, SharedWeights, corrector_err};
 use crate::report::PyReport;
@@ -94,7 +94,7 @@ fn call_predictor(
 /// `predictor(z, a) -> dZ_hat` taking float32 `z` of shape `(L, D)` and `a` of shape `(A,)` and
 /// returning float32 of shape `(L, D)` (a NaN in it makes the score `k` steps later undefined).
 ///
-/// `z` is float32 C-contiguous of shape `(L, D)`, `a` of shape `(A,)`; both are copied once per step, so
+/// `z` is float32 C-contiguous of shape `(L, D)` (or flat, `(L*D,)`), `a` of shape `(A,)`; both are copied once per step, so
 /// that the GIL can be released while the monitor runs. A wrong
 /// dtype, shape or layout, a NaN or infinity, or a failing predictor raises and leaves the monitor
 /// exactly as it was.
@@ -146,19 +146,20 @@ impl PyMonitor {
         Ok(Self { inner })
     }
 
-    /// One control step with the latent `z` (`Z_t`, shape `(L, D)`) and the executed action `a`
-    /// (`a_t`, shape `(A,)`). Both are copied once and the GIL is released while the monitor runs.
+    /// One control step with the latent `z` (`Z_t`, shape `(L, D)` or flat `(L*D,)`) and the executed
+    /// action `a` (`a_t`, shape `(A,)`). Both are copied once and the GIL is released while the monitor runs.
     fn step(&mut self, py: Python<'_>, z: &Bound<'_, PyAny>, a: &Bound<'_, PyAny>) -> PyResult<PyReport> {
         let dims = self.inner.dims();
         let z_shape = [dims.tokens(), dims.dim()];
-        let z = borrow_f32(z, "z", &[Axis::fixed("L", z_shape[0]), Axis::fixed("D", z_shape[1])])?;
+        let z = borrow_f32(z, "z", &latent_axes(z, Some(z_shape[0]), z_shape[1]))?;
+        let given_shape = z.shape().to_vec();
         let a = borrow_f32(a, "a", &[Axis::fixed("A", dims.action())])?;
         // Copied before the GIL is released: another Python thread could write the arrays meanwhile.
         let (zs, as_) = (z.as_slice()?.to_vec(), a.as_slice()?.to_vec());
         let monitor = &mut self.inner;
         let result = py.detach(|| monitor.step(&zs, &as_));
         result.map(PyReport::from).map_err(|e| match e {
-            StepError::NonFiniteLatent { index } => non_finite("z", index, zs.get(index).copied(), &z_shape),
+            StepError::NonFiniteLatent { index } => non_finite("z", index, zs.get(index).copied(), &given_shape),
             StepError::NonFiniteAction { index } => non_finite("a", index, as_.get(index).copied(), &[dims.action()]),
             StepError::Predictor(PredictError::Python(e)) => e,
             StepError::Predictor(PredictError::Corrector(e)) => corrector_err(e, &z_shape, dims.action()),

@@ -23,6 +23,7 @@ mod backward;
 mod config;
 mod forward;
 mod guidance;
+mod held;
 #[cfg(feature = "std")]
 mod loader;
 mod math;
@@ -35,6 +36,7 @@ use core::fmt;
 pub use backward::COS_EPS;
 pub use config::{CorrectorConfig, CorrectorConfigError, MAX_BLOCKS};
 pub use guidance::{ChunkShape, GuideError, GuideStep, GuidedSession, OggSchedule, euler, euler_dt, euler_tau};
+pub use held::HeldSession;
 #[cfg(feature = "std")]
 pub use loader::{LoadError, LoadedCorrector, parse_config};
 pub use predictor::CorrectorPredictor;
@@ -171,6 +173,13 @@ impl<Wt: WeightSource, K: Matmul> Corrector<Wt, K> {
         let base = workspace::checked_len(cfg, tokens)?;
         let wide = cfg.max_width().max(cfg.token_dim());
         base.checked_add(self.kernel.scratch_len(tokens, wide, wide))?.checked_add(16)
+    }
+
+    /// Floats of storage a [`HeldSession`] over `tokens` tokens needs: `L D` for the target plus
+    /// [`Corrector::workspace_len`]. `None` if that overflows `usize`.
+    #[must_use]
+    pub fn held_session_len(&self, tokens: usize) -> Option<usize> {
+        tokens.checked_mul(self.config().token_dim())?.checked_add(self.workspace_len(tokens)?)
     }
 
     /// Validates `z` and cuts the workspace for its number of tokens.

@@ -22,17 +22,22 @@ from vla_corrector._native import (
     Corrector,
     Detector,
     DetectorConfig,
+    GuidedSession,
     Monitor,
     Report,
     deviation_score,
 )
+from vla_corrector.guidance import Guide, OggSchedule
 
 __all__ = [
     "DETECTOR_CAPACITY",
     "Corrector",
     "Detector",
     "DetectorConfig",
+    "Guide",
+    "GuidedSession",
     "Monitor",
+    "OggSchedule",
     "Report",
     "deviation_score",
 ]
