@@ -6,9 +6,7 @@ use std::cell::Cell;
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
-use vla_corrector_core::corrector::{
-    ChunkShape, Corrector, CorrectorError, HeldSession, LoadedCorrector, OggSchedule,
-};
+use vla_corrector_core::corrector::{ChunkShape, Corrector, CorrectorError, HeldSession, LoadedCorrector, OggSchedule};
 
 fn golden(case: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/golden/corrector").join(case)
@@ -47,7 +45,8 @@ fn a_held_session_matches_the_borrowed_one_bit_for_bit() {
         let mut losses = Vec::new();
         // A fresh `session()` per update, as a host object makes one per call.
         for tau in [1.0, 0.8, 0.6] {
-            losses.push(held.session().unwrap().guide_velocity(&mut v, &x_tau, tau, 1.0, chunk).unwrap().loss.to_bits());
+            losses
+                .push(held.session().unwrap().guide_velocity(&mut v, &x_tau, tau, 1.0, chunk).unwrap().loss.to_bits());
             losses.push(held.session().unwrap().guide_x0(&mut x0, 0.5, chunk).unwrap().loss.to_bits());
         }
         assert_eq!(losses, losses_ref, "{case}: losses");

@@ -87,9 +87,19 @@ pub fn latent_axes(obj: &Bound<'_, PyAny>, tokens: Option<usize>, dim: usize) ->
     match (ndim, tokens) {
         (1, Some(l)) => vec![Axis::fixed("L*D", l * dim)],
         // Any whole number of tokens; otherwise the message asks for the next multiple of `D`.
-        (1, None) => vec![Axis::fixed("L*D", if len > 0 && len.is_multiple_of(dim) { len } else { dim * (len / dim + 1) })],
+        (1, None) => {
+            vec![Axis::fixed("L*D", if len > 0 && len.is_multiple_of(dim) { len } else { dim * (len / dim + 1) })]
+        }
         (_, Some(l)) => vec![Axis::fixed("L", l), Axis::fixed("D", dim)],
         (_, None) => vec![Axis::any("L"), Axis::fixed("D", dim)],
+    }
+}
+
+/// The axes of an argument that must have the latent's shape `shape` (`(L, D)` or `(L*D,)`).
+pub fn same_latent_shape(shape: &[usize]) -> Vec<Axis> {
+    match shape {
+        [l, d] => vec![Axis::fixed("L", *l), Axis::fixed("D", *d)],
+        other => other.iter().map(|&n| Axis::fixed("L*D", n)).collect(),
     }
 }
 

@@ -1,19 +1,20 @@
 //! `Corrector`: the corrector MLP `M(Z, a) = dZ_hat` loaded from disk, its forward pass and the OGG
 //! loss with its input gradient.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
-use pyo3::exceptions::{PyOSError, PyValueError};
+use pyo3::exceptions::{PyImportError, PyOSError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::PyType;
+use pyo3::pybacked::PyBackedBytes;
+use pyo3::types::{PyDict, PyType};
 use vla_corrector_core::corrector::{
     Corrector, CorrectorConfig, CorrectorError, CorrectorWeights, LoadError, LoadedCorrector, WeightSource,
-    WeightsError,
+    WeightsError, parse_config,
 };
 
-use crate::arrays::{Axis, borrow_f32, latent_axes, non_finite};
+use crate::arrays::{Axis, borrow_f32, latent_axes, non_finite, same_latent_shape};
 use crate::session::PyGuidedSession;
 
 /// Loaded weights shared by a Python `Corrector` and every `Monitor` it predicts for.
@@ -96,6 +97,31 @@ impl PyCorrector {
     }
 }
 
+/// `(model.safetensors bytes, config.json text)` of the checkpoint `path`, by the package's converter.
+fn convert_pt(
+    py: Python<'_>,
+    path: &Path,
+    k_step: Option<usize>,
+    unsafe_full_load: bool,
+) -> PyResult<(PyBackedBytes, String)> {
+    let convert = py.import("vla_corrector.convert").map_err(|e| {
+        if e.is_instance_of::<PyImportError>(py) {
+            PyImportError::new_err(format!(
+                "{}: loading a .pt checkpoint needs torch (pip install torch), or convert it once with \
+                 `vlac convert` where torch is installed: {e}",
+                path.display()
+            ))
+        } else {
+            e
+        }
+    })?;
+    let overrides = PyDict::new(py);
+    overrides.set_item("k_step", k_step)?;
+    let (bytes, config): (PyBackedBytes, String) =
+        convert.call_method1("to_safetensors", (path, overrides, unsafe_full_load))?.extract()?;
+    Ok((bytes, config))
+}
+
 impl PyCorrector {
     /// A corrector over `loaded`, with an empty workspace cache.
     pub fn from_loaded(loaded: LoadedCorrector) -> Self {
@@ -105,15 +131,37 @@ impl PyCorrector {
 
 #[pymethods]
 impl PyCorrector {
-    /// Loads `path/model.safetensors` and `path/config.json` (the format of
-    /// `fixtures/CORRECTOR_GOLDEN.md`). Raises `OSError` for an unreadable file, `ValueError` for
-    /// invalid contents (naming the key or tensor).
+    /// Loads a corrector: a folder with `model.safetensors` and `config.json` (the format of
+    /// `fixtures/CORRECTOR_GOLDEN.md`), or the authors' checkpoint `best_*.pt`, converted in memory by
+    /// `vla_corrector.convert` (needs torch; `k_step` supplies or overrides its `k_step`,
+    /// `unsafe_full_load` allows pickled objects from a trusted file). Raises `OSError` for an
+    /// unreadable file, `ValueError` for invalid contents (naming the key or tensor), `ImportError`
+    /// for a `.pt` without torch.
     #[classmethod]
-    fn load(_cls: &Bound<'_, PyType>, py: Python<'_>, path: PathBuf) -> PyResult<Self> {
-        let loaded = py.detach(move || LoadedCorrector::from_dir(path)).map_err(|e| match e {
+    #[pyo3(signature = (path, *, k_step = None, unsafe_full_load = false))]
+    fn load(
+        _cls: &Bound<'_, PyType>,
+        py: Python<'_>,
+        path: PathBuf,
+        k_step: Option<usize>,
+        unsafe_full_load: bool,
+    ) -> PyResult<Self> {
+        let io_or_value = |e: LoadError| match e {
             LoadError::Io { .. } => PyOSError::new_err(e.to_string()),
             other => PyValueError::new_err(other.to_string()),
-        })?;
+        };
+        if path.is_file() && path.extension().is_some_and(|x| x == "pt" || x == "pth") {
+            let (bytes, config) = convert_pt(py, &path, k_step, unsafe_full_load)?;
+            let config = parse_config(&config).map_err(io_or_value)?;
+            let loaded = py.detach(|| LoadedCorrector::from_bytes(config, &bytes)).map_err(io_or_value)?;
+            return Ok(Self::from_loaded(loaded));
+        }
+        if k_step.is_some() || unsafe_full_load {
+            return Err(PyValueError::new_err(
+                "k_step / unsafe_full_load apply to a .pt checkpoint only; a folder's config.json has its k_step",
+            ));
+        }
+        let loaded = py.detach(move || LoadedCorrector::from_dir(path)).map_err(io_or_value)?;
         Ok(Self::from_loaded(loaded))
     }
 
@@ -149,7 +197,12 @@ impl PyCorrector {
 
     /// `dZ_hat = M(z, a)`: float32 of the shape of `z` (`(L, D)`, or `(L*D,)` flat) for `a` of shape
     /// `(A,)`.
-    fn forward<'py>(&self, py: Python<'py>, z: &Bound<'py, PyAny>, a: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    fn forward<'py>(
+        &self,
+        py: Python<'py>,
+        z: &Bound<'py, PyAny>,
+        a: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
         let (zs, shape, tokens) = self.latent(z)?;
         let as_ = borrow_f32(a, "a", &self.action_axes())?.as_slice()?.to_vec();
         let mut out = vec![0.0f32; zs.len()];
@@ -170,8 +223,7 @@ impl PyCorrector {
     ) -> PyResult<(f32, Bound<'py, PyArray1<f32>>)> {
         let (zs, shape, tokens) = self.latent(z)?;
         let as_ = borrow_f32(a, "a", &self.action_axes())?.as_slice()?.to_vec();
-        let target_axes: Vec<Axis> = shape.iter().map(|&n| Axis::fixed("", n)).collect();
-        let ts = borrow_f32(target, "target", &target_axes)?.as_slice()?.to_vec();
+        let ts = borrow_f32(target, "target", &same_latent_shape(&shape))?.as_slice()?.to_vec();
         let mut grad = vec![0.0f32; as_.len()];
         let loss = py
             .detach(|| self.with_workspace(tokens, |ws| self.inner.loss_and_grad(&zs, &as_, &ts, &mut grad, ws)))?
@@ -184,8 +236,7 @@ impl PyCorrector {
     /// (`GuidedSession.guide_velocity` / `guide_x0`) without recomputing it.
     fn session(&self, py: Python<'_>, z: &Bound<'_, PyAny>, target: &Bound<'_, PyAny>) -> PyResult<PyGuidedSession> {
         let (zs, shape, _) = self.latent(z)?;
-        let target_axes: Vec<Axis> = shape.iter().map(|&n| Axis::fixed("", n)).collect();
-        let ts = borrow_f32(target, "target", &target_axes)?.as_slice()?.to_vec();
+        let ts = borrow_f32(target, "target", &same_latent_shape(&shape))?.as_slice()?.to_vec();
         PyGuidedSession::new(py, self.inner.clone(), &zs, &ts, shape)
     }
 

@@ -66,9 +66,11 @@ impl PyGuidedSession {
                 chunk.len,
                 chunk.dim
             )),
-            CorrectorError::NonFinite { what: "velocity", index } => {
-                corrector_err(CorrectorError::NonFinite { what: "v", index }, &[chunk.len, chunk.dim], self.action_dim())
-            }
+            CorrectorError::NonFinite { what: "velocity", index } => corrector_err(
+                CorrectorError::NonFinite { what: "v", index },
+                &[chunk.len, chunk.dim],
+                self.action_dim(),
+            ),
             other => corrector_err(other, &[chunk.len, chunk.dim], self.action_dim()),
         }
     }
@@ -79,7 +81,11 @@ impl PyGuidedSession {
         py: Python<'_>,
         chunk: &Bound<'_, PyAny>,
         name: &str,
-        update: impl FnOnce(&mut HeldSession<SharedWeights, vla_corrector_core::kernels::Blocked, Vec<f32>>, &mut [f32], ChunkShape) -> Result<f32, CorrectorError>
+        update: impl FnOnce(
+            &mut HeldSession<SharedWeights, vla_corrector_core::kernels::Blocked, Vec<f32>>,
+            &mut [f32],
+            ChunkShape,
+        ) -> Result<f32, CorrectorError>
         + Send,
     ) -> PyResult<f32> {
         let mut view = borrow_f32_mut(chunk, name, &Self::chunk_axes())?;
@@ -112,7 +118,11 @@ impl PyGuidedSession {
     }
 
     /// `(loss, grad_a)` at the action `a` (shape `(A,)`) against this call's target.
-    fn loss_and_grad<'py>(&mut self, py: Python<'py>, a: &Bound<'py, PyAny>) -> PyResult<(f32, Bound<'py, PyArray1<f32>>)> {
+    fn loss_and_grad<'py>(
+        &mut self,
+        py: Python<'py>,
+        a: &Bound<'py, PyAny>,
+    ) -> PyResult<(f32, Bound<'py, PyArray1<f32>>)> {
         let na = self.action_dim();
         let a = borrow_f32(a, "a", &[Axis::fixed("A", na)])?.as_slice()?.to_vec();
         let mut grad = vec![0.0f32; na];

@@ -102,7 +102,8 @@ def test_bad_inputs_raise_and_change_nothing():
         cases = [
             (TypeError, r"z: expected a numpy float32 array of shape \(L, D\) = \(2, 3\), got dtype float64", z.astype(np.float64), a),
             (TypeError, r"z: expected .*got list", z.tolist(), a),
-            (ValueError, r"z: expected shape \(L, D\) = \(2, 3\), got shape \(6,\)", z.ravel(), a),
+            (ValueError, r"z: expected shape \(L\*D,\) = \(6,\), got shape \(5,\)", np.ascontiguousarray(z.ravel()[:5]), a),
+            (ValueError, r"z\[4\] = nan is not finite", np.where(np.arange(6) == 4, np.nan, z.ravel()).astype(np.float32), a),
             (ValueError, r"z: expected shape \(L, D\) = \(2, 3\), got shape \(3, 2\)", z.reshape(3, 2), a),
             (ValueError, r"z: expected a C-contiguous", np.asfortranarray(z), a),
             (ValueError, r"z\[1, 2\] = nan is not finite", np.where(np.arange(6).reshape(2, 3) == 5, np.nan, z).astype(np.float32), a),

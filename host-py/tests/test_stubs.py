@@ -27,7 +27,9 @@ def test_stubs_match_the_module():
         actual = {m for m in dir(getattr(_native, name)) if not m.startswith("_")} if members else set()
         if isinstance(getattr(_native, name), type):
             assert members == actual, name
-    assert set(vc.__all__) == public
+    # The package re-exports the whole extension module, and its own modules' names exist.
+    assert public <= set(vc.__all__)
+    assert all(hasattr(vc, name) for name in vc.__all__)
     assert (Path(vc.__file__).parent / "py.typed").exists()
 
 

@@ -33,3 +33,16 @@ def episode(corrector: vc.Corrector, latents: list[npt.NDArray[np.float32]]) -> 
     detector = vc.Detector(config)
     detector.step(score)
     return interrupts
+
+
+def guided_replan(corrector: vc.Corrector, monitor: vc.Monitor, chunk: npt.NDArray[np.float32]) -> float:
+    guidance = monitor.guidance()
+    if guidance is None:
+        return 0.0
+    session: vc.GuidedSession = corrector.session(guidance["latent"], guidance["target"])
+    v = np.zeros_like(chunk)
+    loss: float = session.guide_velocity(v, chunk, 1.0)
+    loss += session.guide_x0(chunk, eta=0.5)
+    guide = vc.Guide.start(corrector, guidance, vc.OggSchedule(eta=1.0, apply_every=2))
+    step_loss: float | None = guide.velocity(v, chunk, 0.9, 0)
+    return loss + (step_loss or 0.0) + guide.seconds

@@ -48,7 +48,8 @@ impl<Wt: WeightSource, K: Matmul, S: AsRef<[f32]> + AsMut<[f32]>> HeldSession<Wt
         if given < needed {
             return Err(CorrectorError::Workspace { needed, given });
         }
-        let (target_slot, ws) = slots.split_at_mut_checked(z.len()).ok_or(CorrectorError::Workspace { needed, given })?;
+        let (target_slot, ws) =
+            slots.split_at_mut_checked(z.len()).ok_or(CorrectorError::Workspace { needed, given })?;
         target_slot.copy_from_slice(target);
         let weights = corrector.weights()?;
         let mut b = Buffers::split(corrector.config(), tokens, ws);

@@ -122,11 +122,15 @@ def deviation_score(current: F32, lagged: F32, predicted: F32) -> float | None:
     """``E = 1 - cos(predicted, current - lagged)`` over all numbers, in f64; ``None`` when a norm is 0 or not finite."""
 
 class Corrector:
-    """The corrector MLP ``dZ_hat = M(Z, a)``; ``z`` is ``(L, D)`` float32, ``a`` is ``(A,)``."""
+    """The corrector MLP ``dZ_hat = M(Z, a)``; ``z`` is ``(L, D)`` (or flat ``(L*D,)``) float32, ``a`` is ``(A,)``.
+
+    A workspace is kept between calls; the GIL is released while the corrector runs.
+    """
 
     @classmethod
-    def load(cls, path: str | PathLike[str]) -> Corrector:
-        """Loads ``path/model.safetensors`` + ``path/config.json``."""
+    def load(cls, path: str | PathLike[str], *, k_step: int | None = None, unsafe_full_load: bool = False) -> Corrector:
+        """Loads ``path/model.safetensors`` + ``path/config.json``, or an authors' ``best_*.pt`` (converted
+        in memory; needs torch; ``k_step`` supplies or overrides its ``k_step``)."""
     @property
     def token_dim(self) -> int: ...
     @property
@@ -138,9 +142,30 @@ class Corrector:
     @property
     def k_step(self) -> int: ...
     def forward(self, z: F32, a: F32) -> F32:
-        """``M(z, a)``, shape ``(L, D)``."""
+        """``M(z, a)``, of the shape of ``z``."""
     def loss_and_grad(self, z: F32, a: F32, target: F32) -> tuple[float, F32]:
         """``loss = 1 - cos(flat(M(z, a)), flat(target))`` and ``dloss/da`` (shape ``(A,)``)."""
+    def session(self, z: F32, target: F32) -> GuidedSession:
+        """A guided call over ``Z_t`` and ``dZ_corr``: the action-free half of ``in_proj`` computed once."""
+
+class GuidedSession:
+    """One guided replan (``Corrector.session``): updates chunks ``(C, Ad)``, ``Ad >= A``, in place.
+
+    ``guide_velocity``: ``a_hat = (x_tau - tau v)[0, :A]``, ``v[0, :A] -= eta * (-tau * dloss/da_hat)``.
+    ``guide_x0``: ``x0[0, :A] -= eta * dloss/da_hat`` with ``a_hat = x0[0, :A]``. Both return the loss
+    ``1 - cos(flat(M(Z, a_hat)), flat(target))`` before the update.
+    """
+
+    @property
+    def tokens(self) -> int: ...
+    def predict(self, a: F32) -> F32:
+        """``M(Z, a)`` for this call's ``Z``."""
+    def loss_and_grad(self, a: F32) -> tuple[float, F32]:
+        """``(loss, dloss/da)`` at ``a`` against this call's target."""
+    def guide_velocity(self, v: F32, x_tau: F32, tau: float, eta: float = 1.0) -> float:
+        """One velocity update at time ``tau``, in place on ``v``."""
+    def guide_x0(self, x0: F32, eta: float = 1.0) -> float:
+        """One clean-chunk update, in place on ``x0``."""
 
 class Monitor:
     """Lag + score + detector + predictor: ``E_t = 1 - cos(dZ_hat, Z_t - Z_{t-k})`` per step."""
@@ -155,7 +180,7 @@ class Monitor:
         predictor: Corrector | Callable[[F32, F32], F32],
     ) -> None: ...
     def step(self, z: F32, a: F32) -> Report:
-        """One control step: ``z`` is ``Z_t`` ``(L, D)``, ``a`` is ``a_t`` ``(A,)``."""
+        """One control step: ``z`` is ``Z_t`` ``(L, D)`` or flat ``(L*D,)``, ``a`` is ``a_t`` ``(A,)``."""
     def guidance(self) -> dict[str, F32] | None:
         """After an Interrupt: ``latent``, ``expected``, ``deviation``, ``target`` (each ``(L, D)``)."""
     def reset(self) -> None:
