@@ -192,15 +192,15 @@ def test_interrupt_drops_the_queue_and_replans_at_the_same_step_with_the_same_ob
     world = World(predictor)
     actions = run(ex, world, 80)
     # Calls at 0, 6, ..., 36 (queue empty), the replan at 37 (= INTERRUPT, a_37 is the 2nd action of the
-    # chunk from 36), then every 6 steps from 37: 43, 49, ..., 79.
-    want = list(range(0, 37, 6)) + [INTERRUPT] + list(range(INTERRUPT + 6, 80, 6))
+    # chunk from 36); its 6 actions run at 38 .. 43, so the next calls are at 44, 50, ..., 74.
+    want = list(range(0, 37, 6)) + [INTERRUPT] + list(range(INTERRUPT + 7, 80, 6))
     assert chunk_starts(policy.calls) == want
     assert all(g is None for _, g in policy.calls), "ogg=None: no guide"
     # a_37 came from the old chunk; the replan's first action is executed at 38.
     np.testing.assert_array_equal(actions[INTERRUPT], plan(36)[1])
     for t in range(INTERRUPT + 1, INTERRUPT + 7):
         np.testing.assert_array_equal(actions[t], plan(INTERRUPT)[t - INTERRUPT - 1])
-    np.testing.assert_array_equal(actions[INTERRUPT + 7], plan(INTERRUPT + 6)[0])
+    np.testing.assert_array_equal(actions[INTERRUPT + 7], plan(INTERRUPT + 7)[0])
 
     tr = ex.trace.to_numpy()
     row = tr[INTERRUPT]
@@ -214,9 +214,9 @@ def test_interrupt_drops_the_queue_and_replans_at_the_same_step_with_the_same_ob
     s = ex.summary()
     assert (s.steps, s.calls, s.guided_calls, s.interrupts) == (80, len(want), 0, 1)
     assert s.interrupt_steps == (INTERRUPT,) and s.interrupt_horizons == (2,)
-    assert s.realized_horizons == (6,) * 6 + (2,) + (6,) * 7
-    assert s.mean_realized_horizon == pytest.approx((6 * 13 + 2) / 14)
-    assert s.unfinished_horizon == 1  # the chunk from 79
+    assert s.realized_horizons == (6,) * 6 + (2,) + (6,) * 6
+    assert s.mean_realized_horizon == pytest.approx((6 * 12 + 2) / 13)
+    assert s.unfinished_horizon == 5  # the chunk from 74, executed at 75 .. 79
     assert s.recoveries == 1 and s.recovery_rate == 1.0 and s.recovery_censored == 0
 
 
@@ -240,12 +240,12 @@ def test_an_interrupt_on_the_first_action_of_a_fresh_chunk_makes_two_calls_in_on
     policy = ScriptedPolicy()
     ex = AdaptiveHorizonExecutor(policy, horizon=5, monitor=paper_monitor(), action_dim=A, ogg=None)
     run(ex, World(predictor, disturb=range(30, 40)), 45)
-    assert chunk_starts(policy.calls) == [0, 5, 10, 15, 20, 25, 30, 35, 35, 40]
+    assert chunk_starts(policy.calls) == [0, 5, 10, 15, 20, 25, 30, 35, 35, 41]
     row = ex.trace.to_numpy()[35]
     assert (row["interrupt"], row["calls"], row["replan"], row["position"], row["dropped"]) == (True, 2, True, 1, 4)
     s = ex.summary()
     assert s.interrupt_horizons == (1,) and s.realized_horizons == (5,) * 7 + (1,) + (5,)
-    assert s.calls == 10 and s.unfinished_horizon == 5 - 5  # the chunk from 40 ran out at 44
+    assert s.calls == 10 and s.unfinished_horizon == 4  # the chunk from 41, executed at 41 .. 44
 
 
 def _ogg_reference(corrector, z, target, noise, mu, eta, steps):
@@ -277,7 +277,7 @@ def test_the_guided_replan_uses_the_monitor_latent_and_target_and_moves_the_firs
 
     guided = [(t, g) for t, g in policy.calls if g is not None]
     assert [t for t, _ in guided] == [INTERRUPT], "one guided call, at the Interrupt, with obs_t"
-    assert chunk_starts(policy.calls) == list(range(0, 37, 6)) + [INTERRUPT] + list(range(INTERRUPT + 6, 60, 6))
+    assert chunk_starts(policy.calls) == list(range(0, 37, 6)) + [INTERRUPT] + list(range(INTERRUPT + 7, 60, 6))
     guide = guided[0][1]
     assert guide.updates == ToySampler.steps
 
