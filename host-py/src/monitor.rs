@@ -194,6 +194,30 @@ impl PyMonitor {
         self.inner.steps()
     }
 
+    /// `k`, the prediction interval.
+    #[getter]
+    const fn k(&self) -> usize {
+        self.inner.dims().k()
+    }
+
+    /// `L`, the latent tokens.
+    #[getter]
+    const fn tokens(&self) -> usize {
+        self.inner.dims().tokens()
+    }
+
+    /// `D`, the dimension of a token.
+    #[getter]
+    const fn dim(&self) -> usize {
+        self.inner.dims().dim()
+    }
+
+    /// `A`, the action values the monitor takes.
+    #[getter]
+    const fn action(&self) -> usize {
+        self.inner.dims().action()
+    }
+
     /// The detector configuration.
     #[getter]
     const fn config(&self) -> PyDetectorConfig {

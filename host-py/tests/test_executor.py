@@ -214,9 +214,10 @@ def test_interrupt_drops_the_queue_and_replans_at_the_same_step_with_the_same_ob
     s = ex.summary()
     assert (s.steps, s.calls, s.guided_calls, s.interrupts) == (80, len(want), 0, 1)
     assert s.interrupt_steps == (INTERRUPT,) and s.interrupt_horizons == (2,)
-    assert s.realized_horizons == (6,) * 6 + (2,) + (6,) * 6
-    assert s.mean_realized_horizon == pytest.approx((6 * 12 + 2) / 13)
-    assert s.unfinished_horizon == 5  # the chunk from 74, executed at 75 .. 79
+    # The replan's chunk runs at 38 .. 43; the chunk called at 74 runs at 74 .. 79 and ends with the episode.
+    assert s.realized_horizons == (6,) * 6 + (2,) + (6,) * 7
+    assert s.mean_realized_horizon == pytest.approx((6 * 13 + 2) / 14)
+    assert s.unfinished_horizon == 0
     assert s.recoveries == 1 and s.recovery_rate == 1.0 and s.recovery_censored == 0
 
 
@@ -367,11 +368,18 @@ def test_recovery_is_e_under_t_off_within_the_window():
 
 def test_a_window_cut_by_the_episode_end_counts_as_not_recovered_and_censored():
     ex = AdaptiveHorizonExecutor(ScriptedPolicy(), horizon=6, monitor=paper_monitor(), action_dim=A, ogg=None)
-    run(ex, World(predictor), INTERRUPT + 2)  # the episode ends 1 step after the Interrupt
+    world = World(predictor)
+    run(ex, world, INTERRUPT + 2)  # the episode ends 1 step after the Interrupt
     s = ex.summary()
     assert s.interrupts == 1 and s.recovered == (False,) and s.recovery_censored == 1 and s.recovery_rate == 0.0
     assert s.unfinished_horizon == 1, "the replan's chunk, 1 action executed, is no realized horizon"
     assert s.realized_horizons[-1] == 2 and len(s.realized_horizons) == 7
+    # A 2-step window (t+1, t+2; no recovery before t+3) is cut by an end at t+1, complete at t+2.
+    cut = ex.summary(recovery_window=2)
+    assert cut.recovered == (False,) and cut.recovery_censored == 1
+    run(ex, world, 1)  # one more step: t + 2 exists now
+    full = ex.summary(recovery_window=2)
+    assert full.steps == INTERRUPT + 3 and full.recovered == (False,) and full.recovery_censored == 0
 
 
 def test_summary_is_frozen_and_records_success():
@@ -508,8 +516,9 @@ def test_construction_errors():
         AdaptiveHorizonExecutor(ScriptedPolicy(), horizon=4, ogg=OggSchedule(eta=2.0))
     with pytest.raises(ValueError, match="latents: a plain callable policy needs latents="):
         AdaptiveHorizonExecutor(lambda obs: plan(0), horizon=4, corrector=corrector, ogg=None)
-    with pytest.raises(ValueError, match="action_dim: a ready monitor without a corrector"):
-        AdaptiveHorizonExecutor(ScriptedPolicy(), horizon=4, monitor=paper_monitor(), ogg=None)
+    with pytest.raises(ValueError, match=f"action_dim: {A + 1}, but the monitor takes A = {A}"):
+        AdaptiveHorizonExecutor(ScriptedPolicy(), horizon=4, monitor=paper_monitor(), action_dim=A + 1, ogg=None)
+    assert AdaptiveHorizonExecutor(ScriptedPolicy(), horizon=4, monitor=paper_monitor(), ogg=None).action_dim == A
     with pytest.raises(ValueError, match="action_dim: 3, but the corrector's action_dim is 2"):
         AdaptiveHorizonExecutor(ToySampler(), horizon=4, corrector=corrector, action_dim=3)
     with pytest.raises(ValueError, match="config / k: they build the monitor"):
@@ -588,7 +597,9 @@ def test_reset_starts_a_fresh_episode_that_replays_the_first():
     run(ex, World(corrector.forward, tokens=5), 45)
     first, first_summary = ex.trace.to_numpy(), ex.summary()
     monitor = ex.monitor
+    assert ex.last_episode is None
     ex.reset()
+    assert ex.last_episode == first_summary
     assert (ex.steps, ex.calls, len(ex.trace), ex.queue_left, policy.resets) == (0, 0, 0, 0, 1)
     assert ex.monitor is monitor and monitor.steps == 0 and ex.last_report is None
     assert ex.summary().realized_horizons == () and ex.summary().interrupts == 0
@@ -649,3 +660,14 @@ def test_a_plain_callable_with_a_guide_parameter_gets_the_guide_once():
     run(ex, World(corrector.forward, tokens=5), 45)
     assert [t for t, g in guides if g] == [INTERRUPT] and len(guides) == ex.calls
     assert ex.summary().guided_calls == 1
+
+
+def test_the_docstring_examples_hold():
+    import doctest
+
+    import vla_corrector.executor
+    import vla_corrector.policy
+
+    for module in (vla_corrector.executor, vla_corrector.policy):
+        result = doctest.testmod(module)
+        assert result.attempted > 0 and result.failed == 0, module.__name__

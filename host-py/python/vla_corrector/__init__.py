@@ -27,10 +27,33 @@ from vla_corrector._native import (
     Report,
     deviation_score,
 )
+from vla_corrector.executor import (
+    RECOVERY_WINDOW,
+    AdaptiveHorizonExecutor,
+    EpisodeSummary,
+    RunSummary,
+    efficiency_gain,
+    success_per_call,
+    summarize_run,
+)
 from vla_corrector.guidance import Guide, OggSchedule
+from vla_corrector.policy import CallablePolicy, ChunkPolicy
+from vla_corrector.trace import TRACE_DTYPE, Trace, TraceRow
 
 __all__ = [
     "DETECTOR_CAPACITY",
+    "RECOVERY_WINDOW",
+    "TRACE_DTYPE",
+    "AdaptiveHorizonExecutor",
+    "CallablePolicy",
+    "ChunkPolicy",
+    "EpisodeSummary",
+    "RunSummary",
+    "Trace",
+    "TraceRow",
+    "efficiency_gain",
+    "success_per_call",
+    "summarize_run",
     "Corrector",
     "Detector",
     "DetectorConfig",

@@ -188,4 +188,16 @@ class Monitor:
     @property
     def steps(self) -> int: ...
     @property
+    def k(self) -> int:
+        """``k``, the prediction interval."""
+    @property
+    def tokens(self) -> int:
+        """``L``."""
+    @property
+    def dim(self) -> int:
+        """``D``."""
+    @property
+    def action(self) -> int:
+        """``A``."""
+    @property
     def config(self) -> DetectorConfig: ...

@@ -113,11 +113,12 @@ class RunSummary:
     recovery_rate: float | None
 
 
+_NUMBER = (int, float, np.integer, np.floating)
+
+
 def _count(value: float | int | Sequence[float] | Sequence[int] | Sequence[bool], what: str) -> float:
-    """A non-negative finite number, or the sum of a sequence of them."""
-    if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool):
-        total = float(value)
-    elif isinstance(value, bool):
+    """A non-negative finite number, or the sum of a sequence of them (bools count 0 / 1)."""
+    if isinstance(value, _NUMBER):
         total = float(value)
     else:
         try:
@@ -136,7 +137,7 @@ def success_per_call(
     """``succ / calls``: a success rate over mean calls per episode, or totals, or per-episode sequences
     (then ``sum(successes) / sum(calls)``, which is the same as rate over mean; both must have the same
     length). ``ValueError`` when the calls are 0 (or the inputs negative / not finite)."""
-    if not isinstance(successes, (int, float, np.integer, np.floating)) and not isinstance(calls, (int, float, np.integer, np.floating)):
+    if not isinstance(successes, _NUMBER) and not isinstance(calls, _NUMBER):
         if len(successes) != len(calls):
             raise ValueError(f"successes and calls: {len(successes)} and {len(calls)} episodes")
     succ, n = _count(successes, "successes"), _count(calls, "calls")
@@ -163,7 +164,7 @@ def efficiency_gain(
 
 def summarize_run(episodes: Sequence[EpisodeSummary]) -> RunSummary:
     """Pools episode summaries (see :class:`RunSummary`); each needs its ``success`` set
-    (``executor.summary(success=...)``), else ``ValueError``."""
+    (``executor.summary(success=...)``), else ``ValueError`` (as when the episodes made no calls)."""
     if len(episodes) == 0:
         raise ValueError("episodes: no episodes to summarize")
     missing = [i for i, e in enumerate(episodes) if e.success is None]
@@ -233,30 +234,39 @@ class AdaptiveHorizonExecutor:
             corrector)`` with ``k = corrector.k_step`` unless ``k`` is given and ``config`` defaulting to
             ``DetectorConfig.paper()``. Needed for OGG.
         monitor: a ready :class:`~vla_corrector.Monitor` (then ``config`` and ``k`` must be None, and
-            ``A`` comes from ``corrector.action_dim`` or ``action_dim=``).
+            ``A`` is ``monitor.action``).
         ogg: the :class:`~vla_corrector.guidance.OggSchedule` of the guided replans (default: the paper's,
             ``eta = 1`` every denoising step); ``None`` = truncation only (replans unguided). A schedule
             with a policy whose ``supports_guidance`` is False, or without a ``corrector``, is a
             ``ValueError`` (pass ``ogg=None``). Open loop (no monitor, no corrector) ignores the default.
-        action_dim: ``A`` when it cannot come from the corrector (a ready monitor over a callable predictor).
+        action_dim: ``A``, checked against the corrector's and the monitor's (optional: they know it).
 
     With neither ``monitor`` nor ``corrector`` it runs **open loop**: a fixed horizon, no latents asked,
     the same bookkeeping (the baseline).
 
-    Example (a ready monitor over a callable predictor, truncation only)::
+    Example: a world that follows the predictor until ``t = 32``, then moves against it; a ready
+    monitor over a callable predictor, truncation only (``ogg=None``), ``H = 10``:
 
-        import numpy as np, vla_corrector as vc
-        from vla_corrector.executor import AdaptiveHorizonExecutor
+    >>> import numpy as np, vla_corrector as vc
+    >>> from vla_corrector.executor import AdaptiveHorizonExecutor
+    >>> direction = np.ones((4, 3), np.float32)                  # Z_t: L = 4 tokens of D = 3
+    >>> monitor = vc.Monitor(1, 4, 3, 2, vc.DetectorConfig.paper(), lambda z, a: direction)
+    >>> ex = AdaptiveHorizonExecutor(
+    ...     lambda obs: np.zeros((50, 2), np.float32),           # chunk_fn(obs): C = 50, Ad = 2
+    ...     latents=lambda obs: obs, horizon=10,                   # here the observation is Z_t itself
+    ...     monitor=monitor, ogg=None)
+    >>> rng, z = np.random.default_rng(0), np.zeros((4, 3), np.float32)
+    >>> for t in range(60):
+    ...     a = ex.select_action(z)                                # the robot would execute a here
+    ...     move = direction if t < 32 else -direction
+    ...     z = (z + move + 0.05 * rng.normal(size=(4, 3))).astype(np.float32)
+    >>> s = ex.summary()
+    >>> s.interrupt_steps, s.calls, s.realized_horizons, s.unfinished_horizon
+    ((37,), 7, (10, 10, 10, 8, 10, 10), 2)
 
-        monitor = vc.Monitor(1, 4, 8, 2, vc.DetectorConfig.paper(), lambda z, a: predict(z, a))
-        ex = AdaptiveHorizonExecutor(chunk_fn, latents=lambda obs: obs["z"], horizon=10,
-                                     monitor=monitor, action_dim=2, ogg=None)
-        obs = env.reset()
-        for _ in range(200):
-            obs = env.step(ex.select_action(obs))
-        print(ex.summary(success=env.success))   # calls, interrupts, realized horizons, recoveries
-        frame = pandas.DataFrame(ex.trace.to_dict())  # one row per step
-        ex.reset()                                     # next episode
+    ``E_33 .. E_37`` are over ``T_on``: the Interrupt at 37 cuts the chunk from 30 after 8 actions and
+    replans at 37. ``pandas.DataFrame(ex.trace.to_dict())`` has one row per step; ``ex.reset()`` starts
+    the next episode.
 
     With a corrector and a guidance-aware policy it is ``AdaptiveHorizonExecutor(policy, horizon=10,
     corrector=vc.Corrector.load(path))``: the policy's sampler gets a ``Guide`` in the one call after each
@@ -314,8 +324,10 @@ class AdaptiveHorizonExecutor:
             if a_dim is not None and a_dim != corrector.action_dim:
                 raise ValueError(f"action_dim: {a_dim}, but the corrector's action_dim is {corrector.action_dim}")
             a_dim = corrector.action_dim
-        if monitor is not None and a_dim is None:
-            raise ValueError("action_dim: a ready monitor without a corrector needs action_dim= (its A)")
+        if monitor is not None:
+            if a_dim is not None and a_dim != monitor.action:
+                raise ValueError(f"action_dim: {a_dim}, but the monitor takes A = {monitor.action}")
+            a_dim = monitor.action
         self._action_dim = a_dim
 
         if ogg is _DEFAULT_OGG and not self._monitored:
@@ -335,6 +347,7 @@ class AdaptiveHorizonExecutor:
         self._config = config
         self._monitor = monitor
         self._trace = Trace()
+        self._last_episode: EpisodeSummary | None = None
         self._reset_state()
 
     # ------------------------------------------------------------------ state
@@ -357,7 +370,10 @@ class AdaptiveHorizonExecutor:
 
     def reset(self) -> None:
         """Episode start: empties the queue, resets the monitor, the counters and the trace, and calls
-        ``policy.reset()``. Take :meth:`summary` before."""
+        ``policy.reset()``. The summary of the episode it ends (if it had steps) stays in
+        :attr:`last_episode` (without ``success``; take :meth:`summary` before to set it)."""
+        if self._t > 0:
+            self._last_episode = self.summary()
         self._reset_state()
         if self._monitor is not None:
             self._monitor.reset()
@@ -426,6 +442,11 @@ class AdaptiveHorizonExecutor:
         return self._last_report
 
     @property
+    def last_episode(self) -> EpisodeSummary | None:
+        """The summary of the episode the last :meth:`reset` ended (None before any)."""
+        return self._last_episode
+
+    @property
     def trace(self) -> Trace:
         """The per-step trace of this episode (cleared by :meth:`reset`)."""
         return self._trace
@@ -442,7 +463,9 @@ class AdaptiveHorizonExecutor:
             raise ValueError(f"latents(obs): expected Z_t of shape (L, D) to build the monitor, got shape {shape}")
         tokens, dim = int(shape[0]), int(shape[1])
         if dim != corrector.token_dim:
-            raise ValueError(f"latents(obs): returned D = {dim} per token, but the corrector's token_dim is {corrector.token_dim}")
+            raise ValueError(
+                f"latents(obs): returned D = {dim} per token, but the corrector's token_dim is {corrector.token_dim}"
+            )
         k = corrector.k_step if self._k is None else self._k
         config = self._config if self._config is not None else DetectorConfig.paper()
         self._monitor = Monitor(k, tokens, dim, self._action_dim, config, corrector)
@@ -498,7 +521,13 @@ class AdaptiveHorizonExecutor:
             step.losses.extend(float(v) for v in guide.losses)
 
     def select_action(self, obs: Any) -> Any:
-        """One control step on ``obs``; returns ``policy.to_env(a_t)`` (see the class docstring)."""
+        """One control step ``t`` on ``obs``; returns ``policy.to_env(a_t)``.
+
+        ``Z_t = policy.latents(obs)`` (with a monitor); a policy call if the queue is empty (its first
+        ``H`` actions queued); ``a_t`` popped; ``monitor.step(Z_t, a_t[:A])``; on an Interrupt the rest of
+        the queue is dropped (``h`` = actions executed from the chunk, ``a_t`` included) and the replan
+        is made now on the same ``obs``, with a ``Guide`` when ``ogg`` is set. One trace row per step.
+        """
         began = time.perf_counter()
         z: Any = None
         if self._monitored:
