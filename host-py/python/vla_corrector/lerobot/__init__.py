@@ -7,7 +7,7 @@ Needs ``lerobot`` (``requirements-lerobot.txt``); ``import vla_corrector`` alone
 """
 
 from vla_corrector.lerobot.adapters import LeRobotChunkPolicy, LeRobotFlowPolicy, XVLAChunkPolicy, adapt
-from vla_corrector.lerobot.tiny import TinyPolicy, tiny_pi05, tiny_smolvla, tiny_xvla
+from vla_corrector.lerobot.tiny import TinyPolicy, tiny_pi0, tiny_pi05, tiny_smolvla, tiny_xvla
 
 __all__ = [
     "LeRobotChunkPolicy",
@@ -15,6 +15,7 @@ __all__ = [
     "TinyPolicy",
     "XVLAChunkPolicy",
     "adapt",
+    "tiny_pi0",
     "tiny_pi05",
     "tiny_smolvla",
     "tiny_xvla",

@@ -30,6 +30,12 @@ policy *instance* for the duration of that call and removes it in ``finally``:
   ``s % apply_every == 0``: ``x0[0, :A] <- x0[0, :A] - eta * dloss/da_hat``. The guided ``x0`` feeds
   the next step's ``x_t`` and, at the last step, is the returned chunk.
 
+Where, in LeRobot 0.6.1: ``common/flow_matching.py`` ``euler_integrate`` lines 99 (``time = 1.0 +
+step * dt``), 115 (``v_t = denoise_step_partial_call(x_t)``, which reaches our wrapper through the
+closure), 117 (``x_t = x_t + dt * v_t``); the closures at ``smolvla/modeling_smolvla.py:760``,
+``pi05/modeling_pi05.py:656``, ``pi0/modeling_pi0.py:689``; X-VLA ``xvla/modeling_xvla.py:260-271``
+(loop, ``action = self.transformer(...)`` at 264, ``postprocess`` at 271).
+
 An unguided call is the stock ``policy.predict_action_chunk`` untouched. Observations go through
 the policy's own preprocessor pipeline (the same function for dataset frames at training time and
 for env observations at evaluation time); ``to_env`` goes through its postprocessor.
@@ -40,7 +46,7 @@ from __future__ import annotations
 import contextlib
 import inspect
 from collections.abc import Callable, Iterator, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -54,7 +60,7 @@ F32 = npt.NDArray[np.float32]
 #: ``policy.name`` -> its latent extractor, per sampler kind.
 VELOCITY_POLICIES: dict[str, Callable[[Any, dict[str, Any]], torch.Tensor]] = {
     "smolvla": _latents.smolvla_image_tokens,
-    "pi05": _latents.paligemma_image_tokens,
+    "pi05": _latents.pi05_image_tokens,
     "pi0": _latents.paligemma_image_tokens,
 }
 X0_POLICIES: dict[str, Callable[[Any, dict[str, Any]], torch.Tensor]] = {
@@ -63,7 +69,7 @@ X0_POLICIES: dict[str, Callable[[Any, dict[str, Any]], torch.Tensor]] = {
 
 
 def _as_f32_numpy(t: torch.Tensor) -> F32:
-    """A float32 C-contiguous numpy copy of ``t`` (CPU)."""
+    """``t`` as a float32 C-contiguous numpy array on the CPU (a view of ``t`` when it already is one)."""
     out: F32 = np.ascontiguousarray(t.detach().to(device="cpu", dtype=torch.float32).numpy(), dtype=np.float32)
     return out
 
@@ -148,8 +154,9 @@ class LeRobotChunkPolicy:
 
     def preprocess(self, obs: Mapping[str, Any]) -> dict[str, Any]:
         """The model batch for one observation: ``obs`` (keys ``observation.images.*`` as
-        ``(3, H, W)`` float in [0, 1], ``observation.state``, ``task``; numpy arrays are taken as
-        tensors) through the policy's preprocessor. Raises ``ValueError`` naming a missing camera,
+        ``(3, H, W)`` float in [0, 1], ``observation.state``, ``task``, as a ``LeRobotDataset`` frame or
+        LeRobot's ``preprocess_observation`` of an env observation gives them; numpy arrays are taken
+        as tensors as they are, no layout change) through the policy's preprocessor. Raises ``ValueError`` naming a missing camera,
         state or task."""
         if not isinstance(obs, Mapping):
             raise TypeError(f"obs: expected a mapping (a LeRobot observation dict), got {type(obs).__name__}")
@@ -178,6 +185,8 @@ class LeRobotChunkPolicy:
             z = self._image_tokens(batch)
         if z.ndim != 3 or z.shape[0] != 1:
             raise ValueError(f"latents: expected batch size 1, got a batch of shape {tuple(z.shape)}")
+        if self._latent_shape is None:
+            self._latent_shape = (int(z.shape[1]), int(z.shape[2]))
         return _as_f32_numpy(z[0])
 
     def _image_tokens(self, batch: dict[str, Any]) -> torch.Tensor:
@@ -261,18 +270,20 @@ class LeRobotFlowPolicy(LeRobotChunkPolicy):
         return self._extractor(self.policy, batch)
 
     def noise(self, noise: Any = None, seed: int | None = None) -> torch.Tensor | None:
-        """The ``x_1`` passed to ``predict_action_chunk``: float32 ``(1, C, max_action_dim)``, or
-        ``None`` (LeRobot's own ``sample_noise``)."""
+        """The ``x_1`` passed to ``predict_action_chunk``: float32 ``(1, C, max_action_dim)`` on the
+        policy's device (``seed``: drawn on the CPU from ``torch.Generator().manual_seed(seed)``, so
+        the same on every device), or ``None`` (LeRobot's own ``sample_noise``)."""
         shape = (1, self.chunk_size, self.model_action_dim)
         if noise is not None and seed is not None:
             raise ValueError("pass either noise or seed, not both")
+        device = next(self.policy.parameters()).device
         if seed is not None:
             gen = torch.Generator().manual_seed(int(seed))
-            return torch.randn(shape, generator=gen, dtype=torch.float32)
+            return torch.randn(shape, generator=gen, dtype=torch.float32).to(device)
         if noise is None:
             return None
         t = torch.as_tensor(np.asarray(noise, dtype=np.float32) if not isinstance(noise, torch.Tensor) else noise)
-        t = t.to(torch.float32)
+        t = t.to(dtype=torch.float32, device=device)
         if t.ndim == 2:
             t = t[None]
         if tuple(t.shape) != shape:
@@ -419,3 +430,11 @@ def adapt(policy: Any, preprocessor: Any, postprocessor: Any) -> LeRobotFlowPoli
     if name in X0_POLICIES:
         return XVLAChunkPolicy(policy, preprocessor, postprocessor)
     raise ValueError(f"no adapter for policy {name!r}; supported: {sorted(VELOCITY_POLICIES) + sorted(X0_POLICIES)}")
+
+
+if TYPE_CHECKING:
+    from vla_corrector.policy import ChunkPolicy
+
+    def _conforms(flow: LeRobotFlowPolicy, x0: XVLAChunkPolicy) -> list[ChunkPolicy]:
+        """mypy checks that both adapters satisfy the executor's ``ChunkPolicy`` protocol."""
+        return [flow, x0]

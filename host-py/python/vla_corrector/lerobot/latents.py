@@ -18,10 +18,11 @@ and evaluation latents (from env observations) are the same function of the pixe
 - pi05 / pi0 (``PI05Policy`` / ``PI0Policy``): ``_preprocess_images`` (resize-with-pad to
   ``image_resolution``, ``[0, 1] -> [-1, 1]``), then ``model.paligemma_with_expert.embed_image``
   (``get_image_features(...).pooler_output``: SigLIP ``last_hidden_state`` through PaliGemma's
-  ``multi_modal_projector`` to the Gemma width ``D``). In LeRobot 0.6.1 ``PI05Pytorch.embed_prefix``
-  concatenates these tokens into the prefix *unscaled* (no ``sqrt(D)`` factor: the normalizer line
-  of ``PiGemmaModel.forward`` is commented out), so they are returned unscaled: the features the
-  language model actually receives.
+  ``multi_modal_projector`` to the Gemma width ``D``). pi05's latents are these tokens ``* sqrt(D)``,
+  the paper's convention for pi0.5 (issue 7: "per-token, pi05 scaled by sqrt(D)"), which the
+  authors' pi0.5 correctors were trained on; pi0's are the tokens unscaled. Note that LeRobot 0.6.1's
+  ``embed_prefix`` puts both into the Gemma prefix unscaled (the normalizer line of
+  ``PiGemmaModel.forward`` is commented out), so pi05's ``Z_t`` is ``sqrt(D)`` times the prefix tokens.
 - X-VLA (``XVLAPolicy``): ``_prepare_images`` (optional resize-with-pad, views stacked with a
   validity mask), then per valid view ``model.vlm.get_image_features(img).pooler_output`` (DaViT
   features through Florence-2's ``multi_modal_projector``: spatial tokens + one temporal token,
@@ -59,12 +60,20 @@ def smolvla_image_tokens(policy: Any, batch: dict[str, Any]) -> torch.Tensor:
 
 @torch.no_grad()
 def paligemma_image_tokens(policy: Any, batch: dict[str, Any]) -> torch.Tensor:
-    """pi05 / pi0: ``multi_modal_projector(SigLIP(img))`` per camera, ``(1, L, D)``, unscaled as
-    LeRobot 0.6.1 feeds them to Gemma (see module doc)."""
+    """pi0: ``multi_modal_projector(SigLIP(img))`` per camera, ``(1, L, D)``, unscaled as LeRobot
+    0.6.1 feeds them to Gemma (see module doc)."""
     images, masks = policy._preprocess_images(batch)  # noqa: SLF001 - the policy's own image path
     pwe = policy.model.paligemma_with_expert
     out = [pwe.embed_image(img) for img, mask in zip(images, masks, strict=True) if bool(mask.all())]
     return _concat(out)
+
+
+@torch.no_grad()
+def pi05_image_tokens(policy: Any, batch: dict[str, Any]) -> torch.Tensor:
+    """pi05: ``sqrt(D) * multi_modal_projector(SigLIP(img))`` per camera, ``(1, L, D)`` (the paper's
+    scaling; see module doc)."""
+    tokens = paligemma_image_tokens(policy, batch)
+    return tokens * torch.tensor(tokens.shape[-1] ** 0.5, dtype=tokens.dtype)
 
 
 @torch.no_grad()

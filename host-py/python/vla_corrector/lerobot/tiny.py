@@ -350,6 +350,252 @@ def tiny_xvla(
     return TinyPolicy(policy, pre, post, folder, "xvla")
 
 
-def tiny_pi05(**kwargs: Any) -> TinyPolicy:
-    """Placeholder (written below)."""
-    raise NotImplementedError
+
+# --------------------------------------------------------------------------------------------
+# pi05
+
+#: Extra words of pi05's prompt ``"Task: <task>, State: <256-bin ids>;\nAction: "``.
+PI05_PROMPT_WORDS: tuple[str, ...] = ("Task", "State", "Action", *(str(i) for i in range(256)))
+
+
+def _tiny_paligemma_with_expert(
+    modeling: Any, width: int, depth: int, image_size: int, patch_size: int, vocab_size: int, expert_adarms: bool
+) -> Any:
+    """A stock ``PaliGemmaWithExpertModel`` instance with tiny text / expert / vision configs.
+
+    ``PaliGemmaWithExpertModel.__init__`` always builds the So400m SigLIP tower (27 layers of 1152,
+    about 400M parameters) and a 257152-token vocabulary, and ``PI05Pytorch.__init__`` takes the
+    Gemma sizes from ``get_gemma_config``, which knows only ``gemma_300m`` and ``gemma_2b``. So the
+    constructor's steps are run here with small values (same config fields, same classes, same
+    ``to_bfloat16_for_selected_params("float32")`` and ``_set_requires_grad()`` calls), on an
+    instance made with ``__new__``: no LeRobot code is changed or patched, and every forward
+    method used at inference (``embed_image``, ``forward``) is the stock one. ``expert_adarms``:
+    pi05's expert uses adaptive RMSNorm on the time embedding (``use_adarms=[False, True]``), pi0's
+    does not (``[False, False]``)."""
+    transformers = _module("transformers")
+    pi_gemma = _module("lerobot.policies.pi_gemma")
+    heads, head_dim = 2, width // 2
+    vlm_hf = transformers.models.auto.CONFIG_MAPPING["paligemma"](
+        vision_config={
+            "model_type": "siglip_vision_model", "hidden_size": width, "intermediate_size": 2 * width,
+            "num_hidden_layers": 1, "num_attention_heads": 2, "image_size": image_size,
+            "patch_size": patch_size, "projection_dim": width, "projector_hidden_act": "gelu_fast",
+            "vision_use_head": False,
+        },
+        text_config={
+            "model_type": "gemma", "hidden_size": width, "intermediate_size": 2 * width,
+            "num_attention_heads": heads, "head_dim": head_dim, "num_hidden_layers": depth,
+            "num_key_value_heads": 1, "hidden_activation": "gelu_pytorch_tanh", "vocab_size": vocab_size,
+        },
+        image_token_index=vocab_size - 1,
+        projection_dim=width,
+        vocab_size=vocab_size,
+    )
+    vlm_hf.text_config.use_adarms = False
+    vlm_hf.text_config.adarms_cond_dim = None
+    vlm_hf.text_config.dtype = "float32"
+    vlm_hf.vision_config.dtype = "float32"
+    expert_hf = transformers.models.auto.CONFIG_MAPPING["gemma"](
+        head_dim=head_dim, hidden_size=width, intermediate_size=2 * width, num_attention_heads=heads,
+        num_hidden_layers=depth, num_key_value_heads=1, vocab_size=vocab_size,
+        hidden_activation="gelu_pytorch_tanh", dtype="float32", use_adarms=expert_adarms,
+        adarms_cond_dim=width if expert_adarms else None,
+    )
+    pwe = modeling.PaliGemmaWithExpertModel.__new__(modeling.PaliGemmaWithExpertModel)
+    torch.nn.Module.__init__(pwe)
+    pwe.freeze_vision_encoder = False
+    pwe.train_expert_only = False
+    pwe.paligemma = pi_gemma.PaliGemmaForConditionalGenerationWithPiGemma(config=vlm_hf)
+    pwe.gemma_expert = pi_gemma.PiGemmaForCausalLM(config=expert_hf)
+    pwe.gemma_expert.model.embed_tokens = None
+    pwe.to_bfloat16_for_selected_params("float32")
+    pwe._set_requires_grad()  # noqa: SLF001
+    return pwe
+
+
+def tiny_pi05(
+    *,
+    image_keys: Sequence[str] = (CAMERA,),
+    image_shape: tuple[int, int, int] = (3, 28, 28),
+    state_dim: int = 4,
+    action_dim: int = 4,
+    chunk_size: int = 8,
+    n_action_steps: int | None = None,
+    num_steps: int = 4,
+    max_state_dim: int = 8,
+    max_action_dim: int = 8,
+    width: int = 32,
+    depth: int = 2,
+    patch_size: int = 14,
+    dataset_stats: Mapping[str, Mapping[str, torch.Tensor]] | None = None,
+    workdir: str | Path | None = None,
+    seed: int = 0,
+    words: Sequence[str] = DEFAULT_WORDS,
+    **config_overrides: Any,
+) -> TinyPolicy:
+    """A random ``PI05Policy`` (about 0.1M parameters: Gemma and expert of width ``width`` and
+    ``depth`` layers, a one-layer SigLIP of width ``width`` at ``image_shape[1]`` pixels with
+    ``patch_size`` patches, so ``(H/patch)^2`` image tokens per camera), built as
+    :func:`_tiny_paligemma_with_expert` explains: ``PI05Policy``/``PI05Pytorch`` instances made with
+    ``__new__`` and filled exactly as their constructors do, with the tiny backbone. The config keeps
+    the stock variant names (``from_pretrained`` of a saved tiny policy would build the full-size
+    model; reload one with this builder and ``load_state_dict``).
+
+    Pipelines: the steps of ``make_pi05_pre_post_processors`` in its order (rename, batch, relative
+    actions (off), normalize, ``Pi05PrepareStateTokenizerProcessorStep``, tokenizer, device /
+    unnormalize, absolute actions, cpu), with the tokenizer a local WordLevel one (the stock factory
+    hard-codes ``google/paligemma-3b-pt-224`` from the hub)."""
+    return _tiny_pi(
+        "pi05", image_keys=image_keys, image_shape=image_shape, state_dim=state_dim, action_dim=action_dim,
+        chunk_size=chunk_size, n_action_steps=n_action_steps, num_steps=num_steps, max_state_dim=max_state_dim,
+        max_action_dim=max_action_dim, width=width, depth=depth, patch_size=patch_size,
+        dataset_stats=dataset_stats, workdir=workdir, seed=seed, words=words, config_overrides=config_overrides,
+    )
+
+
+def tiny_pi0(
+    *,
+    image_keys: Sequence[str] = (CAMERA,),
+    image_shape: tuple[int, int, int] = (3, 28, 28),
+    state_dim: int = 4,
+    action_dim: int = 4,
+    chunk_size: int = 8,
+    n_action_steps: int | None = None,
+    num_steps: int = 4,
+    max_state_dim: int = 8,
+    max_action_dim: int = 8,
+    width: int = 32,
+    depth: int = 2,
+    patch_size: int = 14,
+    dataset_stats: Mapping[str, Mapping[str, torch.Tensor]] | None = None,
+    workdir: str | Path | None = None,
+    seed: int = 0,
+    words: Sequence[str] = DEFAULT_WORDS,
+    **config_overrides: Any,
+) -> TinyPolicy:
+    """A random ``PI0Policy``, built as :func:`tiny_pi05` (pi0 has a ``state_proj`` token in the
+    suffix and no adaptive RMSNorm); pipelines: the steps of ``make_pi0_pre_post_processors`` in
+    its order (rename, batch, ``Pi0NewLineProcessor``, tokenizer, device, relative actions (off),
+    normalize / unnormalize, absolute actions, cpu) with the local tokenizer."""
+    return _tiny_pi(
+        "pi0", image_keys=image_keys, image_shape=image_shape, state_dim=state_dim, action_dim=action_dim,
+        chunk_size=chunk_size, n_action_steps=n_action_steps, num_steps=num_steps, max_state_dim=max_state_dim,
+        max_action_dim=max_action_dim, width=width, depth=depth, patch_size=patch_size,
+        dataset_stats=dataset_stats, workdir=workdir, seed=seed, words=words, config_overrides=config_overrides,
+    )
+
+
+def _tiny_pi(
+    kind: str,
+    *,
+    image_keys: Sequence[str],
+    image_shape: tuple[int, int, int],
+    state_dim: int,
+    action_dim: int,
+    chunk_size: int,
+    n_action_steps: int | None,
+    num_steps: int,
+    max_state_dim: int,
+    max_action_dim: int,
+    width: int,
+    depth: int,
+    patch_size: int,
+    dataset_stats: Mapping[str, Mapping[str, torch.Tensor]] | None,
+    workdir: str | Path | None,
+    seed: int,
+    words: Sequence[str],
+    config_overrides: Mapping[str, Any],
+) -> TinyPolicy:
+    """:func:`tiny_pi05` (``kind = "pi05"``) and :func:`tiny_pi0` (``"pi0"``)."""
+    cfg_mod = _module(f"lerobot.policies.{kind}.configuration_{kind}")
+    modeling = _module(f"lerobot.policies.{kind}.modeling_{kind}")
+    proc_mod = _module(f"lerobot.policies.{kind}.processor_{kind}")
+    processor = _module("lerobot.processor")
+    pretrained = _module("lerobot.policies.pretrained")
+    is_pi05 = kind == "pi05"
+    if image_shape[1] != image_shape[2] or image_shape[1] % patch_size:
+        raise ValueError(f"image_shape: {kind} wants square images, a multiple of patch_size {patch_size}; got {image_shape!r}")
+    if action_dim > max_action_dim or state_dim > max_state_dim:
+        raise ValueError("action_dim/state_dim must not exceed max_action_dim/max_state_dim")
+    folder = _folder(workdir, f"tiny-{kind}-")
+    tok = write_word_tokenizer(folder / "tokenizer", [*words, *PI05_PROMPT_WORDS])
+    vocab_size = len(tok.get_vocab()) + 1  # + the (unused) image token id
+    inputs, outputs = _features(image_keys, image_shape, state_dim, action_dim)
+    config_cls = cfg_mod.PI05Config if is_pi05 else cfg_mod.PI0Config
+    config = config_cls(
+        input_features=inputs,
+        output_features=outputs,
+        normalization_mapping=_norm_map(),
+        chunk_size=chunk_size,
+        n_action_steps=n_action_steps or chunk_size,
+        num_inference_steps=num_steps,
+        max_state_dim=max_state_dim,
+        max_action_dim=max_action_dim,
+        image_resolution=(image_shape[1], image_shape[2]),
+        tokenizer_max_length=48,
+        dtype="float32",
+        device="cpu",
+        **dict(config_overrides),
+    )
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        pwe = _tiny_paligemma_with_expert(modeling, width, depth, image_shape[1], patch_size, vocab_size, is_pi05)
+        model_cls = modeling.PI05Pytorch if is_pi05 else modeling.PI0Pytorch
+        model = model_cls.__new__(model_cls)
+        torch.nn.Module.__init__(model)
+        model.config = config
+        model.rtc_processor = None
+        model.paligemma_with_expert = pwe
+        model.action_in_proj = torch.nn.Linear(max_action_dim, width)
+        model.action_out_proj = torch.nn.Linear(width, max_action_dim)
+        if is_pi05:
+            model.time_mlp_in = torch.nn.Linear(width, width)
+            model.time_mlp_out = torch.nn.Linear(width, width)
+        else:
+            model.state_proj = torch.nn.Linear(max_state_dim, width)
+            model.action_time_mlp_in = torch.nn.Linear(2 * width, width)
+            model.action_time_mlp_out = torch.nn.Linear(width, width)
+        model.gradient_checkpointing_enabled = False
+    policy_cls = modeling.PI05Policy if is_pi05 else modeling.PI0Policy
+    policy = policy_cls.__new__(policy_cls)
+    pretrained.PreTrainedPolicy.__init__(policy, config)
+    config.validate_features()
+    policy.config = config
+    policy.init_rtc_processor()
+    model.rtc_processor = policy.rtc_processor
+    policy.model = model
+    model.to(config.device)
+    policy.reset()
+    policy.eval()
+
+    stats = dataset_stats if dataset_stats is not None else default_stats(state_dim, action_dim)
+    steps = processor.make_default_policy_processor_steps(config, dict(stats))
+    relative = processor.RelativeActionsProcessorStep(
+        enabled=config.use_relative_actions,
+        exclude_joints=getattr(config, "relative_exclude_joints", []),
+        action_names=getattr(config, "action_feature_names", None),
+    )
+    tokenizer = processor.TokenizerProcessorStep(
+        tokenizer_name=str(folder / "tokenizer"), max_length=config.tokenizer_max_length,
+        padding_side="right", padding="max_length",
+    )
+    if is_pi05:
+        input_steps = [
+            steps.rename_observations, steps.add_batch_dim, relative, steps.normalize,
+            proc_mod.Pi05PrepareStateTokenizerProcessorStep(max_state_dim=config.max_state_dim),
+            tokenizer, steps.to_device,
+        ]
+    else:
+        input_steps = [
+            steps.rename_observations, steps.add_batch_dim, proc_mod.Pi0NewLineProcessor(), tokenizer,
+            steps.to_device, relative, steps.normalize,
+        ]
+    pre, post = processor.make_policy_processor_pipelines(
+        input_steps=input_steps,
+        output_steps=[
+            steps.unnormalize,
+            processor.AbsoluteActionsProcessorStep(enabled=config.use_relative_actions, relative_step=relative),
+            steps.to_cpu,
+        ],
+    )
+    return TinyPolicy(policy, pre, post, folder, kind)
