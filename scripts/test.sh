@@ -27,8 +27,12 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 py=$venv/bin/python
 
-echo "== Python requirements into $venv (fixtures/requirements*.txt)"
-"$py" -m pip install --quiet --disable-pip-version-check -r fixtures/requirements.txt -r fixtures/requirements-torch.txt
+echo "== Python requirements into $venv (fixtures/requirements*.txt, host-py/requirements-lerobot.txt)"
+# One resolution for all of them: lerobot 0.6.1 caps numpy and torch, the references follow its pins.
+start=$SECONDS
+"$py" -m pip install --quiet --disable-pip-version-check \
+  -r fixtures/requirements.txt -r fixtures/requirements-torch.txt -r host-py/requirements-lerobot.txt
+echo "   installed in $((SECONDS - start)) s"
 
 echo "== Python references"
 "$py" -m pytest -q fixtures

@@ -281,6 +281,10 @@ def test_to_env_inverts_the_normalization(built):
     # the preprocessor's normalizer maps the env action back to the sampler's output
     batch = b.tiny.preprocessor(dict(b.obs, action=torch.from_numpy(env)))
     np.testing.assert_allclose(batch["action"].reshape(-1).numpy(), chunk[0], rtol=1e-5, atol=1e-5)
+    # and so does the adapter's normalized_action, the corrector's action at training time
+    np.testing.assert_allclose(b.adapter.normalized_action(dict(b.obs, action=env)), chunk[0], rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="'action'"):
+        b.adapter.normalized_action(b.obs)
 
 
 # (f) ------------------------------------------------------------------------------------------

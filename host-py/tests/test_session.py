@@ -188,3 +188,17 @@ def test_guide_applies_the_schedule_and_times_the_updates():
     for bad in ({"eta": float("nan")}, {"eta": float("inf")}, {"apply_every": 0}, {"apply_every": 1.5}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             vc.OggSchedule(**bad)
+
+
+def test_vlac_convert_writes_the_folder_the_core_loads(tmp_path, capsys):
+    pytest.importorskip("torch")
+    from vla_corrector.cli import main
+
+    ckpt = GOLDEN / "corrector" / "ckpt"
+    assert main(["convert", str(ckpt / "best_model.pt"), str(tmp_path / "out")]) == 0
+    # Byte for byte what the golden conversion holds.
+    for name in ("model.safetensors", "config.json"):
+        assert (tmp_path / "out" / name).read_bytes() == (ckpt / name).read_bytes(), name
+    assert repr(vc.Corrector.load(tmp_path / "out")) == repr(vc.Corrector.load(ckpt))
+    assert main(["convert", str(tmp_path / "missing.pt"), str(tmp_path / "o2")]) == 2
+    assert "vlac convert: error:" in capsys.readouterr().err

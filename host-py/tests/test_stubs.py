@@ -42,3 +42,16 @@ def test_mypy_strict_accepts_a_usage_file():
         text=True,
     )
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_mypy_strict_accepts_the_package():
+    """Every module of the package (executor, guidance, LeRobot adapters, training, CLI) type-checks with
+    ``mypy --strict``, against the stubs of the extension module."""
+    package = Path(vc.__file__).parent
+    result = subprocess.run(
+        [sys.executable, "-m", "mypy", "--strict", "--no-incremental", "--cache-dir", "/dev/null", str(package)],
+        capture_output=True,
+        text=True,
+        cwd=package.parent,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr

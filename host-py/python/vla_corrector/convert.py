@@ -74,7 +74,7 @@ def expected_shapes(token_dim: int, action_dim: int, action_embed_dim: int, widt
 def config_json_text(cfg: Mapping[str, Any]) -> str:
     """``config.json`` as the core reads it: token_dim, action_dim, action_embed_dim, widths, k_step,
     layer_norm_eps, in that order."""
-    out = {key: int(cfg[key]) for key in ("token_dim", "action_dim", "action_embed_dim")}
+    out: dict[str, Any] = {key: int(cfg[key]) for key in ("token_dim", "action_dim", "action_embed_dim")}
     out["widths"] = [int(w) for w in cfg["widths"]]
     out["k_step"] = int(cfg["k_step"])
     out["layer_norm_eps"] = float(cfg["layer_norm_eps"])
@@ -102,7 +102,7 @@ class ConversionError(ValueError):
     """A checkpoint that cannot be converted; the message names the offending key."""
 
 
-def _as_dict(x: Any) -> dict | None:
+def _as_dict(x: Any) -> dict[str, Any] | None:
     if x is None:
         return None
     if isinstance(x, Mapping):
@@ -145,7 +145,7 @@ def extract_state_dict(ckpt: Any) -> dict[str, torch.Tensor]:
     return out
 
 
-def _lookup(sources: list[tuple[str, dict]], aliases: tuple[str, ...]) -> tuple[Any, str] | None:
+def _lookup(sources: list[tuple[str, dict[str, Any]]], aliases: tuple[str, ...]) -> tuple[Any, str] | None:
     for where, d in sources:
         for a in aliases:
             if a in d and d[a] is not None:
@@ -153,7 +153,7 @@ def _lookup(sources: list[tuple[str, dict]], aliases: tuple[str, ...]) -> tuple[
     return None
 
 
-def _widths_from(sources: list[tuple[str, dict]]) -> tuple[list[int], str] | None:
+def _widths_from(sources: list[tuple[str, dict[str, Any]]]) -> tuple[list[int], str] | None:
     for where, d in sources:
         for k in WIDTH_KEYS:
             if k in d and d[k] is not None:
@@ -190,7 +190,7 @@ def infer_from_shapes(sd: Mapping[str, torch.Tensor]) -> dict[str, Any]:
     return got
 
 
-def resolve_config(ckpt: Mapping, sd: Mapping[str, torch.Tensor], overrides: Mapping[str, Any] | None = None,
+def resolve_config(ckpt: Mapping[str, Any], sd: Mapping[str, torch.Tensor], overrides: Mapping[str, Any] | None = None,
                    notes: list[str] | None = None) -> dict[str, Any]:
     notes = notes if notes is not None else []
     overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
@@ -282,7 +282,7 @@ def check_tensors(sd: Mapping[str, torch.Tensor], cfg: Mapping[str, Any]) -> dic
     return out
 
 
-def load_checkpoint(path: str | os.PathLike, unsafe_full_load: bool = False) -> Any:
+def load_checkpoint(path: str | os.PathLike[str], unsafe_full_load: bool = False) -> Any:
     try:
         return torch.load(str(path), map_location="cpu", weights_only=not unsafe_full_load)
     except Exception as e:  # noqa: BLE001
@@ -301,14 +301,14 @@ def convert_dict(ckpt: Any, overrides: Mapping[str, Any] | None = None, notes: l
     return check_tensors(sd, cfg), cfg
 
 
-def to_safetensors(path: str | os.PathLike, overrides: Mapping[str, Any] | None = None,
+def to_safetensors(path: str | os.PathLike[str], overrides: Mapping[str, Any] | None = None,
                    unsafe_full_load: bool = False, notes: list[str] | None = None) -> tuple[bytes, str]:
     """``(model.safetensors bytes, config.json text)`` of the checkpoint at ``path``, in memory."""
     tensors, cfg = convert_dict(load_checkpoint(path, unsafe_full_load), overrides, notes)
     return safetensors_bytes(tensors), config_json_text(cfg)
 
 
-def convert(path: str | os.PathLike, out_dir: str | os.PathLike, overrides: Mapping[str, Any] | None = None,
+def convert(path: str | os.PathLike[str], out_dir: str | os.PathLike[str], overrides: Mapping[str, Any] | None = None,
             unsafe_full_load: bool = False, notes: list[str] | None = None) -> dict[str, Any]:
     """Convert ``path`` into ``out_dir/model.safetensors`` and ``out_dir/config.json``; returns the config."""
     tensors, cfg = convert_dict(load_checkpoint(path, unsafe_full_load), overrides, notes)
@@ -319,19 +319,23 @@ def convert(path: str | os.PathLike, out_dir: str | os.PathLike, overrides: Mapp
     return cfg
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    """The converter's options (shared by ``vlac convert`` and ``fixtures/convert_checkpoint.py``)."""
     ap.add_argument("checkpoint", help="best_*.pt (torch.save'd dict with state_dict, model_cfg, train_cfg)")
     ap.add_argument("out_dir", help="directory for model.safetensors and config.json")
-    ap.add_argument("--k-step", type=int, default=None, help="override / supply k_step")
-    ap.add_argument("--token-dim", type=int, default=None)
-    ap.add_argument("--action-dim", type=int, default=None)
-    ap.add_argument("--action-embed-dim", type=int, default=None)
-    ap.add_argument("--widths", type=int, nargs="+", default=None)
-    ap.add_argument("--layer-norm-eps", type=float, default=None)
+    ap.add_argument("--k-step", type=int, default=None, help="supply or override k_step (the prediction interval)")
+    ap.add_argument("--token-dim", type=int, default=None, help="supply or override D")
+    ap.add_argument("--action-dim", type=int, default=None, help="supply or override A")
+    ap.add_argument("--action-embed-dim", type=int, default=None, help="supply or override Ea")
+    ap.add_argument("--widths", type=int, nargs="+", default=None, help="supply or override the block widths")
+    ap.add_argument("--layer-norm-eps", type=float, default=None, help="supply or override the LayerNorm eps")
     ap.add_argument("--unsafe-full-load", action="store_true",
                     help="torch.load with weights_only=False (runs pickled code: trusted files only)")
-    args = ap.parse_args(argv)
+
+
+def run(args: argparse.Namespace, prog: str = "convert") -> int:
+    """Converts as ``args`` say; notes and errors on stderr as ``PROG: note|error: ...``; 0, or 2 for a
+    checkpoint that cannot be converted."""
     overrides = {
         "k_step": args.k_step, "token_dim": args.token_dim, "action_dim": args.action_dim,
         "action_embed_dim": args.action_embed_dim, "widths": args.widths, "layer_norm_eps": args.layer_norm_eps,
@@ -339,13 +343,20 @@ def main(argv: list[str] | None = None) -> int:
     notes: list[str] = []
     try:
         cfg = convert(args.checkpoint, args.out_dir, overrides, args.unsafe_full_load, notes)
-    except ConversionError as e:
-        print(f"convert: error: {e}", file=sys.stderr)
+    except (ConversionError, OSError) as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     for n in notes:
-        print(f"convert: note: {n}", file=sys.stderr)
+        print(f"{prog}: note: {n}", file=sys.stderr)
     print(f"wrote {Path(args.out_dir) / 'model.safetensors'} and config.json: {cfg}")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The converter as a script."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    add_arguments(ap)
+    return run(ap.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -732,12 +732,13 @@ def train_corrector(
 
 
 def plot_history(history: History, path: str | os.PathLike[str]) -> None:
-    """A PNG of the run: left, training and validation loss per epoch (log scale when positive; epoch 0
-    is the validation loss before training), the best epoch marked; right, the validation cosine per
+    """A PNG of the run: left, training and validation loss per epoch (log scale when it spans more than
+    20x; epoch 0 is the validation loss before training), the best epoch marked; right, the validation cosine per
     epoch (epoch 0 likewise). Drawn with matplotlib's Agg canvas directly (no pyplot, no global backend
     change)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
 
     fig = Figure(figsize=(10, 4), layout="constrained")
     FigureCanvasAgg(fig)
@@ -753,12 +754,13 @@ def plot_history(history: History, path: str | os.PathLike[str]) -> None:
             ax.axvline(history.best_epoch, color="0.5", ls="--", lw=1)
             ax.plot([history.best_epoch], [value], "*", ms=12, color="C3", label=f"best (epoch {history.best_epoch})")
     values = [v for v in [*history.train_loss, history.initial_val_loss, *history.val_loss] if math.isfinite(v)]
-    if values and min(values) > 0:
+    if values and min(values) > 0 and max(values) > 20 * min(values):
         ax_loss.set_yscale("log")
     beta = history.settings.get("beta", "?")
     ax_loss.set(xlabel="epoch", ylabel=f"loss = MSE + {beta} (1 - cos)", title="corrector loss")
     ax_cos.set(xlabel="epoch", ylabel="mean cos(dZ_hat, dZ)", title="direction")
     for ax in (ax_loss, ax_cos):
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(True, alpha=0.3)
         ax.legend()
     fig.savefig(os.fspath(path), dpi=110)

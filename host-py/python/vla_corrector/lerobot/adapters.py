@@ -193,6 +193,19 @@ class LeRobotChunkPolicy:
         """``(1, L, D)`` image tokens of a preprocessed batch (per backbone)."""
         raise NotImplementedError
 
+    def normalized_action(self, obs: Mapping[str, Any]) -> F32:
+        """The ``action`` of a dataset frame in the policy's normalized action space (the policy's
+        preprocessor, ``MEAN_STD``: ``(a - mean) / std``): what :meth:`predict_chunk` returns and so
+        what the corrector takes, at training (``train.extract_episodes(..., action_fn=this)``) and at
+        run time alike. float32 ``(action_dim,)``."""
+        if not isinstance(obs, Mapping) or "action" not in obs:
+            raise ValueError("obs: expected a frame with an 'action' (a LeRobotDataset item)")
+        action = self.preprocess(obs)["action"]
+        flat = _as_f32_numpy(torch.as_tensor(action)).reshape(-1)
+        if flat.shape[0] < self.action_dim:
+            raise ValueError(f"action: expected {self.action_dim} values, got {flat.shape[0]}")
+        return np.ascontiguousarray(flat[: self.action_dim])
+
     def to_env(self, action: Any) -> F32:
         """One normalized action ``(action_dim,)`` (a row of :meth:`predict_chunk`) -> the env action
         through the policy's postprocessor (``MEAN_STD``: ``a * std + mean``), float32 ``(action_dim,)``."""
