@@ -222,12 +222,17 @@ def tiny_smolvla(
     workdir: str | Path | None = None,
     seed: int = 0,
     words: Sequence[str] = DEFAULT_WORDS,
+    vision_width: int = 32,
+    text_width: int = 32,
+    patch_size: int = 8,
     **config_overrides: Any,
 ) -> TinyPolicy:
-    """A random ``SmolVLAPolicy`` (about 0.15M parameters) and the stock SmolVLA pipelines.
+    """A random ``SmolVLAPolicy`` (about 0.15M parameters at the default widths) and the stock SmolVLA
+    pipelines.
 
     The VLM is :func:`write_tiny_smolvlm` at ``image_size = image_shape[1]`` (square images; the
-    policy resizes-with-pad every camera to that size); ``num_vlm_layers = 4``; ``max_*_dim``
+    policy resizes-with-pad every camera to that size) with ``vision_width``, ``text_width`` (the
+    latents' ``D``) and ``patch_size``; ``num_vlm_layers = 4``; ``max_*_dim``
     are the padded widths of state / action inside the model (the sampler works on
     ``(chunk_size, max_action_dim)``). Weights are drawn after ``torch.manual_seed(seed)``."""
     cfg_mod = _module("lerobot.policies.smolvla.configuration_smolvla")
@@ -238,7 +243,8 @@ def tiny_smolvla(
     if action_dim > max_action_dim or state_dim > max_state_dim:
         raise ValueError("action_dim/state_dim must not exceed max_action_dim/max_state_dim")
     folder = _folder(workdir, "tiny-smolvla-")
-    write_tiny_smolvlm(folder / "vlm", image_size=image_shape[1], words=words)
+    write_tiny_smolvlm(folder / "vlm", image_size=image_shape[1], patch_size=patch_size, vision_width=vision_width,
+                       text_width=text_width, words=words)
     inputs, outputs = _features(image_keys, image_shape, state_dim, action_dim)
     config = cfg_mod.SmolVLAConfig(
         vlm_model_name=str(folder / "vlm"),

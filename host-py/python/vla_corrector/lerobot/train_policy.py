@@ -1,0 +1,227 @@
+"""Training a tiny LeRobot flow-matching policy from scratch on a LeRobotDataset, on the CPU.
+
+The loop is LeRobot's own (``lerobot_train.update_policy``): a batch of dataset items with the action
+chunk of ``chunk_size`` steps (``delta_timestamps`` from the policy config, padded past an episode's end
+with ``action_is_pad``), the policy's preprocessor, ``loss, _ = policy.forward(batch)`` (flow matching:
+``x_t = t * noise + (1 - t) * actions``, target ``noise - actions``), AdamW, gradient clipping, a
+linear warm-up then cosine decay. The normalization statistics are the dataset's (``meta.stats``), so
+the policy works in the same normalized action space at training, at evaluation and for the corrector.
+
+A trained policy is a folder: ``policy.safetensors`` (the weights), ``spec.json`` (how to rebuild the
+tiny architecture, :class:`PolicySpec`), ``stats.json`` (the normalization statistics) and
+``history.json`` (loss per step). :func:`load_policy` rebuilds it offline.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from vla_corrector.lerobot.tiny import TinyPolicy, tiny_smolvla
+
+#: The policy kinds :class:`PolicySpec` can rebuild.
+KINDS = ("smolvla",)
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """The tiny architecture of a trained policy: everything :func:`tiny_smolvla` needs to rebuild it.
+
+    ``image_keys`` in the dataset's camera order, ``image_shape`` ``(3, H, W)``, ``state_dim`` /
+    ``action_dim`` the dataset's, ``chunk_size`` ``C``, ``num_steps`` ``N`` (denoising steps),
+    ``vision_width`` / ``text_width`` (the latents' ``D``) / ``patch_size`` of the tiny SmolVLM.
+    """
+
+    kind: str
+    image_keys: tuple[str, ...]
+    image_shape: tuple[int, int, int]
+    state_dim: int
+    action_dim: int
+    chunk_size: int = 50
+    num_steps: int = 10
+    vision_width: int = 64
+    text_width: int = 64
+    patch_size: int = 8
+    max_state_dim: int = 8
+    max_action_dim: int = 8
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"kind: expected one of {KINDS}, got {self.kind!r}")
+        for name in ("state_dim", "action_dim", "chunk_size", "num_steps", "vision_width", "text_width"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name}: expected a positive integer, got {getattr(self, name)!r}")
+
+    def build(self, stats: Mapping[str, Mapping[str, torch.Tensor]], workdir: Path, seed: int = 0) -> TinyPolicy:
+        """The policy with random weights (drawn after ``torch.manual_seed(seed)``) and its pipelines
+        over ``stats``; the tiny VLM's files go to ``workdir``."""
+        return tiny_smolvla(
+            image_keys=self.image_keys, image_shape=self.image_shape, state_dim=self.state_dim,
+            action_dim=self.action_dim, chunk_size=self.chunk_size, num_steps=self.num_steps,
+            max_state_dim=self.max_state_dim, max_action_dim=self.max_action_dim, dataset_stats=stats,
+            workdir=workdir, seed=seed, vision_width=self.vision_width, text_width=self.text_width,
+            patch_size=self.patch_size,
+        )
+
+    def to_json(self) -> str:
+        """``spec.json``."""
+        return json.dumps(asdict(self), indent=2) + "\n"
+
+    @classmethod
+    def from_json(cls, text: str) -> PolicySpec:
+        """The spec of ``spec.json``."""
+        raw = json.loads(text)
+        raw["image_keys"] = tuple(raw["image_keys"])
+        raw["image_shape"] = tuple(raw["image_shape"])
+        return cls(**raw)
+
+
+@dataclass
+class PolicyHistory:
+    """Loss per optimizer step, the learning rate per step, and the wall time."""
+
+    loss: list[float] = field(default_factory=list)
+    lr: list[float] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """For ``history.json``."""
+        return {"loss": self.loss, "lr": self.lr, "seconds": self.seconds}
+
+
+def dataset_stats(meta_stats: Mapping[str, Mapping[str, Any]], keys: tuple[str, ...]) -> dict[str, dict[str, torch.Tensor]]:
+    """The normalization statistics of ``keys`` from a dataset's ``meta.stats``, as float32 tensors."""
+    out: dict[str, dict[str, torch.Tensor]] = {}
+    for key in keys:
+        if key not in meta_stats:
+            raise ValueError(f"the dataset has no statistics for {key!r} (it has {sorted(meta_stats)})")
+        out[key] = {
+            name: torch.as_tensor(value, dtype=torch.float32).reshape(-1)
+            for name, value in meta_stats[key].items()
+            if name in ("mean", "std", "min", "max", "q01", "q99")
+        }
+    return out
+
+
+def cosine_with_warmup(step: int, total: int, warmup: int, floor: float = 0.05) -> float:
+    """The learning-rate factor at ``step``: ``step / warmup`` during the warm-up, then
+    ``floor + (1 - floor) (1 + cos(pi p)) / 2`` with ``p`` the fraction of the rest done."""
+    if step < warmup:
+        return (step + 1) / warmup
+    p = (step - warmup) / max(1, total - warmup)
+    return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * min(1.0, p)))
+
+
+def train_policy(
+    dataset: Any,
+    spec: PolicySpec,
+    out_dir: str | Path,
+    *,
+    steps: int = 2000,
+    batch_size: int = 32,
+    lr: float = 1e-3,
+    weight_decay: float = 1e-4,
+    grad_clip: float = 10.0,
+    warmup: int = 100,
+    seed: int = 0,
+    progress: bool = True,
+) -> tuple[TinyPolicy, PolicyHistory]:
+    """Trains ``spec``'s policy on ``dataset`` (a ``LeRobotDataset`` opened with
+    :func:`action_chunk_timestamps`) for ``steps`` optimizer steps and saves it to ``out_dir``.
+
+    Deterministic for a seed on one thread: the weights, the batch order and the flow-matching noise
+    all come from generators seeded from ``seed``."""
+    from torch.utils.data import DataLoader
+    from tqdm import tqdm  # type: ignore[import-untyped]
+
+    if steps < 1 or batch_size < 1:
+        raise ValueError("steps and batch_size must be >= 1")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stats = dataset_stats(dataset.meta.stats, ("observation.state", "action"))
+    tiny = spec.build(stats, out / "vlm", seed=seed)
+    policy = tiny.policy
+    policy.train()
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=lr, weight_decay=weight_decay)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: cosine_with_warmup(s, steps, warmup))
+    loader_gen = torch.Generator().manual_seed(seed)
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=True, drop_last=False, generator=loader_gen,
+                        num_workers=0)
+    history = PolicyHistory()
+    began = time.perf_counter()
+    bar = tqdm(total=steps, desc="train-policy", unit="step", disable=not progress)
+    step = 0
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed + 1)
+        while step < steps:
+            for raw in loader:
+                batch = tiny.preprocessor(raw)
+                loss, _ = policy.forward(batch)
+                if not torch.isfinite(loss):
+                    raise FloatingPointError(f"train-policy: the loss is {loss.item()} at step {step}")
+                optimizer.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(policy.parameters(), grad_clip)
+                optimizer.step()
+                history.loss.append(float(loss.item()))
+                history.lr.append(float(scheduler.get_last_lr()[0]))
+                scheduler.step()
+                step += 1
+                bar.update(1)
+                bar.set_postfix(loss=f"{history.loss[-1]:.4f}")
+                if step >= steps:
+                    break
+    bar.close()
+    history.seconds = time.perf_counter() - began
+    policy.eval()
+    save_policy(tiny, spec, stats, out, history)
+    return tiny, history
+
+
+def action_chunk_timestamps(spec: PolicySpec, fps: float) -> dict[str, list[float]]:
+    """``delta_timestamps`` for a dataset that trains ``spec``: the action chunk ``a_t .. a_{t+C-1}``."""
+    return {"action": [i / fps for i in range(spec.chunk_size)]}
+
+
+def save_policy(
+    tiny: TinyPolicy,
+    spec: PolicySpec,
+    stats: Mapping[str, Mapping[str, torch.Tensor]],
+    out_dir: Path,
+    history: PolicyHistory | None = None,
+) -> None:
+    """Writes ``policy.safetensors``, ``spec.json``, ``stats.json`` (and ``history.json``) to ``out_dir``."""
+    from safetensors.torch import save_model
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    save_model(tiny.policy, str(out_dir / "policy.safetensors"))
+    (out_dir / "spec.json").write_text(spec.to_json())
+    plain = {k: {n: v.tolist() for n, v in d.items()} for k, d in stats.items()}
+    (out_dir / "stats.json").write_text(json.dumps(plain, indent=1) + "\n")
+    if history is not None:
+        (out_dir / "history.json").write_text(json.dumps(history.to_dict()) + "\n")
+
+
+def load_policy(folder: str | Path, workdir: str | Path | None = None) -> TinyPolicy:
+    """The policy :func:`train_policy` saved in ``folder`` (evaluation mode), rebuilt offline; the tiny
+    VLM's files go to ``workdir`` (default ``folder/vlm``)."""
+    from safetensors.torch import load_model
+
+    path = Path(folder)
+    for name in ("policy.safetensors", "spec.json", "stats.json"):
+        if not (path / name).is_file():
+            raise FileNotFoundError(f"{path / name}: not a trained policy folder (train_policy writes it)")
+    spec = PolicySpec.from_json((path / "spec.json").read_text())
+    raw = json.loads((path / "stats.json").read_text())
+    stats = {k: {n: torch.tensor(v, dtype=torch.float32) for n, v in d.items()} for k, d in raw.items()}
+    tiny = spec.build(stats, Path(workdir) if workdir is not None else path / "vlm")
+    load_model(tiny.policy, str(path / "policy.safetensors"))
+    tiny.policy.eval()
+    return tiny
