@@ -44,14 +44,15 @@ def test_mypy_strict_accepts_a_usage_file():
     assert result.returncode == 0, result.stdout + result.stderr
 
 
-def test_mypy_strict_accepts_the_package():
+def test_mypy_strict_accepts_the_package(tmp_path):
     """Every module of the package (executor, guidance, LeRobot adapters, training, CLI) type-checks with
-    ``mypy --strict``, against the stubs of the extension module."""
-    package = Path(vc.__file__).parent
+    ``mypy --strict``, against the stubs of the extension module: the installed package, found the way a
+    user's mypy finds it (``-p``, from a directory of its own)."""
     result = subprocess.run(
-        [sys.executable, "-m", "mypy", "--strict", "--no-incremental", "--cache-dir", "/dev/null", str(package)],
+        [sys.executable, "-m", "mypy", "--strict", "--no-incremental", "--cache-dir", "/dev/null", "-p", "vla_corrector"],
         capture_output=True,
         text=True,
-        cwd=package.parent,
+        cwd=tmp_path,
     )
     assert result.returncode == 0, result.stdout + result.stderr
+    assert "Success" in result.stdout

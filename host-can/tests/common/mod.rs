@@ -1,0 +1,39 @@
+//! Shared helpers of the integration tests: finding a Python that has the cross-check packages.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// The crate's `tests/piper_sdk/` folder.
+pub fn piper_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests").join("piper_sdk")
+}
+
+/// A Python interpreter that imports every module of `modules`: `$VLAC_CAN_PYTHON` if set, else the
+/// workspace's `.venv` (where `scripts/test.sh` installs `host-can/requirements-test.txt`), else
+/// `python3`. `Err` says why none qualifies: the caller skips with that reason, except under CI
+/// (`CI` set), where a missing peer is a failure, so that the cross-checks cannot silently not run.
+pub fn python_with(modules: &[&str]) -> Result<PathBuf, String> {
+    let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).parent().map(Path::to_path_buf).unwrap_or_default();
+    let mut candidates: Vec<PathBuf> = Vec::new();
+    if let Some(p) = std::env::var_os("VLAC_CAN_PYTHON") {
+        candidates.push(PathBuf::from(p));
+    }
+    candidates.push(workspace.join(".venv/bin/python"));
+    candidates.push(PathBuf::from("python3"));
+    let import = format!("import {}", modules.join(", "));
+    for py in &candidates {
+        let ok = Command::new(py).args(["-c", &import]).output().is_ok_and(|o| o.status.success());
+        if ok {
+            return Ok(py.clone());
+        }
+    }
+    let why = format!(
+        "no Python with `{import}` (tried $VLAC_CAN_PYTHON, {}/.venv, python3); install with \
+         `pip install -r host-can/requirements-test.txt`",
+        workspace.display()
+    );
+    assert!(std::env::var_os("CI").is_none(), "{why} (CI is set: the cross-check must run)");
+    Err(why)
+}
