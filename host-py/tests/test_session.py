@@ -144,7 +144,7 @@ def _big_corrector(tmp_path):
 
 def test_the_gil_is_released_during_corrector_calls(tmp_path):
     corrector, d, a = _big_corrector(tmp_path)
-    z = np.ones((128, d), np.float32)
+    z = np.ones((768, d), np.float32)  # about 0.1 s a call in a release build, longer in a debug one
     act = np.zeros(a, np.float32)
     ticks = []
     stop = threading.Event()

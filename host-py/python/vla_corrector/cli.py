@@ -10,6 +10,7 @@ no traceback (``vlac --debug ...`` re-raises it instead). Heavy imports (torch, 
 
 Subcommands here:
 
+- ``metaworld``: the MetaWorld reproduction's cached stages (:mod:`vla_corrector.experiments.metaworld`).
 - ``convert``: the authors' ``best_*.pt`` corrector checkpoints into ``model.safetensors`` + ``config.json``
   (:mod:`vla_corrector.convert`).
 - ``train-corrector``: train the corrector MLP ``M(Z_t, a_t) -> Z_{t+k} - Z_t`` on latent episodes
@@ -469,6 +470,16 @@ register(
         ),
     )
 )
+
+
+def _register_experiments() -> None:
+    """``vlac metaworld STAGE``: the MetaWorld pipeline (its own sub-commands, imported lazily)."""
+    from vla_corrector.experiments.metaworld.cli import add_cli
+
+    add_cli(register)
+
+
+_register_experiments()
 
 
 if __name__ == "__main__":

@@ -1,0 +1,1 @@
+"""Experiments built on VLA-Corrector (simulation pipelines; extra dependencies per experiment)."""

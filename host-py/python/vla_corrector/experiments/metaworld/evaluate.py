@@ -1,0 +1,312 @@
+"""Evaluation cells of the MetaWorld experiment: one policy, one task, one horizon, one variant, a block
+of paired seeds.
+
+A cell runs its episodes in one process: :class:`~vla_corrector.experiments.metaworld.env.MetaWorldEnv`
+(full-length episodes, no early stop), the trained policy through the LeRobot adapter, and the
+:class:`~vla_corrector.AdaptiveHorizonExecutor` in one of three variants (SPEC section 5, the paper's
+ablation):
+
+- ``open_loop``: a fixed horizon ``H``, no monitor (the baseline);
+- ``truncation``: the monitor truncates a stale chunk on an Interrupt; the replan is unguided;
+- ``truncation_ogg``: the same, and the replan after each Interrupt is guided by OGG (``eta``).
+
+Pairing: episode ``i`` of every variant and horizon starts from the same initial state (the env seed
+``EVAL_SEEDS.start + offset + i``) with the same policy noise stream (``torch.manual_seed`` of that seed
+at the episode's start), so variants differ only by what they do.
+
+An episode's result is a flat dict (:func:`run_episode`), and its per-step trace (score, threshold,
+events, calls) is kept for the plots. Cells are independent: :func:`run_cells` runs them in local
+processes or on a Ray cluster; a cell that raises is retried once and then reported as failed, never
+silently missing.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["VARIANTS", "EvalCell", "CellResult", "run_cell", "run_episode", "run_cells"]
+
+#: The variants of the ablation, in report order.
+VARIANTS: Final = ("open_loop", "truncation", "truncation_ogg")
+
+
+@dataclass(frozen=True)
+class EvalCell:
+    """One independent unit of the sweep.
+
+    Attributes:
+        task: MetaWorld v3 task.
+        horizon: ``H``, actions executed per chunk (at most the policy's chunk size).
+        variant: one of :data:`VARIANTS`.
+        seeds: the env seeds of its episodes (paired across variants and horizons).
+        policy_dir: a folder written by ``vla_corrector.lerobot.train_policy``.
+        corrector_dir: a corrector folder (``model.safetensors`` + ``config.json``); unused by
+            ``open_loop``.
+        preset: the detector preset, ``"paper"`` or ``"reference_eval"``, or a path to a JSON file of
+            ``DetectorConfig`` keywords.
+        eta: OGG strength (``truncation_ogg`` only).
+        image_size, episode_length: the env's (as the policy was trained).
+        disturbance: the name of a disturbance (None: none), applied by ``disturb`` hooks.
+    """
+
+    task: str
+    horizon: int
+    variant: str
+    seeds: tuple[int, ...]
+    policy_dir: str
+    corrector_dir: str
+    preset: str = "reference_eval"
+    eta: float = 1.0
+    image_size: int = 64
+    episode_length: int = 300
+    disturbance: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant: expected one of {VARIANTS}, got {self.variant!r}")
+        if self.horizon < 1:
+            raise ValueError(f"horizon: expected >= 1, got {self.horizon}")
+        if not self.seeds:
+            raise ValueError("seeds: a cell needs at least one episode")
+
+    @property
+    def key(self) -> str:
+        """A readable, unique name: ``task/H10/truncation_ogg/eta1/seeds1000000-1000009``."""
+        eta = f"/eta{self.eta:g}" if self.variant == "truncation_ogg" else ""
+        dist = f"/{self.disturbance}" if self.disturbance else ""
+        return f"{self.task}/H{self.horizon}/{self.variant}{eta}{dist}/seeds{self.seeds[0]}-{self.seeds[-1]}"
+
+
+@dataclass
+class CellResult:
+    """What a cell returned: its episodes (one dict each), or the error after the retries."""
+
+    cell: EvalCell
+    episodes: list[dict[str, Any]]
+    traces: list[dict[str, npt.NDArray[Any]]]
+    error: str | None = None
+    attempts: int = 1
+    seconds: float = 0.0
+
+
+def detector_config(preset: str) -> Any:
+    """The ``DetectorConfig`` of ``preset``: ``paper``, ``reference_eval`` or a JSON file of keywords."""
+    import json
+
+    import vla_corrector as vc
+
+    if preset == "paper":
+        return vc.DetectorConfig.paper()
+    if preset == "reference_eval":
+        return vc.DetectorConfig.reference_eval()
+    path = Path(preset)
+    if not path.is_file():
+        raise ValueError(f"preset: expected 'paper', 'reference_eval' or a JSON file, got {preset!r}")
+    raw = json.loads(path.read_text())
+    if "hard_retrigger" in raw and raw["hard_retrigger"] is not None:
+        raw["hard_retrigger"] = tuple(raw["hard_retrigger"])
+    return vc.DetectorConfig(**raw)
+
+
+class _Loaded:
+    """The policy and corrector of one process, loaded once for all its cells."""
+
+    cache: dict[tuple[str, str], tuple[Any, Any, Any]] = {}
+
+    @classmethod
+    def get(cls, policy_dir: str, corrector_dir: str) -> tuple[Any, Any, Any]:
+        key = (policy_dir, corrector_dir)
+        if key not in cls.cache:
+            import vla_corrector as vc
+            from vla_corrector.lerobot import adapt
+            from vla_corrector.lerobot.train_policy import load_policy
+
+            work = Path(os.environ.get("TMPDIR", "/tmp")) / f"vlac-eval-{os.getpid()}"
+            tiny = load_policy(policy_dir, workdir=work)
+            adapter = adapt(tiny.policy, tiny.preprocessor, tiny.postprocessor)
+            corrector = vc.Corrector.load(corrector_dir) if corrector_dir else None
+            cls.cache[key] = (tiny, adapter, corrector)
+        return cls.cache[key]
+
+
+def run_episode(
+    cell: EvalCell,
+    seed: int,
+    env: Any,
+    adapter: Any,
+    corrector: Any,
+    disturb: Callable[[Any, int], None] | None = None,
+) -> tuple[dict[str, Any], dict[str, npt.NDArray[Any]]]:
+    """One full-length episode of ``cell`` from env seed ``seed``: ``(result, trace columns)``.
+
+    ``disturb(env, step)``, when given, runs before every step and may move objects (the disturbance
+    suite); it must decide from the task phase, identically for every variant."""
+    import torch
+
+    import vla_corrector as vc
+
+    if cell.horizon > adapter.chunk_size:
+        raise ValueError(f"horizon {cell.horizon} exceeds the policy's chunk size {adapter.chunk_size}")
+    if cell.variant == "open_loop":
+        executor = vc.AdaptiveHorizonExecutor(adapter, horizon=cell.horizon)
+    else:
+        if corrector is None:
+            raise ValueError(f"variant {cell.variant} needs a corrector")
+        ogg = vc.OggSchedule(eta=cell.eta) if cell.variant == "truncation_ogg" else None
+        executor = vc.AdaptiveHorizonExecutor(adapter, horizon=cell.horizon, corrector=corrector,
+                                              config=detector_config(cell.preset), ogg=ogg)
+    torch.manual_seed(seed)
+    obs, _ = env.reset(seed)
+    began = time.perf_counter()
+    truncated = False
+    while not truncated:
+        if disturb is not None:
+            disturb(env, env.steps)
+        action = executor.select_action(obs)
+        obs, _, _, truncated, _ = env.step(action)
+    wall = time.perf_counter() - began
+    summary = executor.summary(success=env.ever_succeeded)
+    trace = executor.trace.to_numpy()
+    guided = trace[trace["guided"]]
+    plain_calls = trace[(trace["calls"] > 0) & ~trace["guided"]]
+    result: dict[str, Any] = {
+        "task": cell.task,
+        "horizon": cell.horizon,
+        "variant": cell.variant,
+        "eta": cell.eta if cell.variant == "truncation_ogg" else None,
+        "preset": cell.preset,
+        "disturbance": cell.disturbance,
+        "seed": seed,
+        "success": bool(env.ever_succeeded),
+        "success_step": env.success_step,
+        "steps": summary.steps,
+        "calls": summary.calls,
+        "guided_calls": summary.guided_calls,
+        "interrupts": summary.interrupts,
+        "recoveries": summary.recoveries,
+        "recovery_rate": summary.recovery_rate,
+        "realized_horizons": list(summary.realized_horizons),
+        "mean_realized_horizon": summary.mean_realized_horizon,
+        "clip_steps": env.clip_steps,
+        "ms_per_call": float(np.median(plain_calls["policy_ms"])) if len(plain_calls) else None,
+        "ms_per_guided_call": float(np.median(guided["policy_ms"] + guided["guidance_ms"])) if len(guided) else None,
+        "wall_s": wall,
+    }
+    columns = {name: trace[name] for name in ("score", "smoothed", "t_on", "t_off", "interrupt", "calls", "guided")}
+    return result, columns
+
+
+def run_cell(cell: EvalCell, disturb_factory: Callable[[EvalCell], Callable[[Any, int], None] | None] | None = None) -> CellResult:
+    """Runs every episode of ``cell`` in this process (policy and corrector loaded once per process)."""
+    import torch
+
+    from vla_corrector.experiments.metaworld.env import EnvConfig, MetaWorldEnv
+
+    torch.set_num_threads(1)
+    began = time.perf_counter()
+    _, adapter, corrector = _Loaded.get(cell.policy_dir, cell.corrector_dir if cell.variant != "open_loop" else "")
+    env = MetaWorldEnv(EnvConfig(cell.task, image_size=cell.image_size, episode_length=cell.episode_length))
+    episodes, traces = [], []
+    try:
+        for seed in cell.seeds:
+            disturb = disturb_factory(cell) if disturb_factory is not None else None
+            result, trace = run_episode(cell, seed, env, adapter, corrector, disturb)
+            episodes.append(result)
+            traces.append(trace)
+    finally:
+        env.close()
+    return CellResult(cell, episodes, traces, seconds=time.perf_counter() - began)
+
+
+def _run_with_retry(cell: EvalCell, retries: int) -> CellResult:
+    """``run_cell`` with ``retries`` more attempts; the last error is reported in the result."""
+    error = ""
+    for attempt in range(1, retries + 2):
+        try:
+            result = run_cell(cell)
+            result.attempts = attempt
+            return result
+        except Exception:  # noqa: BLE001 - reported in the result, never swallowed
+            error = traceback.format_exc()
+    return CellResult(cell, [], [], error=error, attempts=retries + 1)
+
+
+def run_cells(
+    cells: Sequence[EvalCell],
+    *,
+    workers: int = 2,
+    ray_address: str | None = None,
+    retries: int = 1,
+    progress: bool = True,
+    on_result: Callable[[CellResult], None] | None = None,
+) -> list[CellResult]:
+    """Runs ``cells`` (independent) in ``workers`` local processes, or on the Ray cluster at
+    ``ray_address`` (``"local"`` starts one in this process); results in the order of ``cells``.
+
+    Every cell is seeded, so the results do not depend on which worker ran it. A cell that raises is
+    retried ``retries`` times, then returned with its ``error``; ``on_result`` sees each result as it
+    arrives (to store it)."""
+    from tqdm.auto import tqdm  # type: ignore[import-untyped]
+
+    results: dict[int, CellResult] = {}
+    bar = tqdm(total=len(cells), desc="eval cells", unit="cell", disable=not progress)
+
+    def done(i: int, r: CellResult) -> None:
+        results[i] = r
+        if on_result is not None:
+            on_result(r)
+        bar.update(1)
+        bar.set_postfix(failed=sum(1 for x in results.values() if x.error))
+
+    if ray_address is not None:
+        for i, r in _ray_map(cells, ray_address, retries):
+            done(i, r)
+    elif workers <= 1:
+        for i, cell in enumerate(cells):
+            done(i, _run_with_retry(cell, retries))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        # spawn: a fresh interpreter per worker (no forked torch threads or GL contexts).
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(_run_with_retry, cell, retries): i for i, cell in enumerate(cells)}
+            for future in as_completed(futures):
+                done(futures[future], future.result())
+    bar.close()
+    return [results[i] for i in range(len(cells))]
+
+
+def _ray_map(cells: Sequence[EvalCell], address: str, retries: int) -> Iterable[tuple[int, CellResult]]:
+    """Runs the cells as Ray tasks (one CPU each); yields ``(index, result)`` as they finish."""
+    try:
+        import ray  # type: ignore[import-not-found]
+    except ImportError as e:
+        raise RuntimeError("--ray needs Ray: pip install 'ray[default]' (see host-py/requirements-lerobot.txt)") from e
+    if not ray.is_initialized():
+        if address == "local":
+            ray.init(num_cpus=os.cpu_count() or 1, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address)
+    remote = ray.remote(num_cpus=1)(_run_with_retry)
+    pending = {remote.remote(cell, retries): i for i, cell in enumerate(cells)}
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        for ref in ready:
+            yield pending.pop(ref), ray.get(ref)
+
+
+def cell_to_dict(cell: EvalCell) -> dict[str, Any]:
+    """The cell as JSON-ready data."""
+    out = asdict(cell)
+    out["seeds"] = list(cell.seeds)
+    return out
