@@ -11,6 +11,13 @@
 //!   ([`transport::memory`]), python-can's `udp_multicast` wire format ([`transport::udp_multicast`])
 //!   and SocketCAN (`transport::socketcan`, feature `socketcan`). Bus errors, bus-off and silence are
 //!   [`BusState`]s and [`BusError`]s the caller sees, never swallowed.
+//! * [`executor`]: the real-time chunk executor: [`executor::Executor::tick`] streams joint targets
+//!   interpolated from the current action chunk at a fixed rate (driver: [`executor::driver`]),
+//!   feeds a core `Monitor` once per policy step, drops the stale rest and replans on an Interrupt,
+//!   and enforces the safety rules (joint limits, step limit, feedback watchdog, arm faults,
+//!   emergency stop) as the typed states of [`executor::LoopState`]; no allocation, no blocking.
+//! * [`emulator`]: an emulated PiPER over any [`CanBus`] (first-order joints, 200 Hz feedback, fault
+//!   injection); binary `piper-emulator` runs it on `udp_multicast`.
 //! * [`Frame`]: a classic CAN frame (11-bit id, 0..=8 bytes) independent of any transport.
 //!
 //! ```
@@ -30,6 +37,8 @@
 #![warn(clippy::pedantic)]
 #![allow(clippy::module_name_repetitions)]
 
+pub mod emulator;
+pub mod executor;
 mod frame;
 pub mod protocol;
 pub mod transport;

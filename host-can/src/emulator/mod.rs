@@ -1,0 +1,493 @@
+//! An AgileX PiPER emulator that speaks the arm's CAN protocol over any [`CanBus`]: the in-memory bus
+//! for unit tests, `udp_multicast` for network-namespace tests and for python-can tools such as
+//! `piper_sdk` (binary `piper-emulator`).
+//!
+//! The model, per [`ArmEmulator::step`] at time `now`:
+//!
+//! * **Commands** (drained every step): 0x471 enables / disables motors (7 or 0xFF = all); 0x151
+//!   sets the control and move mode (refused while [`EmulatorFaults::refuse_mode`]); 0x155-0x157
+//!   set the joint targets of their two joints, but only in CAN command mode + MOVE J, with motors
+//!   enabled and no emergency stop; a target outside [`Joint::limits`] is ignored and raises the
+//!   joint's angle-limit bit in 0x2A1 (as the arm reports it) until a valid target arrives; 0x159
+//!   sets the gripper target; 0x150 `Stop` freezes the arm and reports `EmergencyStop`, `Resume`
+//!   clears it.
+//! * **Dynamics**: first order, each joint `x += (target - x) (1 - exp(-dt / tau))` with the time
+//!   constant `tau` ([`EmulatorConfig::time_constant`], default 50 ms); the gripper likewise. Disabled
+//!   motors, a stalled joint ([`EmulatorFaults::stalled`]) and an emergency stop hold the position
+//!   (no gravity model: a disabled real arm may fall).
+//! * **Feedback** every [`EmulatorConfig::feedback_period`] (default 5 ms = 200 Hz, the rate the
+//!   PiPER's joint feedback is usually quoted at; this emulator sends status and gripper at the same
+//!   rate): 0x2A1 status, 0x2A5, 0x2A6, 0x2A7 joints, 0x2A8 gripper, in that order. The reported
+//!   joint angle is the position plus [`EmulatorFaults::push_deg`] (an external push holding the
+//!   link displaced: the arm's controller does not pull it back while it lasts).
+//! * **Faults** on the feedback path, for any bus: `silent` (send nothing), `drop_next`,
+//!   `drop_every`, `delay` (frames are queued and sent when due, order kept), and the reported
+//!   `errors` bits and `arm_status`.
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use crate::frame::Frame;
+use crate::protocol::{
+    ArmErrors, ArmStatus, ArmStatusCode, CtrlMode, EmergencyStop, EnableFlag, GripperFeedback, GripperStatus, Joint,
+    JointPair, JointPairIndex, Message, MotionStatus, MotorSelect, MoveMode, TeachCtrl,
+};
+use crate::transport::{BusError, CanBus};
+use crate::units::{Angle, Length, Torque};
+
+/// How the emulated arm behaves.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EmulatorConfig {
+    /// First-order time constant of every joint and the gripper (default 50 ms).
+    pub time_constant: Duration,
+    /// Feedback period (default 5 ms: 200 Hz).
+    pub feedback_period: Duration,
+    /// The joints at power-up, degrees (default `[0, 30, -45, 0, 15, 0]`, inside the limits).
+    pub initial_deg: [f64; 6],
+    /// The gripper stroke at power-up, mm (default 0).
+    pub initial_gripper_mm: f64,
+    /// Motors enabled at power-up (default `false`).
+    pub start_enabled: bool,
+    /// Frames drained per step at most (default 256).
+    pub max_commands_per_step: usize,
+}
+
+impl Default for EmulatorConfig {
+    fn default() -> Self {
+        Self {
+            time_constant: Duration::from_millis(50),
+            feedback_period: Duration::from_millis(5),
+            initial_deg: [0.0, 30.0, -45.0, 0.0, 15.0, 0.0],
+            initial_gripper_mm: 0.0,
+            start_enabled: false,
+            max_commands_per_step: 256,
+        }
+    }
+}
+
+/// Faults the emulator injects; set the fields at any time between steps.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EmulatorFaults {
+    /// Send no feedback at all (bus silence as the host sees it).
+    pub silent: bool,
+    /// Drop the next this many feedback frames.
+    pub drop_next: u32,
+    /// Drop every n-th feedback frame (0 = off).
+    pub drop_every: u32,
+    /// Delay every feedback frame by this much (0 = off).
+    pub delay: Duration,
+    /// Error bits reported in 0x2A1 (combined with the limit bits the emulator raises itself).
+    pub errors: ArmErrors,
+    /// The arm status reported in 0x2A1 (an emergency stop overrides it).
+    pub arm_status: ArmStatusCode,
+    /// Joints that do not move (`true` = stalled).
+    pub stalled: [bool; 6],
+    /// An external push per joint, degrees, added to the reported angle.
+    pub push_deg: [f64; 6],
+    /// Ignore 0x151: the arm stays in its mode (for refusal-to-start tests).
+    pub refuse_mode: bool,
+}
+
+impl Default for EmulatorFaults {
+    fn default() -> Self {
+        Self {
+            silent: false,
+            drop_next: 0,
+            drop_every: 0,
+            delay: Duration::ZERO,
+            errors: ArmErrors::empty(),
+            arm_status: ArmStatusCode::Normal,
+            stalled: [false; 6],
+            push_deg: [0.0; 6],
+            refuse_mode: false,
+        }
+    }
+}
+
+/// The emulated arm's state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ArmState {
+    /// Joint positions, degrees (without the push).
+    pub position_deg: [f64; 6],
+    /// Joint targets, degrees.
+    pub target_deg: [f64; 6],
+    /// Motor enabled, per joint.
+    pub enabled: [bool; 6],
+    /// Gripper stroke, mm.
+    pub gripper_mm: f64,
+    /// Gripper target, mm.
+    pub gripper_target_mm: f64,
+    /// Gripper enabled.
+    pub gripper_enabled: bool,
+    /// Control mode (reported in 0x2A1 byte 0).
+    pub ctrl_mode: CtrlMode,
+    /// Move mode (0x2A1 byte 2).
+    pub move_mode: MoveMode,
+    /// Speed percent from the last 0x151.
+    pub speed_percent: u8,
+    /// In emergency stop (0x150).
+    pub estopped: bool,
+    /// Angle-limit bits raised by refused targets.
+    pub limit_bits: ArmErrors,
+}
+
+/// Counters.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct EmulatorStats {
+    /// Frames received (any).
+    pub received: u64,
+    /// Joint target frames applied.
+    pub joint_targets: u64,
+    /// Joint target frames ignored (wrong mode, disabled, e-stop, outside limits).
+    pub joint_targets_ignored: u64,
+    /// 0x151 frames.
+    pub mode_frames: u64,
+    /// 0x471 frames.
+    pub enable_frames: u64,
+    /// 0x150 emergency stops.
+    pub emergency_stops: u64,
+    /// Feedback frames sent.
+    pub feedback_sent: u64,
+    /// Feedback frames dropped by a fault.
+    pub feedback_dropped: u64,
+    /// Sends the bus refused.
+    pub send_errors: u64,
+    /// Receive errors (error frames, malformed frames).
+    pub recv_errors: u64,
+    /// Feedback cycles.
+    pub cycles: u64,
+}
+
+/// The emulated PiPER on bus `B`.
+#[derive(Debug)]
+pub struct ArmEmulator<B> {
+    bus: B,
+    config: EmulatorConfig,
+    /// The faults in effect.
+    pub faults: EmulatorFaults,
+    state: ArmState,
+    last_step: Option<Duration>,
+    next_feedback: Option<Duration>,
+    delayed: VecDeque<(Duration, Frame)>,
+    feedback_count: u64,
+    stats: EmulatorStats,
+}
+
+impl<B: CanBus> ArmEmulator<B> {
+    /// An emulated arm at `config.initial_deg`, in standby.
+    #[must_use]
+    pub fn new(bus: B, config: EmulatorConfig) -> Self {
+        let state = ArmState {
+            position_deg: config.initial_deg,
+            target_deg: config.initial_deg,
+            enabled: [config.start_enabled; 6],
+            gripper_mm: config.initial_gripper_mm,
+            gripper_target_mm: config.initial_gripper_mm,
+            gripper_enabled: config.start_enabled,
+            ctrl_mode: CtrlMode::Standby,
+            move_mode: MoveMode::P,
+            speed_percent: 0,
+            estopped: false,
+            limit_bits: ArmErrors::empty(),
+        };
+        Self {
+            bus,
+            config,
+            faults: EmulatorFaults::default(),
+            state,
+            last_step: None,
+            next_feedback: None,
+            delayed: VecDeque::with_capacity(1024),
+            feedback_count: 0,
+            stats: EmulatorStats::default(),
+        }
+    }
+
+    /// The arm's state.
+    #[must_use]
+    pub const fn state(&self) -> &ArmState {
+        &self.state
+    }
+
+    /// The arm's state, mutably (to place the arm).
+    pub const fn state_mut(&mut self) -> &mut ArmState {
+        &mut self.state
+    }
+
+    /// The counters.
+    #[must_use]
+    pub const fn stats(&self) -> &EmulatorStats {
+        &self.stats
+    }
+
+    /// The bus.
+    pub const fn bus_mut(&mut self) -> &mut B {
+        &mut self.bus
+    }
+
+    /// The joint angles as reported (position plus push), degrees.
+    #[must_use]
+    pub fn reported_deg(&self) -> [f64; 6] {
+        let mut r = self.state.position_deg;
+        for (r, p) in r.iter_mut().zip(self.faults.push_deg) {
+            *r += p;
+        }
+        r
+    }
+
+    /// One emulation step at `now` (any monotonic clock; the first call only starts the clock):
+    /// commands, dynamics, feedback when due, delayed frames when due.
+    ///
+    /// # Errors
+    /// A transport failure ([`BusError::is_recoverable`] false); recoverable receive and send errors
+    /// are counted.
+    pub fn step(&mut self, now: Duration) -> Result<(), BusError> {
+        self.read_commands()?;
+        let dt = self.last_step.map_or(Duration::ZERO, |t| now.saturating_sub(t));
+        self.last_step = Some(now);
+        self.integrate(dt);
+        let next = *self.next_feedback.get_or_insert(now);
+        if now >= next {
+            self.send_feedback(now)?;
+            let after = next + self.config.feedback_period;
+            self.next_feedback = Some(if after <= now { now + self.config.feedback_period } else { after });
+        }
+        self.flush_delayed(now)
+    }
+
+    fn read_commands(&mut self) -> Result<(), BusError> {
+        for _ in 0..self.config.max_commands_per_step {
+            match self.bus.recv(Duration::ZERO) {
+                Ok(None) => break,
+                Ok(Some(frame)) => {
+                    self.stats.received += 1;
+                    if let Ok(m) = Message::decode(&frame) {
+                        self.apply(m);
+                    }
+                }
+                Err(e) if e.is_recoverable() => self.stats.recv_errors += 1,
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(())
+    }
+
+    fn apply(&mut self, message: Message) {
+        let s = &mut self.state;
+        match message {
+            Message::MotorEnable(m) => {
+                self.stats.enable_frames += 1;
+                let on = match m.flag {
+                    EnableFlag::Enable => true,
+                    EnableFlag::Disable => false,
+                    EnableFlag::Unknown(_) => return,
+                };
+                match m.motor {
+                    MotorSelect::All | MotorSelect::AllFF => {
+                        s.enabled = [on; 6];
+                        s.gripper_enabled = on;
+                    }
+                    other => {
+                        if let Some(j) = usize::from(other.to_u8()).checked_sub(1).filter(|&i| i < 6) {
+                            s.enabled[j] = on;
+                        }
+                    }
+                }
+                if on {
+                    // Enabling holds the current position.
+                    for (i, t) in s.target_deg.iter_mut().enumerate() {
+                        if !self.faults.stalled[i] {
+                            *t = s.position_deg[i];
+                        }
+                    }
+                }
+            }
+            Message::ModeCtrl(m) => {
+                self.stats.mode_frames += 1;
+                if !self.faults.refuse_mode {
+                    s.ctrl_mode = m.ctrl_mode;
+                    s.move_mode = m.move_mode;
+                    s.speed_percent = m.speed_percent;
+                }
+            }
+            Message::JointTarget(pair) => {
+                let usable = s.ctrl_mode == CtrlMode::CanCommand && s.move_mode == MoveMode::J && !s.estopped;
+                let (a, b) = pair.pair.joints();
+                let mut applied = false;
+                for (joint, angle) in [(a, pair.first), (b, pair.second)] {
+                    let bit = ArmErrors::from_bits_retain(1 << (8 + joint.index()));
+                    if !usable || !s.enabled[joint.index()] {
+                        continue;
+                    }
+                    if joint.check(angle).is_err() {
+                        s.limit_bits |= bit;
+                        continue;
+                    }
+                    s.limit_bits.remove(bit);
+                    s.target_deg[joint.index()] = angle.degrees();
+                    applied = true;
+                }
+                if applied {
+                    self.stats.joint_targets += 1;
+                } else {
+                    self.stats.joint_targets_ignored += 1;
+                }
+            }
+            Message::GripperCtrl(g) if s.gripper_enabled && !s.estopped => {
+                s.gripper_target_mm = g.stroke.millimeters();
+            }
+            Message::MotionCtrl1(m) => match m.emergency_stop {
+                EmergencyStop::Stop => {
+                    self.stats.emergency_stops += 1;
+                    s.estopped = true;
+                }
+                EmergencyStop::Resume => {
+                    s.estopped = false;
+                    s.target_deg = s.position_deg;
+                }
+                _ => {}
+            },
+            _ => {}
+        }
+    }
+
+    fn integrate(&mut self, dt: Duration) {
+        let tau = self.config.time_constant.as_secs_f64();
+        let k = if tau > 0.0 { 1.0 - (-dt.as_secs_f64() / tau).exp() } else { 1.0 };
+        let s = &mut self.state;
+        if s.estopped {
+            return;
+        }
+        for i in 0..6 {
+            if s.enabled[i] && !self.faults.stalled[i] {
+                s.position_deg[i] += (s.target_deg[i] - s.position_deg[i]) * k;
+            }
+        }
+        if s.gripper_enabled {
+            s.gripper_mm += (s.gripper_target_mm - s.gripper_mm) * k;
+        }
+    }
+
+    /// The frames of one feedback cycle: 0x2A1, 0x2A5, 0x2A6, 0x2A7, 0x2A8.
+    #[must_use]
+    pub fn feedback_frames(&self) -> [Frame; 5] {
+        let s = &self.state;
+        let reached = s.position_deg.iter().zip(&s.target_deg).all(|(p, t)| (p - t).abs() < 0.1);
+        let status = ArmStatus {
+            ctrl_mode: s.ctrl_mode,
+            arm_status: if s.estopped { ArmStatusCode::EmergencyStop } else { self.faults.arm_status },
+            mode_feedback: s.move_mode,
+            teach_status: TeachCtrl::Off,
+            motion_status: if reached { MotionStatus::Reached } else { MotionStatus::NotReached },
+            trajectory_num: 0,
+            errors: self.faults.errors | s.limit_bits,
+        };
+        let deg = self.reported_deg();
+        let angle = |d: f64| Angle::from_degrees(d).unwrap_or(Angle::ZERO);
+        let pair = |p: JointPairIndex| {
+            let (a, b): (Joint, Joint) = p.joints();
+            Message::Joints(JointPair { pair: p, first: angle(deg[a.index()]), second: angle(deg[b.index()]) })
+        };
+        let mut gstatus = GripperStatus::ZEROED;
+        gstatus.set(GripperStatus::ENABLED, s.gripper_enabled);
+        let gripper = GripperFeedback {
+            stroke: Length::from_millimeters(s.gripper_mm).unwrap_or(Length::ZERO),
+            effort: Torque::ZERO,
+            status: gstatus,
+            reserved: 0,
+        };
+        let enc = |m: Message| m.encode().unwrap_or_else(|_| Frame::from_array(m.id(), [0; 8]));
+        [
+            enc(Message::Status(status)),
+            enc(pair(JointPairIndex::J12)),
+            enc(pair(JointPairIndex::J34)),
+            enc(pair(JointPairIndex::J56)),
+            enc(Message::Gripper(gripper)),
+        ]
+    }
+
+    fn send_feedback(&mut self, now: Duration) -> Result<(), BusError> {
+        self.stats.cycles += 1;
+        for frame in self.feedback_frames() {
+            self.feedback_count += 1;
+            let f = &mut self.faults;
+            let every = f.drop_every != 0 && self.feedback_count.is_multiple_of(u64::from(f.drop_every));
+            let dropped = if f.drop_next > 0 {
+                f.drop_next -= 1;
+                true
+            } else {
+                f.silent || every
+            };
+            if dropped {
+                self.stats.feedback_dropped += 1;
+                continue;
+            }
+            if self.faults.delay.is_zero() && self.delayed.is_empty() {
+                self.send(&frame)?;
+            } else {
+                self.delayed.push_back((now + self.faults.delay, frame));
+            }
+        }
+        Ok(())
+    }
+
+    fn flush_delayed(&mut self, now: Duration) -> Result<(), BusError> {
+        while let Some(&(at, frame)) = self.delayed.front() {
+            if at > now {
+                break;
+            }
+            self.delayed.pop_front();
+            self.send(&frame)?;
+        }
+        Ok(())
+    }
+
+    fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
+        match self.bus.send(frame) {
+            Ok(()) => {
+                self.stats.feedback_sent += 1;
+                Ok(())
+            }
+            Err(e) if e.is_recoverable() => {
+                self.stats.send_errors += 1;
+                Ok(())
+            }
+            Err(e) => Err(e),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::protocol::{JointTargets, ModeCtrl, MotorEnable};
+    use crate::transport::memory::{self, ManualClock, MemoryConfig, TimeSource};
+
+    #[test]
+    fn follows_targets_with_first_order_dynamics() {
+        let clock = ManualClock::new();
+        let (mut host, arm, _) =
+            memory::pair(MemoryConfig { time: TimeSource::Manual(clock.clone()), ..MemoryConfig::default() });
+        let mut emu = ArmEmulator::new(arm, EmulatorConfig::default());
+        emu.step(clock.now()).unwrap();
+        host.send(&Message::MotorEnable(MotorEnable::ENABLE_ALL).encode().unwrap()).unwrap();
+        host.send(&Message::ModeCtrl(ModeCtrl::can_joint(50)).encode().unwrap()).unwrap();
+        for f in JointTargets::from_degrees([10.0, 30.0, -45.0, 0.0, 15.0, 0.0]).unwrap().frames() {
+            host.send(&f).unwrap();
+        }
+        // One time constant: 1 - 1/e of the way.
+        for _ in 0..50 {
+            clock.advance(Duration::from_millis(1));
+            emu.step(clock.now()).unwrap();
+        }
+        let x = emu.state().position_deg[0];
+        assert!((x - 10.0 * (1.0 - (-1.0f64).exp())).abs() < 0.05, "{x}");
+        let mut joints = 0;
+        while let Ok(Some(f)) = host.recv(Duration::ZERO) {
+            if let Ok(Message::Joints(_)) = Message::decode(&f) {
+                joints += 1;
+            }
+        }
+        assert_eq!(joints, 3 * 11, "200 Hz feedback over 50 ms (+ the first cycle)");
+    }
+}

@@ -1,0 +1,180 @@
+//! The executor against the `piper-emulator` binary over `udp_multicast`, inside a loopback-only
+//! network namespace this test makes and deletes (as `tests/udp_multicast_netns.rs` does): start,
+//! a chunk run to its end under the 200 Hz driver, then a scheduled arm error (COMM_J3 at 3 s) that
+//! must end in `Faulted{ArmErrors}`. Skipped (with the reason printed) without root or `ip`.
+
+use std::io::{BufRead, BufReader};
+use std::ops::ControlFlow;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use vla_corrector_can::executor::driver::Driver;
+use vla_corrector_can::executor::{
+    Action, Chunk, Executor, ExecutorConfig, Fault, LoopEvent, LoopState, NoLatents, NoMonitor, replan_channel,
+};
+use vla_corrector_can::protocol::ArmErrors;
+use vla_corrector_can::transport::udp_multicast::{UdpMulticastBus, UdpMulticastConfig};
+
+const CHILD_ENV: &str = "VLAC_CAN_EXECUTOR_NETNS_CHILD";
+const N: usize = 64;
+
+struct Netns(String);
+
+impl Netns {
+    fn create(name: &str) -> Result<Self, String> {
+        run(&["ip", "netns", "add", name])?;
+        let ns = Self(name.to_owned()); // from here on, Drop deletes it
+        run(&["ip", "netns", "exec", name, "ip", "link", "set", "lo", "up"])?;
+        run(&["ip", "netns", "exec", name, "ip", "link", "set", "lo", "multicast", "on"])?;
+        run(&["ip", "netns", "exec", name, "ip", "route", "add", "224.0.0.0/4", "dev", "lo"])?;
+        Ok(ns)
+    }
+}
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        let _ = Command::new("ip").args(["netns", "del", &self.0]).status();
+    }
+}
+
+fn run(args: &[&str]) -> Result<(), String> {
+    let out = Command::new(args[0]).args(&args[1..]).output().map_err(|e| format!("{args:?}: {e}"))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!("{args:?}: {}", String::from_utf8_lossy(&out.stderr).trim()))
+    }
+}
+
+fn skip_reason() -> Option<String> {
+    let uid = Command::new("id").arg("-u").output().ok().map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned());
+    if uid.as_deref() != Some("0") {
+        return Some("needs root to create a network namespace".into());
+    }
+    if Command::new("ip").arg("-V").output().is_err() {
+        return Some("no `ip` (iproute2)".into());
+    }
+    None
+}
+
+#[test]
+fn executor_and_emulator_over_udp_multicast_in_a_netns() {
+    if let Some(why) = skip_reason() {
+        assert!(std::env::var_os("CI").is_none(), "{why} (CI is set: the namespace test must run)");
+        eprintln!("SKIPPED executor_and_emulator_over_udp_multicast_in_a_netns: {why}");
+        return;
+    }
+    let started = Instant::now();
+    let name = format!("vlac-exec-{}", std::process::id());
+    let ns = Netns::create(&name).expect("create the loopback-only namespace");
+    let exe = std::env::current_exe().unwrap();
+    let mut child = Command::new("ip")
+        .args(["netns", "exec", &ns.0])
+        .arg(&exe)
+        .args(["netns_child", "--exact", "--nocapture", "--test-threads=1"])
+        .env(CHILD_ENV, "1")
+        .spawn()
+        .expect("run the child inside the namespace");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("the namespace child did not finish in 60 s");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    drop(ns);
+    let gone = Command::new("ip").args(["netns", "list"]).output().unwrap();
+    assert!(!String::from_utf8_lossy(&gone.stdout).contains(&name), "namespace {name} left behind");
+    assert!(status.success(), "the child failed: {status}");
+    eprintln!("executor + emulator in netns {name}: {:.2} s", started.elapsed().as_secs_f64());
+}
+
+fn assert_loopback_only() {
+    let names: Vec<String> = std::fs::read_dir("/sys/class/net")
+        .expect("/sys/class/net")
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, ["lo"], "refusing to send multicast outside a loopback-only network namespace");
+}
+
+#[test]
+fn netns_child() {
+    if std::env::var_os(CHILD_ENV).is_none() {
+        return; // only meaningful inside the namespace made by the test above
+    }
+    assert_loopback_only();
+    let mut emulator = Command::new(env!("CARGO_BIN_EXE_piper-emulator"))
+        .args(["--errors", "0x0004@3.0", "--duration", "10"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("start piper-emulator");
+    let mut lines = BufReader::new(emulator.stdout.take().unwrap()).lines();
+    let ready = lines.next().expect("emulator output").unwrap();
+    assert!(ready.starts_with("ready"), "{ready}");
+    let printer = std::thread::spawn(move || lines.map_while(Result::ok).for_each(|l| eprintln!("  emulator: {l}")));
+
+    let bus = UdpMulticastBus::open(&UdpMulticastConfig::default()).expect("open udp_multicast");
+    let (replanner, server) = replan_channel::<N>(4);
+    let planner = std::thread::spawn(move || {
+        let mut served = 0u32;
+        while let Ok(q) = server.requests.recv() {
+            let mut c = Chunk::<N>::new();
+            for i in 0..10 {
+                let mut p = q.hold_deg;
+                p[0] += 1.0 * (i + 1) as f64;
+                p[1] += 0.5 * (i + 1) as f64;
+                c.push(Action::joints(p)).unwrap();
+            }
+            served += 1;
+            if server.chunks.send(c).is_err() {
+                break;
+            }
+        }
+        served
+    });
+    let epoch = Instant::now();
+    let mut exec = Executor::new(bus, NoMonitor, NoLatents, replanner, ExecutorConfig::default()).unwrap();
+    exec.start().unwrap();
+    let mut states = Vec::new();
+    let mut chunks_done = 0;
+    let mut last_measured = None;
+    let (timing, end) = Driver::new(200.0).run(epoch, 1600, |now| {
+        let out = exec.tick(now);
+        for e in out.events.iter() {
+            match e {
+                LoopEvent::StateChanged { to, .. } => states.push(*to),
+                LoopEvent::ChunkDone => chunks_done += 1,
+                _ => {}
+            }
+        }
+        last_measured = out.measured.or(last_measured);
+        if out.state.is_terminal() { ControlFlow::Break(out.state) } else { ControlFlow::Continue(()) }
+    });
+    let stats = *exec.stats();
+    drop(exec);
+    let served = planner.join().unwrap();
+    let _ = emulator.kill();
+    let _ = emulator.wait();
+    let _ = printer.join();
+    eprintln!("states: {states:?}");
+    eprintln!(
+        "{} ticks ({:.2} s): lateness {}; period jitter {}; tick {}; overruns {}",
+        timing.ticks,
+        timing.elapsed.as_secs_f64(),
+        timing.lateness,
+        timing.period_error,
+        timing.tick_duration,
+        timing.overruns
+    );
+    eprintln!("chunks done {chunks_done}, served {served}; stats {stats:?}; last measured {last_measured:?}");
+    assert!(states.contains(&LoopState::Streaming), "{states:?}");
+    assert!(chunks_done >= 1, "a chunk ran to its end over udp_multicast");
+    assert_eq!(end, Some(LoopState::Faulted { fault: Fault::ArmErrors(ArmErrors::COMM_J3) }));
+    let m = last_measured.unwrap();
+    assert!(m.degrees[0] > 5.0, "the emulated arm moved: {m:?}");
+}
