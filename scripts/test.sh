@@ -27,12 +27,12 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 py=$venv/bin/python
 
-echo "== Python requirements into $venv (fixtures/, host-py/requirements-lerobot.txt, host-can/requirements-test.txt)"
+echo "== Python requirements into $venv (fixtures/, host-py/requirements-lerobot.txt, host-can/ and host-ros/requirements-test.txt)"
 # One resolution for all of them: lerobot 0.6.1 caps numpy and torch, the references follow its pins.
 start=$SECONDS
 "$py" -m pip install --quiet --disable-pip-version-check \
   -r fixtures/requirements.txt -r fixtures/requirements-torch.txt -r host-py/requirements-lerobot.txt \
-  -r host-can/requirements-test.txt
+  -r host-can/requirements-test.txt -r host-ros/requirements-test.txt
 echo "   installed in $((SECONDS - start)) s"
 
 echo "== Python references"

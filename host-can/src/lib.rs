@@ -16,6 +16,8 @@
 //!   feeds a core `Monitor` once per policy step, drops the stale rest and replans on an Interrupt,
 //!   and enforces the safety rules (joint limits, step limit, feedback watchdog, arm faults,
 //!   emergency stop) as the typed states of [`executor::LoopState`]; no allocation, no blocking.
+//! * [`kinematics`]: the PiPER's forward kinematics (`piper_sdk`'s DH table, checked against its FK
+//!   to 1e-6) and the Cartesian [`kinematics::Workspace`] the executor enforces.
 //! * [`emulator`]: an emulated PiPER over any [`CanBus`] (first-order joints, 200 Hz feedback, fault
 //!   injection); binary `piper-emulator` runs it on `udp_multicast`.
 //! * [`Frame`]: a classic CAN frame (11-bit id, 0..=8 bytes) independent of any transport.
@@ -40,6 +42,7 @@
 pub mod emulator;
 pub mod executor;
 mod frame;
+pub mod kinematics;
 pub mod protocol;
 pub mod transport;
 pub mod units;

@@ -11,6 +11,7 @@
 #![warn(clippy::pedantic)]
 
 mod arrays;
+mod can;
 mod config;
 mod corrector;
 mod detector;
@@ -29,6 +30,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<corrector::PyCorrector>()?;
     m.add_class::<monitor::PyMonitor>()?;
     m.add_class::<session::PyGuidedSession>()?;
+    m.add_class::<can::PyPiperLoop>()?;
     m.add_function(wrap_pyfunction!(detector::deviation_score, m)?)?;
     m.add("DETECTOR_CAPACITY", config::CAPACITY)?;
     Ok(())

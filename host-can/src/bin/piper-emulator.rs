@@ -7,7 +7,7 @@
 //! piper-emulator [--group 239.74.163.2] [--port 43113] [--feedback-hz 200] [--tau-ms 50]
 //!                [--initial d1,d2,d3,d4,d5,d6] [--duration S] [--drop-every N] [--delay-ms MS]
 //!                [--refuse-mode] [--errors BITS@S] [--status CODE@S] [--silent-at S] [--stall J@S]
-//!                [--push J:DEG@S] [--bus-off-at S] [--any-network] [--quiet]
+//!                [--push J:DEG@S] [--bus-off-at S] [--no-end-pose] [--any-network] [--quiet]
 //! ```
 
 #![forbid(unsafe_code)]
@@ -64,7 +64,7 @@ fn joint(flag: &str, v: &str) -> Result<usize, String> {
 fn parse() -> Result<Args, String> {
     let mut a = Args {
         bus: UdpMulticastConfig::default(),
-        emu: EmulatorConfig::default(),
+        emu: EmulatorConfig { end_pose_feedback: true, ..EmulatorConfig::default() },
         duration: None,
         drop_every: 0,
         delay: Duration::ZERO,
@@ -111,6 +111,7 @@ fn parse() -> Result<Args, String> {
                 a.schedule.push((t, Scheduled::Push(joint(&flag, j)?, parse_num(&flag, d)?)));
             }
             "--bus-off-at" => a.schedule.push((parse_num(&flag, &val()?)?, Scheduled::BusOff)),
+            "--no-end-pose" => a.emu.end_pose_feedback = false,
             "--any-network" => a.any_network = true,
             "--quiet" => a.quiet = true,
             "--help" | "-h" => {

@@ -17,7 +17,9 @@
 //!   (no gravity model: a disabled real arm may fall).
 //! * **Feedback** every [`EmulatorConfig::feedback_period`] (default 5 ms = 200 Hz, the rate the
 //!   PiPER's joint feedback is usually quoted at; this emulator sends status and gripper at the same
-//!   rate): 0x2A1 status, 0x2A5, 0x2A6, 0x2A7 joints, 0x2A8 gripper, in that order. The reported
+//!   rate): 0x2A1 status, 0x2A5, 0x2A6, 0x2A7 joints, 0x2A8 gripper, in that order, then, with
+//!   [`EmulatorConfig::end_pose_feedback`], 0x2A2, 0x2A3, 0x2A4: the end pose of the reported joints
+//!   by [`crate::kinematics`] (the flange, in `piper_sdk`'s convention). The reported
 //!   joint angle is the position plus [`EmulatorFaults::push_deg`] (an external push holding the
 //!   link displaced: the arm's controller does not pull it back while it lasts).
 //! * **Faults** on the feedback path, for any bus: `silent` (send nothing), `drop_next`,
@@ -28,9 +30,10 @@ use std::collections::VecDeque;
 use std::time::Duration;
 
 use crate::frame::Frame;
+use crate::kinematics::PiperKinematics;
 use crate::protocol::{
-    ArmErrors, ArmStatus, ArmStatusCode, CtrlMode, EmergencyStop, EnableFlag, GripperFeedback, GripperStatus, Joint,
-    JointPair, JointPairIndex, Message, MotionStatus, MotorSelect, MoveMode, TeachCtrl,
+    ArmErrors, ArmStatus, ArmStatusCode, CtrlMode, EmergencyStop, EnableFlag, EndPose, GripperFeedback, GripperStatus,
+    Joint, JointPair, JointPairIndex, Message, MotionStatus, MotorSelect, MoveMode, TeachCtrl,
 };
 use crate::transport::{BusError, CanBus};
 use crate::units::{Angle, Length, Torque};
@@ -50,6 +53,9 @@ pub struct EmulatorConfig {
     pub start_enabled: bool,
     /// Frames drained per step at most (default 256).
     pub max_commands_per_step: usize,
+    /// Also send the end pose 0x2A2-0x2A4 each cycle, from the reported joints' forward kinematics
+    /// (default `false` here; the `piper-emulator` binary turns it on, as the real arm sends it).
+    pub end_pose_feedback: bool,
 }
 
 impl Default for EmulatorConfig {
@@ -61,6 +67,7 @@ impl Default for EmulatorConfig {
             initial_gripper_mm: 0.0,
             start_enabled: false,
             max_commands_per_step: 256,
+            end_pose_feedback: false,
         }
     }
 }
@@ -368,9 +375,11 @@ impl<B: CanBus> ArmEmulator<B> {
         }
     }
 
-    /// The frames of one feedback cycle: 0x2A1, 0x2A5, 0x2A6, 0x2A7, 0x2A8.
+    /// The frames of one feedback cycle: 0x2A1, 0x2A5, 0x2A6, 0x2A7, 0x2A8, then 0x2A2, 0x2A3,
+    /// 0x2A4 (the end pose) with [`EmulatorConfig::end_pose_feedback`]; the slice of the array that
+    /// is sent is `[..n]` of the returned `(frames, n)`.
     #[must_use]
-    pub fn feedback_frames(&self) -> [Frame; 5] {
+    pub fn feedback_frames(&self) -> ([Frame; 8], usize) {
         let s = &self.state;
         let reached = s.position_deg.iter().zip(&s.target_deg).all(|(p, t)| (p - t).abs() < 0.1);
         let status = ArmStatus {
@@ -397,18 +406,34 @@ impl<B: CanBus> ArmEmulator<B> {
             reserved: 0,
         };
         let enc = |m: Message| m.encode().unwrap_or_else(|_| Frame::from_array(m.id(), [0; 8]));
-        [
+        let pose = PiperKinematics::default().end_pose_deg(&deg);
+        let mm = |v: f64| Length::from_millimeters(v).unwrap_or(Length::ZERO);
+        let end = EndPose {
+            x: mm(pose.position_mm[0]),
+            y: mm(pose.position_mm[1]),
+            z: mm(pose.position_mm[2]),
+            rx: angle(pose.rpy_deg[0]),
+            ry: angle(pose.rpy_deg[1]),
+            rz: angle(pose.rpy_deg[2]),
+        };
+        let [xy, zrx, ryrz] = end.parts().map(|p| enc(Message::EndPose(p)));
+        let frames = [
             enc(Message::Status(status)),
             enc(pair(JointPairIndex::J12)),
             enc(pair(JointPairIndex::J34)),
             enc(pair(JointPairIndex::J56)),
             enc(Message::Gripper(gripper)),
-        ]
+            xy,
+            zrx,
+            ryrz,
+        ];
+        (frames, if self.config.end_pose_feedback { 8 } else { 5 })
     }
 
     fn send_feedback(&mut self, now: Duration) -> Result<(), BusError> {
         self.stats.cycles += 1;
-        for frame in self.feedback_frames() {
+        let (frames, n) = self.feedback_frames();
+        for frame in frames.into_iter().take(n) {
             self.feedback_count += 1;
             let f = &mut self.faults;
             let every = f.drop_every != 0 && self.feedback_count.is_multiple_of(u64::from(f.drop_every));
@@ -489,5 +514,28 @@ mod tests {
             }
         }
         assert_eq!(joints, 3 * 11, "200 Hz feedback over 50 ms (+ the first cycle)");
+    }
+
+    #[test]
+    fn end_pose_feedback_is_the_fk_of_the_reported_joints() {
+        let clock = ManualClock::new();
+        let (mut host, arm, _) =
+            memory::pair(MemoryConfig { time: TimeSource::Manual(clock.clone()), ..MemoryConfig::default() });
+        let config = EmulatorConfig { end_pose_feedback: true, ..EmulatorConfig::default() };
+        let mut emu = ArmEmulator::new(arm, config);
+        emu.step(clock.now()).unwrap();
+        let mut pose = EndPose::default();
+        let mut ids = Vec::new();
+        while let Ok(Some(f)) = host.recv(Duration::ZERO) {
+            ids.push(f.id());
+            if let Ok(Message::EndPose(p)) = Message::decode(&f) {
+                pose.apply(p);
+            }
+        }
+        assert_eq!(ids, [0x2A1, 0x2A5, 0x2A6, 0x2A7, 0x2A8, 0x2A2, 0x2A3, 0x2A4]);
+        let fk = PiperKinematics::default().end_pose_deg(&config.initial_deg);
+        assert!((pose.x.millimeters() - fk.position_mm[0]).abs() <= 0.0005, "{pose:?} {fk:?}");
+        assert!((pose.z.millimeters() - fk.position_mm[2]).abs() <= 0.0005, "{pose:?} {fk:?}");
+        assert!((pose.ry.degrees() - fk.rpy_deg[1]).abs() <= 0.0005, "{pose:?} {fk:?}");
     }
 }

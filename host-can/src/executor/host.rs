@@ -22,7 +22,7 @@ pub enum ReplanReason {
     Interrupt,
     /// The chunk ran to its end; the loop holds its last action.
     ChunkDone,
-    /// The last chunk was refused (an action outside the joint limits).
+    /// The last chunk was refused (an action outside the joint limits or the workspace).
     ChunkRefused,
     /// Joint feedback came back after a watchdog hold; the old chunk was dropped.
     FeedbackRecovered,

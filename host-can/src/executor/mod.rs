@@ -30,6 +30,7 @@
 //! | rule | what happens |
 //! |---|---|
 //! | joint limits ([`Joint::limits`]) | a chunk with any action outside is refused whole ([`LoopEvent::ChunkRefused`], hold + replan; `refusals_before_stop` in a row: `Stopped{ChunksRefused}`); a target outside at send time: `Stopped{TargetOutsideLimits}`. Never clamped. |
+//! | Cartesian workspace (`workspace`, default [`Workspace::DEFAULT`]: a cylinder r <= 700 mm, 0 <= z <= 800 mm in the base frame) | the flange position of every action ([`PiperKinematics`], `piper_sdk`'s FK) must lie inside: else the chunk is refused whole ([`LoopEvent::ChunkOutsideWorkspace`], counted with the joint-limit refusals); every target sent (interpolated, step-limited, hold pose) is checked too: outside, `Stopped{TargetOutsideWorkspace}`. Never clamped. |
 //! | step limit (`max_step_deg` per tick, LeRobot's `max_relative_target`) | the commanded step of each joint is cut to the limit (rate-limited, so the target catches up over the next ticks) and reported ([`LoopEvent::StepLimited`], [`Stats::step_limited_ticks`]) |
 //! | feedback watchdog | `hold_after`: hold, send nothing; `stop_after`: `Stopped{FeedbackLost}` + [`StopAction`] |
 //! | arm error bits, arm e-stop, arm status | `Faulted{ArmErrors / ArmEmergencyStop / ArmStatus}` |
@@ -64,6 +65,7 @@ pub use state::{
 use vla_corrector_core::Event;
 
 use crate::frame::Frame;
+use crate::kinematics::{DhVariant, PiperKinematics, Workspace};
 use crate::protocol::{
     ArmStatusCode, CtrlMode, EncodeError, GRIPPER_STROKE_MAX, GripperCode, GripperCtrl, GripperSetZero, Joint,
     JointTargets, Message, ModeCtrl, MotionCtrl1, MotorEnable, MoveMode,
@@ -110,6 +112,11 @@ pub struct ExecutorConfig {
     pub gripper_effort_nm: f64,
     /// At most this many frames are drained per tick, at least 1 (default 64).
     pub max_frames_per_tick: u32,
+    /// The region the flange must stay in (default [`Workspace::DEFAULT`]); `None` turns the check
+    /// off.
+    pub workspace: Option<Workspace>,
+    /// The DH table the workspace check uses (default: `piper_sdk`'s default, [`DhVariant::Offset2Deg`]).
+    pub dh: DhVariant,
 }
 
 impl Default for ExecutorConfig {
@@ -131,6 +138,8 @@ impl Default for ExecutorConfig {
             refusals_before_stop: 3,
             gripper_effort_nm: 1.0,
             max_frames_per_tick: 64,
+            workspace: Some(Workspace::DEFAULT),
+            dh: DhVariant::Offset2Deg,
         }
     }
 }
@@ -196,6 +205,11 @@ impl ExecutorConfig {
         if self.max_frames_per_tick == 0 {
             return err("max_frames_per_tick", "must be >= 1");
         }
+        if let Some(w) = self.workspace
+            && let Err(e) = w.validate()
+        {
+            return err("workspace", e.0);
+        }
         Ok(())
     }
 
@@ -247,6 +261,7 @@ pub struct Executor<B, M, L, R, const N: usize> {
     estop: EStopHandle,
     pending: Events,
     stats: Stats,
+    kinematics: PiperKinematics,
 }
 
 impl<B: CanBus, M: ChunkMonitor, L: LatentSource, R: Replanner<N>, const N: usize> Executor<B, M, L, R, N> {
@@ -290,6 +305,7 @@ impl<B: CanBus, M: ChunkMonitor, L: LatentSource, R: Replanner<N>, const N: usiz
             estop: EStopHandle::default(),
             pending: Events::default(),
             stats: Stats::default(),
+            kinematics: PiperKinematics::new(config.dh),
         })
     }
 
@@ -315,6 +331,12 @@ impl<B: CanBus, M: ChunkMonitor, L: LatentSource, R: Replanner<N>, const N: usiz
     #[must_use]
     pub const fn config(&self) -> &ExecutorConfig {
         &self.config
+    }
+
+    /// The kinematic model of the workspace check.
+    #[must_use]
+    pub const fn kinematics(&self) -> &PiperKinematics {
+        &self.kinematics
     }
 
     /// The joint target held while not streaming a chunk, degrees.
@@ -663,10 +685,19 @@ impl<B: CanBus, M: ChunkMonitor, L: LatentSource, R: Replanner<N>, const N: usiz
 
     /// Checks and installs `chunk` (refusing it whole if any action is outside the limits).
     fn install(&mut self, chunk: &Chunk<N>, now: Duration, ev: &mut Events) {
-        if let Some((index, joint, value)) = refuse(chunk) {
+        let refusal =
+            refuse(chunk).map(|(index, joint, value)| LoopEvent::ChunkRefused { index, joint, value }).or_else(|| {
+                let w = self.config.workspace?;
+                chunk.actions().iter().enumerate().find_map(|(index, a)| {
+                    let p = self.kinematics.flange_position_deg(&a.joints_deg);
+                    (!w.contains(&p))
+                        .then_some(LoopEvent::ChunkOutsideWorkspace { index, position_mm: [p.x, p.y, p.z] })
+                })
+            });
+        if let Some(event) = refusal {
             self.stats.chunks_refused += 1;
             self.refusals_in_row += 1;
-            ev.push(LoopEvent::ChunkRefused { index, joint, value });
+            ev.push(event);
             if self.refusals_in_row >= self.config.refusals_before_stop {
                 let count = self.refusals_in_row;
                 self.enter(LoopState::Stopped { reason: StopReason::ChunksRefused { count } }, ev);
@@ -832,6 +863,14 @@ impl<B: CanBus, M: ChunkMonitor, L: LatentSource, R: Replanner<N>, const N: usiz
                 return None;
             }
         };
+        if let Some(w) = self.config.workspace {
+            let p = self.kinematics.flange_position_deg(&target);
+            if !w.contains(&p) {
+                let position_mm = [p.x, p.y, p.z];
+                self.enter(LoopState::Stopped { reason: StopReason::TargetOutsideWorkspace { position_mm } }, ev);
+                return None;
+            }
+        }
         // Tracking: the previous command against the measured pose.
         if let (Some(cmd), Some(j)) = (self.last_cmd, self.feedback.joints) {
             for (i, since) in self.tracking_since.iter_mut().enumerate() {
@@ -917,6 +956,7 @@ impl<B: CanBus, M: ChunkMonitor, L: LatentSource, R: Replanner<N>, const N: usiz
                     reason:
                         StopReason::FeedbackLost { .. }
                         | StopReason::TargetOutsideLimits { .. }
+                        | StopReason::TargetOutsideWorkspace { .. }
                         | StopReason::ChunksRefused { .. }
                         | StopReason::MeasuredOutsideLimits { .. },
                 }

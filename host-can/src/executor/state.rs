@@ -111,7 +111,15 @@ pub enum StopReason {
         /// The refused target, degrees.
         value_deg: f64,
     },
-    /// `refusals_before_stop` chunks in a row were refused.
+    /// A target the loop was about to send puts the flange outside the configured workspace
+    /// (`ExecutorConfig::workspace`): refused, nothing clamped. (Chunks are checked when they arrive;
+    /// this catches the interpolation between two actions, which is linear in joint space, not in
+    /// Cartesian space, and a hold pose outside.)
+    TargetOutsideWorkspace {
+        /// The flange position of the refused target, mm, base frame.
+        position_mm: [f64; 3],
+    },
+    /// `refusals_before_stop` chunks in a row were refused (joint limits or workspace).
     ChunksRefused {
         /// How many in a row.
         count: u32,
@@ -274,6 +282,15 @@ pub enum LoopEvent {
         joint: Option<Joint>,
         /// The refused value: degrees for a joint, millimetres for the gripper.
         value: f64,
+    },
+    /// A chunk was refused whole: action `index` puts the flange outside the configured workspace
+    /// (forward kinematics of its joints). Counted with [`LoopEvent::ChunkRefused`]
+    /// (`refusals_before_stop`, [`Stats::chunks_refused`]); the loop holds and asks for a replan.
+    ChunkOutsideWorkspace {
+        /// The action index.
+        index: usize,
+        /// That action's flange position, mm, base frame.
+        position_mm: [f64; 3],
     },
     /// The chunk ran to its end.
     ChunkDone,

@@ -24,6 +24,7 @@ from vla_corrector._native import (
     DetectorConfig,
     GuidedSession,
     Monitor,
+    PiperLoop,
     Report,
     deviation_score,
 )
@@ -61,6 +62,7 @@ __all__ = [
     "GuidedSession",
     "Monitor",
     "OggSchedule",
+    "PiperLoop",
     "Report",
     "deviation_score",
 ]

@@ -1,6 +1,7 @@
 """Type stubs of the extension module ``vla_corrector._native`` (the Rust core through PyO3)."""
 
 from collections.abc import Callable
+from typing import Any
 from os import PathLike
 
 import numpy as np
@@ -201,3 +202,55 @@ class Monitor:
         """``A``."""
     @property
     def config(self) -> DetectorConfig: ...
+
+class PiperLoop:
+    """The AgileX PiPER chunk executor (``vla-corrector-can``) on its own Rust thread: the loop keeps the
+    timing (``tick_hz``, no GIL in the tick), Python feeds chunks and latents and serves replans.
+
+    ``transport="udp_multicast"`` (``channel`` the IPv4 group, default ``239.74.163.2``; the emulator
+    ``piper-emulator``) or ``"socketcan"`` (``channel`` the interface, default ``can0``: a real arm).
+    ``workspace``: ``None`` (the default cylinder r <= 700 mm, 0 <= z <= 800 mm), ``"off"``,
+    ``("box", min_xyz, max_xyz)`` or ``("cylinder", radius, z_min, z_max)``, mm in the base frame.
+    With a ``corrector`` the core monitor (``k``, ``tokens``, ``detector``) watches every policy step.
+    """
+
+    def __init__(
+        self,
+        transport: str = "udp_multicast",
+        *,
+        channel: str | None = None,
+        port: int = 43113,
+        tick_hz: float = 200.0,
+        policy_hz: float = 10.0,
+        speed_percent: int = 50,
+        max_step_deg: float = 0.5,
+        workspace: str | tuple[str, tuple[float, float, float], tuple[float, float, float]] | tuple[str, float, float, float] | None = None,
+        stop_action: str = "emergency_stop",
+        corrector: Corrector | None = None,
+        k: int = 1,
+        tokens: int = 1,
+        detector: DetectorConfig | None = None,
+    ) -> None: ...
+    def submit_chunk(self, chunk: npt.ArrayLike, *, radians: bool = False) -> None:
+        """Queues a chunk ``(n, 6)`` joints in degrees, or ``(n, 7)`` with the gripper stroke in mm."""
+    def push_latent(self, z: F32) -> None:
+        """The newest latent ``Z_t`` ``(L, D)`` or ``(L*D,)``; fed to the monitor at the next policy step."""
+    def poll_replan(self, timeout: float = 0.0) -> dict[str, Any] | None:
+        """The next replan request (``reason``, ``policy_step``, ``at``, ``measured_deg``, ``hold_deg``,
+        ``guidance``: ``None`` or ``latent``/``expected``/``deviation``/``target`` arrays ``(L, D)``)."""
+    def poll_events(self, max: int = 4096) -> list[tuple[float, str, str]]:
+        """Events since the last call: ``(at, name, detail)``."""
+    def state(self) -> dict[str, Any] | None:
+        """State, counters, targets, feedback, bus; ``None`` before the first tick."""
+    def emergency_stop(self) -> None:
+        """0x150 quick stop at the next tick; the loop enters ``Stopped``."""
+    def stop(self) -> dict[str, Any]:
+        """Stops the loop, joins its thread; the driver's timing (``period_error`` is the jitter)."""
+    @property
+    def running(self) -> bool: ...
+    @property
+    def chunk_capacity(self) -> int: ...
+    @property
+    def latent_shape(self) -> tuple[int, int]: ...
+    @property
+    def monitor_action_len(self) -> int: ...

@@ -1,0 +1,137 @@
+//! AgileX's own `piper_sdk` 0.6.2 (`C_PiperInterface_V2` over `CreateCanBus(..., bustype="udp_multicast")`)
+//! reading and commanding the `piper-emulator` binary, inside a loopback-only network namespace this
+//! test makes and deletes (also on failure), as `tests/executor_netns.rs` does: the SDK enables the
+//! arm, sets CAN + MOVE J, streams joint targets and reads back joint feedback, status (mode, motion,
+//! error bits), end pose (against its own FK), gripper and emergency stop as the emulator's dynamics
+//! give them (`tests/piper_sdk/sdk_drive.py` has every check). Skipped (reason printed) without root,
+//! `ip` or a Python with `piper_sdk`, `can` and `msgpack`, except under `CI`, where that fails.
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const CHILD_ENV: &str = "VLAC_CAN_SDK_NETNS_CHILD";
+const MODULES: [&str; 3] = ["piper_sdk", "can", "msgpack"];
+
+struct Netns(String);
+
+impl Netns {
+    fn create(name: &str) -> Result<Self, String> {
+        run(&["ip", "netns", "add", name])?;
+        let ns = Self(name.to_owned()); // from here on, Drop deletes it
+        run(&["ip", "netns", "exec", name, "ip", "link", "set", "lo", "up"])?;
+        run(&["ip", "netns", "exec", name, "ip", "link", "set", "lo", "multicast", "on"])?;
+        run(&["ip", "netns", "exec", name, "ip", "route", "add", "224.0.0.0/4", "dev", "lo"])?;
+        Ok(ns)
+    }
+}
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        let _ = Command::new("ip").args(["netns", "del", &self.0]).status();
+    }
+}
+
+fn run(args: &[&str]) -> Result<(), String> {
+    let out = Command::new(args[0]).args(&args[1..]).output().map_err(|e| format!("{args:?}: {e}"))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!("{args:?}: {}", String::from_utf8_lossy(&out.stderr).trim()))
+    }
+}
+
+fn skip_reason() -> Option<String> {
+    let uid = Command::new("id").arg("-u").output().ok().map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned());
+    if uid.as_deref() != Some("0") {
+        return Some("needs root to create a network namespace".into());
+    }
+    if Command::new("ip").arg("-V").output().is_err() {
+        return Some("no `ip` (iproute2)".into());
+    }
+    None
+}
+
+#[test]
+fn piper_sdk_drives_the_emulator_in_a_netns() {
+    if let Some(why) = skip_reason() {
+        assert!(std::env::var_os("CI").is_none(), "{why} (CI is set: the namespace test must run)");
+        eprintln!("SKIPPED piper_sdk_drives_the_emulator_in_a_netns: {why}");
+        return;
+    }
+    let python = match common::python_with(&MODULES) {
+        Ok(p) => p,
+        Err(why) => {
+            eprintln!("SKIPPED piper_sdk_drives_the_emulator_in_a_netns: {why}");
+            return;
+        }
+    };
+    let name = format!("vlac-sdk-{}", std::process::id());
+    let ns = Netns::create(&name).expect("create the loopback-only namespace");
+    let exe = std::env::current_exe().unwrap();
+    let mut child = Command::new("ip")
+        .args(["netns", "exec", &ns.0])
+        .arg(&exe)
+        .args(["sdk_netns_child", "--exact", "--nocapture", "--test-threads=1"])
+        .env(CHILD_ENV, "1")
+        .env("VLAC_CAN_PYTHON", &python)
+        .spawn()
+        .expect("run the child inside the namespace");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("the namespace child did not finish in 60 s");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    drop(ns);
+    let gone = Command::new("ip").args(["netns", "list"]).output().unwrap();
+    assert!(!String::from_utf8_lossy(&gone.stdout).contains(&name), "namespace {name} left behind");
+    assert!(status.success(), "the child failed: {status}");
+}
+
+#[test]
+fn sdk_netns_child() {
+    if std::env::var_os(CHILD_ENV).is_none() {
+        return; // only meaningful inside the namespace made by the test above
+    }
+    let names: Vec<String> = std::fs::read_dir("/sys/class/net")
+        .expect("/sys/class/net")
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, ["lo"], "refusing to send multicast outside a loopback-only network namespace");
+    let python = common::python_with(&MODULES).expect("the parent checked");
+    let mut emulator = Command::new(env!("CARGO_BIN_EXE_piper-emulator"))
+        .args(["--duration", "40", "--quiet"])
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("start piper-emulator");
+    let started = Instant::now();
+    let out = Command::new(&python)
+        .arg(common::piper_dir().join("sdk_drive.py"))
+        .stderr(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .and_then(|c| c.wait_with_output())
+        .expect("run sdk_drive.py");
+    let _ = emulator.kill();
+    let _ = emulator.wait();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    for l in BufReader::new(stderr.as_bytes()).lines().map_while(Result::ok) {
+        eprintln!("  sdk_drive: {l}");
+    }
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "sdk_drive.py failed ({}): {stdout}", out.status);
+    let summary: serde_json::Value =
+        serde_json::from_str(stdout.lines().last().unwrap_or("")).expect("sdk_drive.py's JSON summary");
+    eprintln!("piper_sdk against piper-emulator ({:.1} s): {summary}", started.elapsed().as_secs_f64());
+    assert!(summary["end_pose_vs_sdk_fk_max_error"].as_f64().unwrap() <= 0.0015);
+    assert_eq!(summary["command_to_feedback_ms"]["n"], 20);
+}

@@ -1,0 +1,89 @@
+//! The pairing rules of `engine`: every late, duplicate, missing, invalid or overflowing input is a
+//! counted verdict, the engine keeps running, and a dropped input changes no report.
+
+use vla_corrector_core::LagDims;
+use vla_corrector_ros::config::DetectorSettings;
+use vla_corrector_ros::engine::{Engine, Model, Rejected};
+use vla_corrector_ros::msg::{ExecutedAction, Header, LatentFrame, Time};
+
+fn engine(max_pending: usize) -> Engine {
+    let dims = LagDims::new(1, 2, 3, 2).unwrap();
+    Engine::new(dims, DetectorSettings::default().resolve(), Model::ActionTiled { gain: 1.0 }, max_pending).unwrap()
+}
+
+fn h(t: i32) -> Header {
+    Header { stamp: Time { sec: t, nanosec: 0 }, frame_id: "f".into() }
+}
+
+fn lat(t: i32) -> LatentFrame {
+    LatentFrame { header: h(t), tokens: 2, dim: 3, data: (0..6).map(|i| (i * t) as f32).collect() }
+}
+
+fn act(t: i32) -> ExecutedAction {
+    ExecutedAction { header: h(t), data: vec![1.0, t as f32] }
+}
+
+#[test]
+fn pairs_in_either_order_and_counts_every_drop() {
+    let mut e = engine(4);
+    assert_eq!(e.on_latent(lat(1)).unwrap(), None);
+    assert_eq!(e.on_action(act(1)).unwrap().unwrap().report.step, 0);
+    assert_eq!(e.on_action(act(2)).unwrap(), None);
+    let r = e.on_latent(lat(2)).unwrap().unwrap();
+    assert_eq!((r.report.step, r.report.header.stamp.sec, r.report.header.frame_id.as_str()), (1, 2, "f"));
+    // Late: a stamp not after the last step's, from either input.
+    assert!(matches!(e.on_latent(lat(2)), Err(Rejected::Late { .. })));
+    assert!(matches!(e.on_action(act(1)), Err(Rejected::Late { .. })));
+    // Duplicate while pending: the first is kept.
+    e.on_latent(lat(3)).unwrap();
+    assert!(matches!(e.on_latent(lat(3)), Err(Rejected::Duplicate(_))));
+    // Missing partner: step 4 completes, the pending latent 3 is dropped as unpaired.
+    e.on_latent(lat(4)).unwrap();
+    assert_eq!(e.on_action(act(4)).unwrap().unwrap().report.step, 2);
+    assert!(matches!(e.on_action(act(3)), Err(Rejected::Late { .. })));
+    // Invalid: wrong sizes, NaN, infinity, bad nanosec.
+    assert!(matches!(e.on_latent(LatentFrame { tokens: 3, ..lat(5) }), Err(Rejected::Invalid(_))));
+    assert!(matches!(e.on_latent(LatentFrame { data: vec![0.0; 5], ..lat(5) }), Err(Rejected::Invalid(_))));
+    assert!(matches!(e.on_latent(LatentFrame { data: vec![f32::NAN; 6], ..lat(5) }), Err(Rejected::Invalid(_))));
+    assert!(matches!(e.on_action(ExecutedAction { data: vec![1.0], ..act(5) }), Err(Rejected::Invalid(_))));
+    assert!(matches!(
+        e.on_action(ExecutedAction { data: vec![f32::INFINITY, 0.0], ..act(5) }),
+        Err(Rejected::Invalid(_))
+    ));
+    let bad_stamp = Header { stamp: Time { sec: 9, nanosec: 1_000_000_000 }, frame_id: String::new() };
+    assert!(matches!(
+        e.on_action(ExecutedAction { header: bad_stamp, data: vec![0.0, 0.0] }),
+        Err(Rejected::Invalid(_))
+    ));
+    // Still running: step 5 works after all of that.
+    e.on_latent(lat(5)).unwrap();
+    assert_eq!(e.on_action(act(5)).unwrap().unwrap().report.step, 3);
+    let c = *e.counters();
+    assert_eq!((c.steps, c.late, c.duplicate, c.invalid, c.unpaired_latents), (4, 3, 1, 6, 1));
+    // Overflow: more than max_pending unpaired latents.
+    for t in 10..20 {
+        e.on_latent(lat(t)).unwrap();
+    }
+    assert_eq!(e.counters().overflow, 6);
+    assert_eq!(e.on_action(act(19)).unwrap().unwrap().report.step, 4);
+    assert_eq!(e.counters().unpaired_latents, 1 + 3);
+}
+
+#[test]
+fn a_dropped_input_changes_no_report() {
+    let (mut clean, mut noisy) = (engine(8), engine(8));
+    for t in 1..60 {
+        let a = clean.on_latent(lat(t)).unwrap();
+        assert!(a.is_none());
+        let a = clean.on_action(act(t)).unwrap().unwrap();
+        let _ = noisy.on_latent(LatentFrame { data: vec![f32::NAN; 6], ..lat(t) });
+        let _ = noisy.on_action(ExecutedAction { data: vec![0.0; 3], ..act(t) });
+        noisy.on_latent(lat(t)).unwrap();
+        let b = noisy.on_action(act(t)).unwrap().unwrap();
+        let _ = noisy.on_latent(lat(t));
+        assert_eq!(
+            vla_corrector_ros::cdr::encode(&a.report).unwrap(),
+            vla_corrector_ros::cdr::encode(&b.report).unwrap()
+        );
+    }
+}

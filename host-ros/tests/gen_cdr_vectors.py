@@ -1,0 +1,151 @@
+"""CDR test vectors for the vla_corrector_msgs messages, serialized by rosbags (independent of the Rust code).
+
+rosbags parses the package's own .msg files (host-ros/msg/msg/*.msg) and serializes every value with
+`serialize_cdr` (little-endian CDR with the 4-byte encapsulation header 00 01 00 00, as rosidl, Fast-DDS
+and Cyclone DDS produce). Every float is written as its bit pattern (f32 as a u32, f64 as a u64) so that
+NaN payloads, -0.0 and subnormals survive JSON. Each vector is also deserialized again by rosbags and
+compared, so the file holds nothing rosbags cannot read back.
+
+    python gen_cdr_vectors.py OUT.json        # write
+    python gen_cdr_vectors.py --check FILE    # exit 1 unless FILE is byte for byte what this generates
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import sys
+from importlib.metadata import version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+PKG = "vla_corrector_msgs"
+MSG_DIR = Path(__file__).resolve().parent.parent / "msg" / "msg"
+NAMES = ["LatentFrame", "ExecutedAction", "StepReport", "InterruptEvent"]
+
+I32_MIN, I32_MAX, U32_MAX, U64_MAX = -(2**31), 2**31 - 1, 2**32 - 1, 2**64 - 1
+
+# Special f32 bit patterns: +0, -0, 1, -1, min subnormal, max subnormal, min normal, max, +inf, -inf,
+# quiet NaN, negative quiet NaN, NaN with payload, pi.
+F32_SPECIAL = [0x00000000, 0x80000000, 0x3F800000, 0xBF800000, 0x00000001, 0x007FFFFF, 0x00800000,
+               0x7F7FFFFF, 0x7F800000, 0xFF800000, 0x7FC00000, 0xFFC00000, 0x7FC00123, 0x40490FDB]
+# Special f64 bit patterns: +0, -0, 1, min subnormal, max, +inf, -inf, quiet NaN, NaN with payload.
+F64_SPECIAL = [0x0000000000000000, 0x8000000000000000, 0x3FF0000000000000, 0x0000000000000001,
+               0x7FEFFFFFFFFFFFFF, 0x7FF0000000000000, 0xFFF0000000000000, 0x7FF8000000000000,
+               0x7FF8000000000ABC]
+
+FRAME_IDS = ["", "a", "ab", "abc", "abcd", "camera_optical_frame", "x" * 300, "カメラ/手首 🤖", "tab\tnew\nline"]
+STAMPS = [(0, 0), (1, 2), (1_700_000_000, 999_999_999), (I32_MIN, 0), (I32_MAX, U32_MAX), (-1, 500)]
+
+
+def typestore() -> Any:
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types: dict[str, Any] = {}
+    for name in NAMES:
+        types.update(get_types_from_msg((MSG_DIR / f"{name}.msg").read_text(), f"{PKG}/msg/{name}"))
+    store.register(types)
+    return store
+
+
+def f64(bits: int) -> float:
+    return float(struct.unpack("<d", struct.pack("<Q", bits))[0])
+
+
+def f32_array(bits: list[int]) -> np.ndarray:
+    return np.array(bits, dtype=np.uint32).view(np.float32)
+
+
+class Gen:
+    def __init__(self) -> None:
+        self.store = typestore()
+        self.rng = np.random.default_rng(20240909)
+        self.vectors: list[dict[str, Any]] = []
+
+    def header(self, i: int) -> tuple[Any, dict[str, Any]]:
+        sec, nanosec = STAMPS[i % len(STAMPS)]
+        frame_id = FRAME_IDS[i % len(FRAME_IDS)]
+        t = self.store.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec)
+        h = self.store.types["std_msgs/msg/Header"](stamp=t, frame_id=frame_id)
+        return h, {"sec": sec, "nanosec": nanosec, "frame_id": frame_id}
+
+    def floats(self, i: int) -> list[int]:
+        kind = i % 5
+        if kind == 0:
+            return []
+        if kind == 1:
+            return [F32_SPECIAL[i % len(F32_SPECIAL)]]
+        if kind == 2:
+            return list(F32_SPECIAL)
+        n = int(self.rng.integers(2, 40)) if kind == 3 else 1024
+        values = self.rng.standard_normal(n).astype(np.float32)
+        return [int(b) for b in values.view(np.uint32)]
+
+    def add(self, name: str, case: str, msg: Any, value: dict[str, Any]) -> None:
+        typename = f"{PKG}/msg/{name}"
+        cdr = bytes(self.store.serialize_cdr(msg, typename))
+        back = self.store.deserialize_cdr(cdr, typename)
+        assert bytes(self.store.serialize_cdr(back, typename)) == cdr, (name, case)
+        self.vectors.append({"type": name, "case": case, "value": value, "cdr": cdr.hex()})
+
+    def run(self) -> dict[str, Any]:
+        types = self.store.types
+        for i in range(12):
+            h, hv = self.header(i)
+            bits = self.floats(i)
+            tokens, dim = [(0, 0), (1, 1), (1, len(bits)), (U32_MAX, U32_MAX)][i % 4]
+            msg = types[f"{PKG}/msg/LatentFrame"](header=h, tokens=tokens, dim=dim, data=f32_array(bits))
+            self.add("LatentFrame", f"lf{i}", msg, {"header": hv, "tokens": tokens, "dim": dim, "data": bits})
+        for i in range(10):
+            h, hv = self.header(i + 3)
+            bits = self.floats(i + 1)
+            msg = types[f"{PKG}/msg/ExecutedAction"](header=h, data=f32_array(bits))
+            self.add("ExecutedAction", f"ea{i}", msg, {"header": hv, "data": bits})
+        for i in range(len(F64_SPECIAL) + 6):
+            h, hv = self.header(i)
+            if i < len(F64_SPECIAL):
+                d = [F64_SPECIAL[(i + j) % len(F64_SPECIAL)] for j in range(4)]
+            else:
+                d = [int(b) for b in self.rng.uniform(0, 2, 4).view(np.uint64)]
+            counter = [0, 1, 5, U32_MAX][i % 4]
+            state, event, status = i % 3, (i + 1) % 3, i % 5
+            step = [0, 1, 123_456_789, U64_MAX, 2**63][i % 5]
+            msg = types[f"{PKG}/msg/StepReport"](
+                header=h, score=f64(d[0]), smoothed=f64(d[1]), t_on=f64(d[2]), t_off=f64(d[3]),
+                counter=counter, state=state, event=event, step=step, score_status=status)
+            value = {"header": hv, "score": d[0], "smoothed": d[1], "t_on": d[2], "t_off": d[3],
+                     "counter": counter, "state": state, "event": event, "step": step, "score_status": status}
+            self.add("StepReport", f"sr{i}", msg, value)
+        for i in range(10):
+            h, hv = self.header(i + 1)
+            target, latent = self.floats(i), self.floats(i + 2)
+            tokens, dim = [(0, 0), (2, 3), (U32_MAX, 1), (1, U32_MAX)][i % 4]
+            step = [0, 7, U64_MAX][i % 3]
+            msg = types[f"{PKG}/msg/InterruptEvent"](
+                header=h, step=step, tokens=tokens, dim=dim, target=f32_array(target), latent=f32_array(latent))
+            value = {"header": hv, "step": step, "tokens": tokens, "dim": dim, "target": target, "latent": latent}
+            self.add("InterruptEvent", f"ie{i}", msg, value)
+        return {"generator": "host-ros/tests/gen_cdr_vectors.py", "rosbags": version("rosbags"),
+                "vectors": self.vectors}
+
+
+def render() -> str:
+    return json.dumps(Gen().run(), ensure_ascii=False, indent=None, separators=(",", ":")) + "\n"
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) == 3 and argv[1] == "--check":
+        same = Path(argv[2]).read_text(encoding="utf-8") == render()
+        print("identical" if same else f"{argv[2]} differs from what rosbags generates now")
+        return 0 if same else 1
+    if len(argv) == 2:
+        Path(argv[1]).write_text(render(), encoding="utf-8")
+        return 0
+    print(__doc__)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))

@@ -1,0 +1,332 @@
+//! MCAP recordings: read back by Python (`mcap` + `mcap-ros2-support`, and `rosbags`), replayed to the
+//! same reports bit for bit, robust to SIGKILL (readable up to the last flushed chunk) and finished
+//! on SIGTERM; corrupt files are errors, never panics.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use vla_corrector_core::LagDims;
+use vla_corrector_ros::cdr;
+use vla_corrector_ros::config::{DetectorSettings, Preset, Record, Topics};
+use vla_corrector_ros::engine::{Engine, Model};
+use vla_corrector_ros::mcap_io::{Kind, Recorder, read_recording, read_recording_bytes};
+use vla_corrector_ros::msg::{ExecutedAction, Header, LatentFrame, StepReport, Time};
+use vla_corrector_ros::replay::{ModelSpec, ReplayOptions, RunSettings, replay};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_vla-corrector-ros"))
+}
+
+fn simulate(path: &Path, extra: &[&str]) {
+    let out = bin().arg("simulate").arg("--record").arg(path).args(extra).output().unwrap();
+    assert!(out.status.success(), "simulate failed: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+fn report_bytes(path: &Path) -> Vec<Vec<u8>> {
+    let rec = read_recording(path).unwrap();
+    rec.messages.iter().filter(|m| m.kind == Kind::Report).map(|m| m.data.clone()).collect()
+}
+
+#[test]
+fn a_simulated_recording_replays_to_the_same_reports_and_python_reads_it() {
+    let dir = common::temp_dir("sim");
+    let path = dir.join("sim.mcap");
+    simulate(&path, &["--steps", "300", "--disturb", "150:170"]);
+    let rec = read_recording(&path).unwrap();
+    assert_eq!(rec.truncated, None);
+    let count = |k| rec.messages.iter().filter(|m| m.kind == k).count();
+    assert_eq!((count(Kind::Latent), count(Kind::Action), count(Kind::Report)), (300, 300, 300));
+    assert!(count(Kind::Interrupt) >= 1, "the disturbance fires no Interrupt");
+    let (reports, bad) = rec.decoded::<StepReport>(Kind::Report);
+    assert_eq!(bad, 0);
+    assert!(reports.iter().any(|r| r.event == StepReport::EVENT_INTERRUPT && (150..175).contains(&r.step)));
+
+    // Replay with the recorded settings: the same bytes; its output replays the same again.
+    let out1 = dir.join("replay1.mcap");
+    let o = replay(&path, &ReplayOptions { output: Some(out1.clone()), ..ReplayOptions::default() }).unwrap();
+    assert!(o.identical, "replay differs from the recording");
+    assert_eq!(o.reports.len(), 300);
+    assert_eq!(report_bytes(&out1), report_bytes(&path));
+    let o2 = replay(&out1, &ReplayOptions::default()).unwrap();
+    assert!(o2.identical);
+
+    // Other settings: the paper preset and a changed patience give other reports, same steps.
+    let other = DetectorSettings { preset: Preset::Paper, patience: Some(2), ..DetectorSettings::default() };
+    let out2 = dir.join("replay_paper.mcap");
+    let o3 =
+        replay(&path, &ReplayOptions { detector: Some(other), output: Some(out2.clone()), ..ReplayOptions::default() })
+            .unwrap();
+    assert_eq!(o3.reports.len(), 300);
+    assert!(!o3.identical);
+    assert_eq!(o3.settings.detector.resolve().patience, 2);
+    assert_eq!(RunSettings::from_info(&read_recording(&out2).unwrap().info).unwrap().detector.resolve().patience, 2);
+
+    // The CLI says so too.
+    let cli = bin().arg("replay").arg(&path).output().unwrap();
+    assert!(cli.status.success());
+    assert!(String::from_utf8_lossy(&cli.stdout).contains("identical to the recorded reports: yes"));
+    let cli = bin().args(["replay", "--preset", "paper", "--set", "window=10"]).arg(&path).output().unwrap();
+    assert!(cli.status.success(), "{}", String::from_utf8_lossy(&cli.stderr));
+
+    let Some(python) = common::python() else { return };
+    for file in [&path, &out1, &out2] {
+        let v = common::mcap_check(&python, file, false);
+        assert_eq!(v["profile"], "ros2");
+        assert_eq!(v["compression"], serde_json::json!(["zstd"]));
+        assert!(v["chunks"].as_u64().unwrap() >= 1);
+        let topics = &v["topics"];
+        assert_eq!(topics["/vla_corrector/latents"]["count"], 300);
+        assert_eq!(topics["/vla_corrector/actions"]["count"], 300);
+        assert_eq!(topics["/vla_corrector/reports"]["count"], 300);
+        assert_eq!(topics["/vla_corrector/reports"]["type"], "vla_corrector_msgs/msg/StepReport");
+        let total: u64 = topics.as_object().unwrap().values().map(|t| t["count"].as_u64().unwrap()).sum();
+        assert_eq!(v["statistics_messages"].as_u64().unwrap(), total);
+        assert_eq!(v["decoded_by_mcap_ros2"].as_u64().unwrap(), total);
+        assert!(v["metadata"]["vla_corrector"]["settings"].as_str().unwrap().contains("detector"));
+    }
+    // Python's view of the reports equals Rust's.
+    let v = common::mcap_check(&python, &path, false);
+    let py: Vec<(u64, u64)> = v["reports"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| (r["step"].as_u64().unwrap(), r["score_bits"].as_u64().unwrap()))
+        .collect();
+    let rs: Vec<(u64, u64)> = reports.iter().map(|r| (r.step, r.score.to_bits())).collect();
+    assert_eq!(py, rs);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A recording made in-process with a trained corrector (the a7 fixture: D 16, A 7, k 10) and every
+/// kind of bad input, replayed to the same reports and counters.
+#[test]
+fn a_corrector_recording_with_bad_inputs_replays_exactly() {
+    let dir = common::temp_dir("corrector");
+    let path = dir.join("a7.mcap");
+    let corrector = common::crate_dir().join("../fixtures/golden/corrector/a7");
+    let settings = RunSettings {
+        k: 10,
+        tokens: 3,
+        dim: 16,
+        action: 7,
+        detector: DetectorSettings::explicit(&DetectorSettings::default().resolve()),
+        model: ModelSpec::Corrector(corrector.clone()),
+        max_pending: 8,
+    };
+    let mut engine = settings.engine(settings.load_model().unwrap()).unwrap();
+    let info = settings.to_info(&[]).unwrap();
+    let mut rec = Recorder::create(&path, &Topics::default(), &Record::default(), &info).unwrap();
+    let mut rng = 12345u64;
+    let mut next = move || {
+        rng = rng.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+        ((rng >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+    };
+    let mut z = vec![0.0f32; 48];
+    let stamp = |t: i64| Time::from_nanos(1_000_000_000 + t * 20_000_000).unwrap();
+    let feed = |engine: &mut Engine, rec: &mut Recorder<_>, l: Option<LatentFrame>, a: Option<ExecutedAction>| {
+        for (kind, out) in [
+            l.map(|l| {
+                rec.write(Kind::Latent, 1, &l).unwrap();
+                (Kind::Latent, engine.on_latent(l))
+            }),
+            a.map(|a| {
+                rec.write(Kind::Action, 2, &a).unwrap();
+                (Kind::Action, engine.on_action(a))
+            }),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            let _ = kind;
+            if let Ok(Some(out)) = out {
+                rec.write(Kind::Report, 3, &out.report).unwrap();
+                if let Some(i) = &out.interrupt {
+                    rec.write(Kind::Interrupt, 3, i).unwrap();
+                }
+            }
+        }
+    };
+    for t in 0..200i64 {
+        let header = Header { stamp: stamp(t), frame_id: "cam".into() };
+        let a: Vec<f32> = (0..7).map(|_| next()).collect();
+        let latent = LatentFrame { header: header.clone(), tokens: 3, dim: 16, data: z.clone() };
+        let action = ExecutedAction { header: header.clone(), data: a.clone() };
+        match t % 23 {
+            // The action first.
+            3 => feed(&mut engine, &mut rec, None, Some(action.clone())),
+            // The latent twice (a duplicate while pending), then the pair.
+            5 => feed(&mut engine, &mut rec, Some(latent.clone()), None),
+            // NaN latent: dropped, its action ends unpaired.
+            7 => feed(
+                &mut engine,
+                &mut rec,
+                Some(LatentFrame { data: vec![f32::NAN; 48], ..latent.clone() }),
+                Some(action.clone()),
+            ),
+            // Wrong size.
+            11 => feed(
+                &mut engine,
+                &mut rec,
+                Some(LatentFrame { tokens: 2, data: vec![0.0; 32], ..latent.clone() }),
+                None,
+            ),
+            // A stamp going backwards.
+            13 if t > 20 => feed(
+                &mut engine,
+                &mut rec,
+                None,
+                Some(ExecutedAction { header: Header { stamp: stamp(t - 5), ..header.clone() }, data: a.clone() }),
+            ),
+            // Missing action.
+            17 => feed(&mut engine, &mut rec, Some(latent.clone()), None),
+            _ => {}
+        }
+        match t % 23 {
+            3 => feed(&mut engine, &mut rec, Some(latent), None),
+            5 => feed(&mut engine, &mut rec, Some(latent), Some(action)),
+            7 | 17 => {}
+            _ => feed(&mut engine, &mut rec, Some(latent), Some(action)),
+        }
+        let drift = if (120..140).contains(&t) { -1.0 } else { 1.0 };
+        for (i, v) in z.iter_mut().enumerate() {
+            *v += drift * 0.3 * a[i % 7] + 0.05 * next();
+        }
+    }
+    let live = *engine.counters();
+    rec.finish().unwrap();
+    assert!(live.duplicate >= 8 && live.invalid >= 16 && live.late >= 7 && live.unpaired_latents >= 8, "{live}");
+    assert!(live.unpaired_actions >= 8, "{live}");
+    let o = replay(&path, &ReplayOptions::default()).unwrap();
+    assert!(o.identical);
+    assert_eq!(o.counters, live);
+    assert_eq!(o.reports.len() as u64, live.steps);
+    assert!(o.reports.iter().any(|r| r.score_status == StepReport::SCORE_DEFINED));
+    assert!(o.reports.iter().take(10).all(|r| r.score_status == StepReport::SCORE_BEFORE_LAG && r.score.is_nan()));
+    if let Some(python) = common::python() {
+        let v = common::mcap_check(&python, &path, false);
+        assert_eq!(v["topics"]["/vla_corrector/reports"]["count"].as_u64().unwrap(), live.steps);
+    }
+    // An engine whose corrector does not fit the dimensions is refused.
+    let dims = LagDims::new(10, 3, 8, 7).unwrap();
+    assert!(
+        Engine::new(dims, DetectorSettings::default().resolve(), Model::load_corrector(&corrector, 3).unwrap(), 8)
+            .is_err()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn spawn_simulate(path: &Path) -> Child {
+    bin()
+        .args(["simulate", "--steps", "0", "--rate", "400", "--flush-ms", "100", "--record"])
+        .arg(path)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+fn wait_for_messages(path: &Path, at_least: usize) {
+    let end = Instant::now() + Duration::from_secs(20);
+    while Instant::now() < end {
+        if let Ok(bytes) = std::fs::read(path)
+            && let Ok(rec) = read_recording_bytes(&bytes)
+            && rec.messages.len() >= at_least
+        {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    panic!("the recording never reached {at_least} messages");
+}
+
+#[test]
+fn after_sigkill_the_recording_is_readable_up_to_the_last_flushed_chunk() {
+    let dir = common::temp_dir("kill");
+    let path: PathBuf = dir.join("killed.mcap");
+    let mut child = spawn_simulate(&path);
+    wait_for_messages(&path, 600);
+    std::thread::sleep(Duration::from_millis(250));
+    child.kill().unwrap(); // SIGKILL
+    let status = child.wait().unwrap();
+    assert!(!status.success());
+    let rec = read_recording(&path).unwrap();
+    assert!(rec.truncated.is_some(), "a killed recording has no data end");
+    assert!(rec.messages.len() >= 600, "{} messages", rec.messages.len());
+    for kind in [Kind::Latent, Kind::Action, Kind::Report] {
+        let n = rec.messages.iter().filter(|m| m.kind == kind).count();
+        assert!(n >= 150, "{kind:?}: {n}");
+    }
+    let sequences: Vec<u32> = rec.messages.iter().map(|m| m.sequence).collect();
+    assert!(sequences.windows(2).all(|w| w[1] == w[0] + 1), "a gap inside the flushed chunks");
+    let (reports, bad) = rec.decoded::<StepReport>(Kind::Report);
+    assert_eq!(bad, 0);
+    // A replay of what survived gives the recorded reports (plus at most the one whose report was
+    // cut off after its inputs).
+    let o = replay(&path, &ReplayOptions::default()).unwrap();
+    assert!(o.reports.len() == reports.len() || o.reports.len() == reports.len() + 1);
+    for (a, b) in o.reports.iter().zip(&reports) {
+        assert_eq!(cdr::encode(a).unwrap(), cdr::encode(b).unwrap());
+    }
+    if let Some(python) = common::python() {
+        let v = common::mcap_check(&python, &path, true);
+        let total: usize =
+            v["topics"].as_object().unwrap().values().map(|t| t["count"].as_u64().unwrap() as usize).sum();
+        assert_eq!(total, rec.messages.len(), "Python reads as many messages as Rust");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn sigterm_and_sigint_finish_the_recording() {
+    for signal in ["-TERM", "-INT"] {
+        let dir = common::temp_dir(&format!("term{signal}"));
+        let path = dir.join("stopped.mcap");
+        let mut child = spawn_simulate(&path);
+        wait_for_messages(&path, 300);
+        let kill = Command::new("kill").arg(signal).arg(child.id().to_string()).status().unwrap();
+        assert!(kill.success());
+        let status = child.wait().unwrap();
+        assert!(status.success(), "{signal}: exit {status}");
+        let rec = read_recording(&path).unwrap();
+        assert_eq!(rec.truncated, None, "{signal}: the recording is not finished");
+        assert!(replay(&path, &ReplayOptions::default()).unwrap().identical);
+        if let Some(python) = common::python() {
+            let v = common::mcap_check(&python, &path, false);
+            assert_eq!(v["statistics_messages"].as_u64().unwrap() as usize, rec.messages.len());
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+#[test]
+fn corrupt_files_are_errors_or_truncations_never_panics() {
+    let dir = common::temp_dir("corrupt");
+    let path = dir.join("ok.mcap");
+    simulate(&path, &["--steps", "60"]);
+    let bytes = std::fs::read(&path).unwrap();
+    assert!(read_recording_bytes(b"not an mcap file").is_err());
+    assert!(read_recording_bytes(&[]).is_err());
+    let full = read_recording_bytes(&bytes).unwrap().messages.len();
+    for cut in (0..bytes.len()).step_by(97) {
+        if let Ok(r) = read_recording_bytes(&bytes[..cut]) {
+            assert!(r.messages.len() <= full);
+        }
+    }
+    let mut x = 99u64;
+    for _ in 0..200 {
+        let mut b = bytes.clone();
+        for _ in 0..4 {
+            x = x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+            let i = (x >> 33) as usize % b.len();
+            b[i] ^= (x >> 20) as u8 | 1;
+        }
+        if let Ok(r) = read_recording_bytes(&b) {
+            // Replaying whatever decodes must not panic either.
+            let _ = vla_corrector_ros::replay::replay_recording(&r, &ReplayOptions::default());
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
