@@ -1,7 +1,8 @@
 """Command line of the MetaWorld pipeline: ``python -m vla_corrector.experiments.metaworld STAGE``.
 
-Stages so far: ``collect`` (scripted experts into a LeRobotDataset) and ``expert-check`` (expert
-success per task, the measurement behind ``tasks.DEFAULT_TASKS``).  Each finished stage is cached in
+Stages: ``collect`` (scripted experts into a LeRobotDataset), ``train-policy``, ``extract``,
+``train-corrector``, ``eval``, ``report`` (each runs the ones before it, cached), plus ``expert-check``
+(expert success per task, the measurement behind ``tasks.DEFAULT_TASKS``) and ``bench``.  Each finished stage is cached in
 ``<workdir>/<stage>/<key>/``: rerunning it with the same inputs prints ``cached`` and does nothing.
 
 To mount it as ``vlac metaworld STAGE`` (in ``vla_corrector/cli.py``)::
@@ -16,6 +17,7 @@ import argparse
 import json
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 from vla_corrector.experiments.metaworld.tasks import DEFAULT_TASKS, resolve_tasks
@@ -120,6 +122,128 @@ def _run_expert(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def _pipeline_args(p: argparse.ArgumentParser, *, eval_args: bool) -> None:
+    """The options of every stage after ``collect``: the collection's (they name its run), the policy's,
+    the corrector's and, for ``eval`` / ``report``, the sweep's. Defaults are the experiment's."""
+    from vla_corrector.experiments.metaworld.pipeline import CorrectorParams, EvalParams, PolicyParams
+
+    _collect_args(p)
+    pp, cp, ep = PolicyParams(), CorrectorParams(), EvalParams()
+    g = p.add_argument_group("policy (train-policy)")
+    g.add_argument("--chunk-size", type=int, default=pp.chunk_size, help=f"policy chunk size C [{pp.chunk_size}]")
+    g.add_argument("--denoise-steps", type=int, default=pp.num_steps, help=f"flow-matching steps N [{pp.num_steps}]")
+    g.add_argument("--width", type=int, default=pp.text_width, help=f"tiny VLM width, the latents' D [{pp.text_width}]")
+    g.add_argument("--policy-steps", type=int, default=pp.steps, help=f"optimizer steps [{pp.steps}]")
+    g.add_argument("--policy-batch", type=int, default=pp.batch_size, help=f"batch size [{pp.batch_size}]")
+    g.add_argument("--policy-lr", type=float, default=pp.lr, help=f"peak learning rate [{pp.lr}]")
+    g = p.add_argument_group("corrector (train-corrector)")
+    g.add_argument("--k", type=int, default=cp.k, help=f"prediction interval k [{cp.k}]")
+    g.add_argument("--corrector-widths", type=_ints, default=cp.widths,
+                   help=f"block widths [{','.join(map(str, cp.widths))}]")
+    g.add_argument("--corrector-epochs", type=int, default=cp.epochs, help=f"epochs [{cp.epochs}]")
+    if eval_args:
+        g = p.add_argument_group("sweep (eval)")
+        g.add_argument("--horizons", type=_ints, default=ep.horizons,
+                       help=f"action horizons H [{','.join(map(str, ep.horizons))}]")
+        g.add_argument("--eval-episodes", type=int, default=ep.episodes,
+                       help=f"paired episodes per task, horizon and variant [{ep.episodes}]")
+        g.add_argument("--block", type=int, default=ep.block, help=f"episodes per cell (a unit of work) [{ep.block}]")
+        g.add_argument("--etas", type=_floats, default=ep.etas,
+                       help=f"OGG strengths; the first at every horizon, all at --eta-horizon [{ep.etas}]")
+        g.add_argument("--eta-horizon", type=int, default=ep.eta_horizon, help=f"the eta sweep's horizon [{ep.eta_horizon}]")
+        g.add_argument("--preset", default=ep.preset,
+                       help=f"detector preset: paper, reference_eval or a JSON file of DetectorConfig keywords [{ep.preset}]")
+        g.add_argument("--episode-length", type=int, default=ep.episode_length, help=f"eval steps per episode [{ep.episode_length}]")
+        g.add_argument("--workers", type=int, default=2, help="local worker processes [2]")
+        g.add_argument("--ray", metavar="ADDRESS", default=None,
+                       help="run the cells on the Ray cluster at ADDRESS ('local': start one here)")
+    if eval_args:
+        p.add_argument("--docs", default=None, help="also copy results.md and the plots into this folder (e.g. docs)")
+    p.add_argument("--smoke", action="store_true",
+                   help="the CI smoke pipeline (one task, tiny sizes; overrides the sizes above)")
+
+
+def _pipeline_config(args: argparse.Namespace) -> Any:
+    from dataclasses import replace
+
+    from vla_corrector.experiments.metaworld import collect as c
+    from vla_corrector.experiments.metaworld.pipeline import (
+        CorrectorParams,
+        EvalParams,
+        PipelineConfig,
+        PolicyParams,
+        smoke_config,
+        with_tasks,
+    )
+
+    if args.smoke:
+        cfg = smoke_config()
+        return with_tasks(cfg, resolve_tasks(args.tasks)) if args.tasks != "default" else cfg
+    collect = c.CollectConfig(tasks=resolve_tasks(args.tasks), episodes=args.episodes, image_size=args.image_size,
+                              max_steps=args.max_steps, tail_steps=args.tail_steps, seed_base=args.seed_base,
+                              keep_failures=args.keep_failures, msaa_samples=args.msaa)
+    policy = PolicyParams(chunk_size=args.chunk_size, num_steps=args.denoise_steps, vision_width=args.width,
+                          text_width=args.width, steps=args.policy_steps, batch_size=args.policy_batch, lr=args.policy_lr)
+    corrector = CorrectorParams(k=args.k, widths=tuple(args.corrector_widths), epochs=args.corrector_epochs)
+    cfg = PipelineConfig(collect=collect, policy=policy, corrector=corrector)
+    if hasattr(args, "horizons"):
+        cfg = replace(cfg, eval=EvalParams(horizons=tuple(args.horizons), episodes=args.eval_episodes, block=args.block,
+                                           etas=tuple(args.etas), eta_horizon=args.eta_horizon, preset=args.preset,
+                                           episode_length=args.episode_length))
+    return cfg
+
+
+def _command_line() -> str:
+    """This process's command line as a user would type it (for the report's provenance)."""
+    prog = "python -m vla_corrector.experiments.metaworld" if sys.argv[0].endswith("__main__.py") else Path(sys.argv[0]).name
+    return " ".join([prog, *sys.argv[1:]])
+
+
+def _print_done(res: Any) -> None:
+    print(f"{res.stage}: {'cached' if res.cached else 'done'} -> {res.path}")
+    print(json.dumps(res.summary, indent=1, default=str))
+
+
+def _run_pipeline_stage(name: str) -> Callable[[argparse.Namespace], int]:
+    def run_it(args: argparse.Namespace) -> int:
+        from vla_corrector.experiments.metaworld import pipeline as pl
+
+        cfg = _pipeline_config(args)
+        progress = not args.no_progress
+        if name == "train-policy":
+            res = pl.run_train_policy(args.workdir, cfg, progress=progress, force=args.force)
+        elif name == "extract":
+            res = pl.run_extract(args.workdir, cfg, progress=progress, force=args.force)
+        elif name == "train-corrector":
+            res = pl.run_train_corrector(args.workdir, cfg, progress=progress, force=args.force)
+        elif name == "eval":
+            res = pl.run_eval(args.workdir, cfg, workers=args.workers, ray_address=args.ray, progress=progress,
+                              force=args.force)
+        else:
+            from vla_corrector.experiments.metaworld.report import run_report
+
+            res = run_report(args.workdir, cfg, workers=args.workers, ray_address=args.ray, progress=progress,
+                             force=args.force, docs=args.docs, command=_command_line())
+        _print_done(res)
+        return 0
+
+    return run_it
+
+
 _STAGES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]] = {
     "collect": ("scripted experts into a LeRobotDataset (corner2 PNG frames, agent_pos, actions, task text)",
                 _collect_args, _run_collect),
@@ -127,6 +251,16 @@ _STAGES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callabl
                      _expert_args, _run_expert),
     "bench": ("ms per frame with / without shadows+reflections and MSAA, physics steps/s (not cached)",
               _bench_args, _run_bench),
+    "train-policy": ("a tiny SmolVLA (chunk 50) trained from scratch on the demos (runs collect first)",
+                     lambda p: _pipeline_args(p, eval_args=False), _run_pipeline_stage("train-policy")),
+    "extract": ("demo frames through the frozen policy's vision path: latent episodes for the corrector",
+                lambda p: _pipeline_args(p, eval_args=False), _run_pipeline_stage("extract")),
+    "train-corrector": ("the corrector M(Z_t, a_t) -> Z_{t+k} - Z_t on the extracted latents",
+                        lambda p: _pipeline_args(p, eval_args=False), _run_pipeline_stage("train-corrector")),
+    "eval": ("the sweep: open loop / truncation / truncation + OGG per task and horizon, paired seeds",
+             lambda p: _pipeline_args(p, eval_args=True), _run_pipeline_stage("eval")),
+    "report": ("tables, plots and docs/results.md from the sweep (runs everything before it)",
+               lambda p: _pipeline_args(p, eval_args=True), _run_pipeline_stage("report")),
 }
 
 

@@ -1,0 +1,299 @@
+"""The MetaWorld pipeline after ``collect``: ``train-policy``, ``extract``, ``train-corrector``, ``eval``.
+
+Each stage is cached (:mod:`.stages`): its key hashes its parameters and its upstream runs, so asking
+for a late stage runs (or finds) every stage before it, and changing one parameter reruns only what
+depends on it. :class:`PipelineConfig` holds every parameter with its default.
+
+- ``train-policy``: a tiny SmolVLA (``vla_corrector.lerobot.train_policy``; chunk 50) trained from
+  scratch on the collected demonstrations, all tasks in one language-conditioned policy. SmolVLA because
+  its stock LeRobot pipelines build offline and its sampler is a velocity sampler, the paper's main OGG
+  path (X-VLA's x0 path is tested in ``tests/test_lerobot.py``; pi05's tiny build needs replacements of
+  its constructors).
+- ``extract``: every demo frame through the frozen policy's own vision path (``adapter.latents``) and its
+  action through the policy's normalizer (``adapter.normalized_action``): the latent episodes.
+- ``train-corrector``: the corrector ``M(Z_t, a_t) -> Z_{t+k} - Z_t`` on those episodes
+  (``vla_corrector.train``; k = 10).
+- ``eval``: the sweep cells (:mod:`.evaluate`), each cell's result stored as it arrives
+  (``cells/<cell key>.json``), so an interrupted sweep resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from vla_corrector.experiments.metaworld.collect import EVAL_SEEDS, CollectConfig, open_dataset, run_collect
+from vla_corrector.experiments.metaworld.evaluate import VARIANTS, CellResult, EvalCell, cell_to_dict, run_cells
+from vla_corrector.experiments.metaworld.stages import StageResult, fingerprint, run_stage
+
+__all__ = [
+    "PolicyParams",
+    "CorrectorParams",
+    "EvalParams",
+    "PipelineConfig",
+    "run_train_policy",
+    "run_extract",
+    "run_train_corrector",
+    "run_eval",
+    "eval_cells",
+]
+
+
+@dataclass(frozen=True)
+class PolicyParams:
+    """``train-policy``: the tiny SmolVLA and its training."""
+
+    chunk_size: int = 50
+    num_steps: int = 10
+    vision_width: int = 64
+    text_width: int = 64
+    patch_size: int = 8
+    steps: int = 3000
+    batch_size: int = 32
+    lr: float = 1e-3
+    warmup: int = 100
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class CorrectorParams:
+    """``train-corrector``: the corrector MLP on the policy's latents (``k`` steps ahead)."""
+
+    k: int = 10
+    widths: tuple[int, ...] = (256, 256, 256)
+    action_embed_dim: int = 64
+    epochs: int = 30
+    batch_size: int = 512
+    lr: float = 3e-4
+    patience: int = 5
+    val_fraction: float = 0.1
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class EvalParams:
+    """``eval``: the sweep. ``episodes`` per (task, horizon, variant), in cells of ``block`` episodes;
+    ``etas`` for OGG at ``eta_horizon`` (the first is used at every horizon)."""
+
+    horizons: tuple[int, ...] = (10, 20, 30, 40, 50)
+    variants: tuple[str, ...] = VARIANTS
+    episodes: int = 10
+    block: int = 5
+    etas: tuple[float, ...] = (1.0, 0.1, 10.0)
+    eta_horizon: int = 50
+    preset: str = "reference_eval"
+    seed_offset: int = 0
+    episode_length: int = 300
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Every parameter of the pipeline (the stage keys come from these)."""
+
+    collect: CollectConfig
+    policy: PolicyParams = field(default_factory=PolicyParams)
+    corrector: CorrectorParams = field(default_factory=CorrectorParams)
+    eval: EvalParams = field(default_factory=EvalParams)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able."""
+        return asdict(self)
+
+
+def _collect(workdir: Path, cfg: PipelineConfig, progress: bool) -> StageResult:
+    return run_collect(workdir, cfg.collect, progress=progress)
+
+
+def run_train_policy(workdir: str | Path, cfg: PipelineConfig, *, progress: bool = True, force: bool = False) -> StageResult:
+    """The cached ``train-policy`` stage (after ``collect``)."""
+    from vla_corrector.lerobot.train_policy import PolicySpec, action_chunk_timestamps, train_policy
+
+    workdir = Path(workdir)
+    collected = _collect(workdir, cfg, progress)
+    p = cfg.policy
+
+    def work(out: Path) -> dict[str, Any]:
+        import torch
+
+        torch.set_num_threads(1)
+        meta_ds = open_dataset(collected)
+        image_keys = tuple(meta_ds.meta.camera_keys)
+        shape = meta_ds.meta.features[image_keys[0]]["shape"]  # (H, W, C)
+        spec = PolicySpec(kind="smolvla", image_keys=image_keys, image_shape=(int(shape[2]), int(shape[0]), int(shape[1])),
+                          state_dim=int(meta_ds.meta.features["observation.state"]["shape"][0]),
+                          action_dim=int(meta_ds.meta.features["action"]["shape"][0]), chunk_size=p.chunk_size,
+                          num_steps=p.num_steps, vision_width=p.vision_width, text_width=p.text_width,
+                          patch_size=p.patch_size)
+        dataset = open_dataset(collected, delta_timestamps=action_chunk_timestamps(spec, meta_ds.meta.fps))
+        _, history = train_policy(dataset, spec, out, steps=p.steps, batch_size=p.batch_size, lr=p.lr,
+                                  warmup=p.warmup, seed=p.seed, progress=progress)
+        n = max(1, len(history.loss) // 10)
+        return {"first_loss": sum(history.loss[:n]) / n, "last_loss": sum(history.loss[-n:]) / n,
+                "train_seconds": history.seconds, "frames": len(dataset)}
+
+    return run_stage(workdir, "train-policy", asdict(p), work, upstream={"collect": collected}, force=force)
+
+
+def run_extract(workdir: str | Path, cfg: PipelineConfig, *, progress: bool = True, force: bool = False) -> StageResult:
+    """The cached ``extract`` stage: latent episodes of the demonstrations (``episodes.npz``)."""
+    from vla_corrector.lerobot import adapt
+    from vla_corrector.lerobot.train_policy import load_policy
+    from vla_corrector.train import extract_episodes, save_episodes_npz
+
+    workdir = Path(workdir)
+    collected = _collect(workdir, cfg, progress)
+    policy = run_train_policy(workdir, cfg, progress=progress)
+
+    def work(out: Path) -> dict[str, Any]:
+        import torch
+
+        torch.set_num_threads(1)
+        tiny = load_policy(policy.path, workdir=out / "vlm")
+        adapter = adapt(tiny.policy, tiny.preprocessor, tiny.postprocessor)
+        began = time.perf_counter()
+        episodes = extract_episodes(open_dataset(collected), adapter.latents, action_fn=adapter.normalized_action,
+                                    progress=progress)
+        save_episodes_npz(out / "episodes.npz", episodes)
+        frames = sum(len(e) for e in episodes)
+        return {"episodes": len(episodes), "frames": frames, "latent_shape": list(episodes[0].latents.shape[1:]),
+                "seconds": time.perf_counter() - began}
+
+    return run_stage(workdir, "extract", {}, work, upstream={"collect": collected, "train-policy": policy}, force=force)
+
+
+def run_train_corrector(workdir: str | Path, cfg: PipelineConfig, *, progress: bool = True, force: bool = False) -> StageResult:
+    """The cached ``train-corrector`` stage: ``model.safetensors`` + ``config.json`` + ``loss.png``."""
+    from vla_corrector.train import Transitions, load_episodes_npz, plot_history, train_corrector
+
+    workdir = Path(workdir)
+    extracted = run_extract(workdir, cfg, progress=progress)
+    c = cfg.corrector
+
+    def work(out: Path) -> dict[str, Any]:
+        import torch
+
+        torch.set_num_threads(1)
+        transitions = Transitions.from_arrays(*load_episodes_npz(extracted.path / "episodes.npz"), k=c.k)
+        train, val = transitions.split(c.val_fraction, seed=c.seed)
+        model, history = train_corrector(train, val, widths=c.widths, action_embed_dim=c.action_embed_dim, k_step=c.k,
+                                         epochs=c.epochs, batch_size=c.batch_size, lr=c.lr, patience=c.patience,
+                                         seed=c.seed, progress=progress)
+        model.save(out, k_step=c.k)
+        history.save_json(out / "history.json")
+        plot_history(history, out / "loss.png")
+        return {"train": len(train), "val": len(val), "initial_val_loss": history.initial_val_loss,
+                "best_val_loss": history.best_val_loss, "initial_val_cos": history.initial_val_cos,
+                "best_val_cos": history.val_cos[history.best_epoch - 1] if history.best_epoch else None,
+                "best_epoch": history.best_epoch, "seconds": history.total_seconds}
+
+    return run_stage(workdir, "train-corrector", asdict(c), work, upstream={"extract": extracted}, force=force)
+
+
+def eval_cells(cfg: PipelineConfig, policy_dir: Path, corrector_dir: Path, tasks: tuple[str, ...] | None = None) -> list[EvalCell]:
+    """The sweep: every task x horizon x variant (OGG at ``etas[0]``, and the other etas at
+    ``eta_horizon``), in blocks of paired seeds."""
+    e = cfg.eval
+    seeds = EVAL_SEEDS.seeds(e.episodes, e.seed_offset)
+    blocks = [tuple(seeds[i : i + e.block]) for i in range(0, len(seeds), e.block)]
+    cells = []
+    for task in tasks or cfg.collect.tasks:
+        for horizon in e.horizons:
+            for variant in e.variants:
+                etas = (e.etas[0],) if variant != "truncation_ogg" else (
+                    e.etas if horizon == e.eta_horizon else e.etas[:1])
+                for eta in etas:
+                    for block in blocks:
+                        cells.append(EvalCell(task=task, horizon=horizon, variant=variant, seeds=block,
+                                              policy_dir=str(policy_dir), corrector_dir=str(corrector_dir),
+                                              preset=e.preset, eta=eta, image_size=cfg.collect.image_size,
+                                              episode_length=e.episode_length))
+    return cells
+
+
+def run_eval(
+    workdir: str | Path,
+    cfg: PipelineConfig,
+    *,
+    workers: int = 2,
+    ray_address: str | None = None,
+    progress: bool = True,
+    force: bool = False,
+) -> StageResult:
+    """The cached ``eval`` stage: ``episodes.jsonl`` (one line per episode), ``traces.npz`` (per-step
+    score, thresholds and events of every episode) and ``cells.json`` (every cell with its status).
+    Finished cells are kept in ``<workdir>/eval-cells/`` across interrupted runs."""
+    import numpy as np
+
+    workdir = Path(workdir)
+    policy = run_train_policy(workdir, cfg, progress=progress)
+    corrector = run_train_corrector(workdir, cfg, progress=progress)
+    upstream = {"train-policy": policy, "train-corrector": corrector}
+    cell_dir = workdir / "eval-cells"
+    cell_dir.mkdir(parents=True, exist_ok=True)
+
+    def cell_file(cell: EvalCell) -> Path:
+        ident = {k: v for k, v in cell_to_dict(cell).items() if k not in ("policy_dir", "corrector_dir")}
+        return cell_dir / f"{fingerprint({'cell': ident, 'upstream': [policy.key, corrector.key]})}.json"
+
+    def store(result: CellResult) -> None:
+        if result.error is None:
+            payload = {"cell": cell_to_dict(result.cell), "episodes": result.episodes, "seconds": result.seconds,
+                       "attempts": result.attempts,
+                       "traces": [{k: v.tolist() for k, v in t.items()} for t in result.traces]}
+            cell_file(result.cell).write_text(json.dumps(payload))
+
+    def work(out: Path) -> dict[str, Any]:
+        cells = eval_cells(cfg, policy.path, corrector.path)
+        todo = [c for c in cells if not cell_file(c).is_file()]
+        began = time.perf_counter()
+        fresh = {r.cell: r for r in run_cells(todo, workers=workers, ray_address=ray_address, progress=progress,
+                                              on_result=store)}
+        statuses, episodes, traces = [], [], {}
+        for cell in cells:
+            result = fresh.get(cell)
+            if result is not None and result.error is not None:
+                statuses.append({"cell": cell.key, "status": "failed", "error": result.error,
+                                 "attempts": result.attempts})
+                continue
+            payload = json.loads(cell_file(cell).read_text())
+            statuses.append({"cell": cell.key, "status": "done", "seconds": payload["seconds"],
+                             "attempts": payload["attempts"], "reused": result is None})
+            for ep, tr in zip(payload["episodes"], payload["traces"], strict=True):
+                name = f"{cell.key}/{ep['seed']}"
+                episodes.append(ep | {"cell": cell.key})
+                for col, values in tr.items():
+                    traces[f"{name}:{col}"] = np.asarray(values)
+        with open(out / "episodes.jsonl", "w") as f:
+            for ep in episodes:
+                f.write(json.dumps(ep) + "\n")
+        np.savez_compressed(out / "traces.npz", **traces)  # type: ignore[arg-type]  # numpy types **kwds as allow_pickle
+        (out / "cells.json").write_text(json.dumps(statuses, indent=1))
+        failed = [s for s in statuses if s["status"] == "failed"]
+        if failed:
+            raise RuntimeError(f"eval: {len(failed)} of {len(cells)} cells failed after retries; first: "
+                               f"{failed[0]['cell']}\n{failed[0]['error']}")
+        return {"cells": len(cells), "episodes": len(episodes), "ran": len(todo),
+                "seconds": time.perf_counter() - began}
+
+    params = asdict(cfg.eval) | {"tasks": list(cfg.collect.tasks)}
+    return run_stage(workdir, "eval", params, work, upstream=upstream, force=force)
+
+
+def smoke_config(tasks: tuple[str, ...] = ("plate-slide-v3",)) -> PipelineConfig:
+    """A pipeline that runs end to end in minutes (the CI smoke run): one task, a few demos, a short
+    training, two horizons, one paired episode per variant."""
+    return PipelineConfig(
+        collect=CollectConfig(tasks=tasks, episodes=3, image_size=32, max_steps=120, tail_steps=20),
+        policy=PolicyParams(chunk_size=20, num_steps=4, vision_width=32, text_width=32, steps=40, batch_size=16,
+                            warmup=5),
+        corrector=CorrectorParams(k=5, widths=(64, 64), action_embed_dim=16, epochs=3, batch_size=64),
+        eval=EvalParams(horizons=(10, 20), episodes=1, block=1, etas=(1.0,), eta_horizon=20, episode_length=60),
+    )
+
+
+def with_tasks(cfg: PipelineConfig, tasks: tuple[str, ...]) -> PipelineConfig:
+    """``cfg`` on other tasks."""
+    return replace(cfg, collect=replace(cfg.collect, tasks=tasks))

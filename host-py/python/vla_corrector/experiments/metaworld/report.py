@@ -1,0 +1,294 @@
+"""The ``report`` stage: tables, plots and ``results.md`` from a finished ``eval`` run.
+
+Per (horizon, variant, eta), over every task's paired episodes (and per task in ``per_task.csv``):
+success rate, mean policy calls, guided calls, interrupts, success per call ``succ / calls``, the
+efficiency gain against open loop at the same horizon ``(succ / calls) / (succ_base / calls_base) - 1``
+(undefined when the baseline never succeeds), the recovery rate (SPEC section 5: the share of interrupts
+followed within 10 steps by ``e < T_off``), the mean realized horizon, and the median time of a plain
+and of a guided policy call.
+
+Plots: ``pareto.png`` (success against calls per horizon, the paper's figure), ``efficiency_gain.png``,
+``scores.png`` (the smoothed score ``e_t`` over the episode, successful against failed episodes),
+``interrupts_phase.png`` (where in the episode interrupts fall) and ``eta_sweep.png``.
+``results.md`` has the tables beside the paper's numbers (SPEC section 6), the machine and each stage's
+wall time, all read from the runs: nothing typed by hand.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+import warnings
+from collections import defaultdict
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vla_corrector.experiments.metaworld.stages import StageResult, load_done, run_stage
+
+__all__ = ["aggregate", "run_report", "PAPER"]
+
+#: SPEC section 6: the paper's MetaWorld numbers (pi0.5, chunk 50): H -> (base succ %, base calls,
+#: corrected succ %, corrected calls); and the H = 50 ablation.
+PAPER: dict[str, Any] = {
+    "sweep": {10: (64.50, 20.41, 72.40, 17.64), 30: (56.10, 7.97, 63.50, 7.92), 50: (48.72, 5.15, 58.70, 4.98)},
+    "ablation_h50": {"open_loop": 48.70, "truncation": 60.35, "truncation_ogg": 64.35},
+}
+
+Group = tuple[int, str, float | None]
+
+
+def _mean(values: Iterable[float]) -> float | None:
+    xs = [float(v) for v in values if v is not None]
+    return sum(xs) / len(xs) if xs else None
+
+
+def _median(values: Iterable[float | None]) -> float | None:
+    xs = [float(v) for v in values if v is not None]
+    return float(np.median(xs)) if xs else None
+
+
+def summarize(episodes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """The metrics of one group of episodes (see the module doc)."""
+    n = len(episodes)
+    succ = sum(bool(e["success"]) for e in episodes) / n
+    calls = sum(e["calls"] for e in episodes) / n
+    interrupts = sum(e["interrupts"] for e in episodes)
+    recovered = sum(e["recoveries"] for e in episodes)
+    horizons = [h for e in episodes for h in e["realized_horizons"]]
+    return {
+        "episodes": n,
+        "success_rate": succ,
+        "mean_calls": calls,
+        "mean_guided_calls": sum(e["guided_calls"] for e in episodes) / n,
+        "mean_interrupts": interrupts / n,
+        "success_per_call": succ / calls if calls else None,
+        "recovery_rate": recovered / interrupts if interrupts else None,
+        "mean_realized_horizon": _mean(horizons),
+        "ms_per_call": _median(e["ms_per_call"] for e in episodes),
+        "ms_per_guided_call": _median(e["ms_per_guided_call"] for e in episodes),
+        "wall_s": sum(e["wall_s"] for e in episodes),
+    }
+
+
+def aggregate(episodes: Sequence[Mapping[str, Any]], by_task: bool = False) -> list[dict[str, Any]]:
+    """One row per (horizon, variant, eta) (and task when ``by_task``), with the efficiency gain
+    against the open loop of the same horizon (and task)."""
+    groups: dict[tuple[Any, ...], list[Mapping[str, Any]]] = defaultdict(list)
+    for e in episodes:
+        key = (e["task"] if by_task else "all", e["horizon"], e["variant"], e["eta"])
+        groups[key].append(e)
+    rows = []
+    for (task, horizon, variant, eta), eps in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2], kv[0][3] or 0)):
+        rows.append({"task": task, "horizon": horizon, "variant": variant, "eta": eta} | summarize(eps))
+    for row in rows:
+        base = next((r for r in rows if r["task"] == row["task"] and r["horizon"] == row["horizon"]
+                     and r["variant"] == "open_loop"), None)
+        spc, base_spc = row["success_per_call"], base["success_per_call"] if base else None
+        row["efficiency_gain"] = spc / base_spc - 1 if spc is not None and base_spc else None
+    return rows
+
+
+def _fmt(v: Any, pct: bool = False) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    if isinstance(v, float):
+        return f"{100 * v:.1f}" if pct else f"{v:.3g}" if abs(v) < 1000 else f"{v:.0f}"
+    return str(v)
+
+
+def _table(rows: Sequence[Mapping[str, Any]]) -> str:
+    head = ("| H | variant | eta | episodes | success % | calls | guided calls | interrupts | success/call | "
+            "efficiency gain | recovery % | realized H | ms/call | ms/guided call |")
+    lines = [head, "|" + "---|" * 14]
+    for r in rows:
+        lines.append(
+            f"| {r['horizon']} | {r['variant']} | {_fmt(r['eta'])} | {r['episodes']} | {_fmt(r['success_rate'], True)} | "
+            f"{_fmt(r['mean_calls'])} | {_fmt(r['mean_guided_calls'])} | {_fmt(r['mean_interrupts'])} | "
+            f"{_fmt(r['success_per_call'])} | {_fmt(r['efficiency_gain'])} | {_fmt(r['recovery_rate'], True)} | "
+            f"{_fmt(r['mean_realized_horizon'])} | {_fmt(r['ms_per_call'])} | {_fmt(r['ms_per_guided_call'])} |"
+        )
+    return "\n".join(lines)
+
+
+def _plots(rows: Sequence[Mapping[str, Any]], episodes: Sequence[Mapping[str, Any]], traces: Any, out: Path,
+           eta_horizon: int, episode_length: int) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    def save(fig: Figure, name: str) -> None:
+        FigureCanvasAgg(fig)
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=110)
+
+    main = [r for r in rows if r["variant"] != "truncation_ogg" or r["eta"] == min(
+        (x["eta"] for x in rows if x["variant"] == "truncation_ogg"), key=lambda e: abs(e - 1.0), default=None)]
+    fig = Figure(figsize=(6, 4.2))
+    ax = fig.add_subplot()
+    for variant, marker in (("open_loop", "o"), ("truncation", "s"), ("truncation_ogg", "^")):
+        pts = sorted((r["mean_calls"], r["success_rate"], r["horizon"]) for r in main if r["variant"] == variant)
+        if pts:
+            ax.plot([p[0] for p in pts], [100 * p[1] for p in pts], marker=marker, label=variant)
+            for x, y, h in pts:
+                ax.annotate(f"H{h}", (x, 100 * y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    ax.set_xlabel("policy calls per episode")
+    ax.set_ylabel("success %")
+    ax.set_title("success against policy calls, per horizon")
+    ax.legend()
+    save(fig, "pareto.png")
+
+    fig = Figure(figsize=(6, 3.8))
+    ax = fig.add_subplot()
+    horizons = sorted({r["horizon"] for r in main})
+    for i, variant in enumerate(("truncation", "truncation_ogg")):
+        vals = [next((r["efficiency_gain"] for r in main if r["variant"] == variant and r["horizon"] == h), None)
+                for h in horizons]
+        ax.bar([j + 0.38 * i for j in range(len(horizons))], [0.0 if v is None else v for v in vals], width=0.36,
+               label=variant)
+    ax.axhline(0, color="black", lw=0.8)
+    ax.set_xticks([j + 0.19 for j in range(len(horizons))], [f"H{h}" for h in horizons])
+    ax.set_ylabel("efficiency gain vs open loop")
+    ax.legend()
+    save(fig, "efficiency_gain.png")
+
+    fig = Figure(figsize=(6, 3.8))
+    ax = fig.add_subplot()
+    for success, color in ((True, "tab:green"), (False, "tab:red")):
+        curves = []
+        for e in episodes:
+            if e["variant"] == "open_loop" or bool(e["success"]) != success:
+                continue
+            key = f"{e['cell']}/{e['seed']}:smoothed"
+            if key in traces:
+                curves.append(traces[key][:episode_length])
+        if curves:
+            length = min(len(c) for c in curves)
+            stack = np.vstack([c[:length] for c in curves])
+            with warnings.catch_warnings():  # steps before the first defined score are all NaN
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean = np.nanmean(stack, axis=0)
+            ax.plot(mean, color=color, label=f"{'successful' if success else 'failed'} ({len(curves)})")
+    ax.set_xlabel("step")
+    ax.set_ylabel("mean smoothed score e_t")
+    ax.legend()
+    save(fig, "scores.png")
+
+    fig = Figure(figsize=(6, 3.6))
+    ax = fig.add_subplot()
+    steps = []
+    for e in episodes:
+        key = f"{e['cell']}/{e['seed']}:interrupt"
+        if e["variant"] != "open_loop" and key in traces:
+            steps.extend(np.flatnonzero(traces[key]).tolist())
+    ax.hist(np.asarray(steps, dtype=float) / episode_length, bins=20, range=(0, 1))
+    ax.set_xlabel("episode phase (interrupt step / episode length)")
+    ax.set_ylabel("interrupts")
+    save(fig, "interrupts_phase.png")
+
+    fig = Figure(figsize=(6, 3.6))
+    ax = fig.add_subplot()
+    sweep = sorted((r["eta"], r["success_rate"], r["mean_calls"]) for r in rows
+                   if r["variant"] == "truncation_ogg" and r["horizon"] == eta_horizon)
+    if sweep:
+        ax.semilogx([s[0] for s in sweep], [100 * s[1] for s in sweep], marker="o")
+    ax.set_xlabel("OGG eta")
+    ax.set_ylabel(f"success % at H = {eta_horizon}")
+    save(fig, "eta_sweep.png")
+
+
+def _write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def build_report(eval_dir: Path, out: Path, stage_times: Mapping[str, Any], command: str, eta_horizon: int,
+                 episode_length: int) -> dict[str, Any]:
+    """Writes ``summary.csv``, ``per_task.csv``, ``summary.json``, the plots and ``results.md`` to ``out``."""
+    episodes = [json.loads(line) for line in (eval_dir / "episodes.jsonl").read_text().splitlines() if line.strip()]
+    if not episodes:
+        raise ValueError(f"{eval_dir}: no episodes")
+    with np.load(eval_dir / "traces.npz") as npz:
+        traces = {k: npz[k] for k in npz.files}
+    rows = aggregate(episodes)
+    per_task = aggregate(episodes, by_task=True)
+    _write_csv(out / "summary.csv", rows)
+    _write_csv(out / "per_task.csv", per_task)
+    (out / "summary.json").write_text(json.dumps({"rows": rows, "per_task": per_task, "stages": stage_times},
+                                                 indent=1, default=str))
+    _plots(rows, episodes, traces, out, eta_horizon, episode_length)
+    tasks = sorted({e["task"] for e in episodes})
+    paper = "\n".join(f"| {h} | {b:.2f} | {bc:.2f} | {c:.2f} | {cc:.2f} |" for h, (b, bc, c, cc) in PAPER["sweep"].items())
+    times = "\n".join(f"| {name} | {t.get('wall_time_s', '-')} | {t.get('machine', '-')} |" for name, t in stage_times.items())
+    text = f"""# MetaWorld results
+
+Produced by `{command}` (the `report` stage of `vla_corrector.experiments.metaworld`); every number
+below is read from that run's files. Tasks: {', '.join(tasks)}; {len(episodes)} episodes.
+
+## Sweep (all tasks pooled)
+
+{_table(rows)}
+
+`success/call` is success rate / mean calls; the efficiency gain is against open loop at the same
+horizon, `(succ/calls) / (succ_base/calls_base) - 1` (`-` when the baseline never succeeds); recovery is
+the share of interrupts followed within 10 steps by `e < T_off`.
+
+## The paper's numbers (SPEC section 6: pi0.5 on MetaWorld, chunk 50)
+
+| H | base succ % | base calls | corrected succ % | corrected calls |
+|---|---|---|---|---|
+{paper}
+
+Ablation at H = 50: open loop {PAPER['ablation_h50']['open_loop']}, truncation only
+{PAPER['ablation_h50']['truncation']}, truncation + OGG {PAPER['ablation_h50']['truncation_ogg']}.
+
+## Plots
+
+![success against calls](pareto.png) ![efficiency gain](efficiency_gain.png)
+![scores](scores.png) ![interrupts over the episode](interrupts_phase.png) ![eta sweep](eta_sweep.png)
+
+## Stages
+
+| stage | wall time (s) | machine |
+|---|---|---|
+{times}
+
+Per task: `per_task.csv`.
+"""
+    (out / "results.md").write_text(text)
+    return {"rows": len(rows), "episodes": len(episodes), "tasks": tasks}
+
+
+def run_report(workdir: str | Path, cfg: Any, *, workers: int = 2, ray_address: str | None = None,
+               progress: bool = True, force: bool = False, docs: str | Path | None = None,
+               command: str = "vlac metaworld report") -> StageResult:
+    """The cached ``report`` stage (runs ``eval`` and everything before it first); with ``docs``, the
+    results are also copied there (``docs/results.md`` and its plots)."""
+    from vla_corrector.experiments.metaworld.pipeline import run_eval
+
+    workdir = Path(workdir)
+    evaluated = run_eval(workdir, cfg, workers=workers, ray_address=ray_address, progress=progress)
+    stage_times: dict[str, Any] = {}
+    for stage in ("collect", "train-policy", "extract", "train-corrector", "eval"):
+        latest = workdir / stage / "latest.json"
+        if latest.is_file():
+            done = load_done(Path(json.loads(latest.read_text())["path"]))
+            if done is not None:
+                stage_times[stage] = {"wall_time_s": done["wall_time_s"], "machine": done["machine"]}
+
+    def work(out: Path) -> dict[str, Any]:
+        return build_report(evaluated.path, out, stage_times, command, cfg.eval.eta_horizon, cfg.eval.episode_length)
+
+    result = run_stage(workdir, "report", {"command": command}, work, upstream={"eval": evaluated}, force=force)
+    if docs is not None:
+        target = Path(docs)
+        target.mkdir(parents=True, exist_ok=True)
+        for path in result.path.iterdir():
+            if path.suffix in (".md", ".png", ".csv", ".json") and path.name != "done.json":
+                shutil.copy2(path, target / path.name)
+    return result

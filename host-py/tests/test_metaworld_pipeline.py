@@ -1,0 +1,97 @@
+"""The MetaWorld pipeline end to end at smoke size (the CI version of the sweep): every stage runs, a
+rerun is a no-op, the sweep's results are the same whether local worker processes or a local Ray cluster
+run the cells, a failing cell is reported (never silently missing), and the report has its tables and
+plots."""
+
+import json
+
+import pytest
+
+pytest.importorskip("metaworld", reason="the MetaWorld experiment needs metaworld (requirements-lerobot.txt)")
+pytest.importorskip("lerobot", reason="the MetaWorld experiment needs lerobot 0.6.1")
+
+from vla_corrector.experiments.metaworld.env import rendering_available  # noqa: E402
+from vla_corrector.experiments.metaworld.evaluate import EvalCell, run_cells  # noqa: E402
+from vla_corrector.experiments.metaworld.pipeline import (  # noqa: E402
+    eval_cells,
+    run_eval,
+    run_train_corrector,
+    run_train_policy,
+    smoke_config,
+)
+from vla_corrector.experiments.metaworld.report import run_report  # noqa: E402
+
+if not rendering_available()[0]:
+    pytest.skip(f"no OpenGL context for MetaWorld: {rendering_available()[1]}", allow_module_level=True)
+
+#: Result fields that are measured times, not outcomes.
+TIMES = ("ms_per_call", "ms_per_guided_call", "wall_s")
+
+
+def outcome(episode):
+    return {k: v for k, v in episode.items() if k not in TIMES and k != "cell"}
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    workdir = tmp_path_factory.mktemp("mw")
+    cfg = smoke_config()
+    first = run_eval(workdir, cfg, workers=2, progress=False)
+    return workdir, cfg, first
+
+
+def test_every_stage_runs_and_a_rerun_is_a_no_op(smoke):
+    workdir, cfg, first = smoke
+    assert not first.cached
+    assert first.summary["cells"] == len(eval_cells(cfg, workdir, workdir)) == first.summary["ran"]
+    again = run_eval(workdir, cfg, workers=2, progress=False)
+    assert again.cached and again.key == first.key
+    episodes = [json.loads(line) for line in (first.path / "episodes.jsonl").read_text().splitlines()]
+    assert len(episodes) == first.summary["episodes"]
+    assert {e["variant"] for e in episodes} == {"open_loop", "truncation", "truncation_ogg"}
+    assert all(e["steps"] == cfg.eval.episode_length for e in episodes)  # full length, no early stop
+    assert all(e["guided_calls"] == 0 for e in episodes if e["variant"] != "truncation_ogg")
+    assert all(e["guided_calls"] == e["interrupts"] for e in episodes if e["variant"] == "truncation_ogg")
+    corrector = run_train_corrector(workdir, cfg, progress=False)
+    assert corrector.cached and (corrector.path / "loss.png").is_file()
+    assert run_train_policy(workdir, cfg, progress=False).cached
+
+
+def test_ray_runs_the_same_cells_to_the_same_results(smoke):
+    pytest.importorskip("ray", reason="the Ray smoke test needs ray (requirements-lerobot.txt)")
+    import ray
+
+    workdir, cfg, first = smoke
+    policy = run_train_policy(workdir, cfg, progress=False)
+    corrector = run_train_corrector(workdir, cfg, progress=False)
+    cells = eval_cells(cfg, policy.path, corrector.path)
+    try:
+        results = run_cells(cells, ray_address="local", progress=False)
+    finally:
+        ray.shutdown()
+    assert all(r.error is None for r in results)
+    by_ray = sorted((outcome(e) for r in results for e in r.episodes), key=lambda e: (e["horizon"], e["variant"], e["seed"]))
+    local = [json.loads(line) for line in (first.path / "episodes.jsonl").read_text().splitlines()]
+    local = sorted((outcome(e) for e in local), key=lambda e: (e["horizon"], e["variant"], e["seed"]))
+    assert by_ray == local
+
+
+def test_a_failing_cell_is_retried_then_reported(tmp_path):
+    bad = EvalCell(task="plate-slide-v3", horizon=10, variant="open_loop", seeds=(1_000_000,),
+                   policy_dir=str(tmp_path / "no-policy"), corrector_dir="", episode_length=10)
+    (result,) = run_cells([bad], workers=1, retries=1, progress=False)
+    assert result.error is not None and "not a trained policy folder" in result.error
+    assert result.attempts == 2 and result.episodes == []
+
+
+def test_the_report_has_its_tables_and_plots(smoke, tmp_path):
+    workdir, cfg, _ = smoke
+    report = run_report(workdir, cfg, workers=1, progress=False, docs=tmp_path / "docs", command="smoke")
+    for name in ("results.md", "summary.csv", "per_task.csv", "summary.json", "pareto.png", "efficiency_gain.png",
+                 "scores.png", "interrupts_phase.png", "eta_sweep.png"):
+        assert (report.path / name).is_file() and (tmp_path / "docs" / name).is_file(), name
+    text = (report.path / "results.md").read_text()
+    assert "Produced by `smoke`" in text and "| 10 | open_loop |" in text and "| 50 | 48.72 |" in text
+    rows = json.loads((report.path / "summary.json").read_text())["rows"]
+    assert {(r["horizon"], r["variant"]) for r in rows} == {(h, v) for h in cfg.eval.horizons
+                                                            for v in ("open_loop", "truncation", "truncation_ogg")}
