@@ -15,43 +15,8 @@ use std::time::{Duration, Instant};
 const CHILD_ENV: &str = "VLAC_CAN_SDK_NETNS_CHILD";
 const MODULES: [&str; 3] = ["piper_sdk", "can", "msgpack"];
 
-struct Netns(String);
-
-impl Netns {
-    fn create(name: &str) -> Result<Self, String> {
-        run(&["ip", "netns", "add", name])?;
-        let ns = Self(name.to_owned()); // from here on, Drop deletes it
-        run(&["ip", "netns", "exec", name, "ip", "link", "set", "lo", "up"])?;
-        run(&["ip", "netns", "exec", name, "ip", "link", "set", "lo", "multicast", "on"])?;
-        run(&["ip", "netns", "exec", name, "ip", "route", "add", "224.0.0.0/4", "dev", "lo"])?;
-        Ok(ns)
-    }
-}
-
-impl Drop for Netns {
-    fn drop(&mut self) {
-        let _ = Command::new("ip").args(["netns", "del", &self.0]).status();
-    }
-}
-
-fn run(args: &[&str]) -> Result<(), String> {
-    let out = Command::new(args[0]).args(&args[1..]).output().map_err(|e| format!("{args:?}: {e}"))?;
-    if out.status.success() {
-        Ok(())
-    } else {
-        Err(format!("{args:?}: {}", String::from_utf8_lossy(&out.stderr).trim()))
-    }
-}
-
 fn skip_reason() -> Option<String> {
-    let uid = Command::new("id").arg("-u").output().ok().map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned());
-    if uid.as_deref() != Some("0") {
-        return Some("needs root to create a network namespace".into());
-    }
-    if Command::new("ip").arg("-V").output().is_err() {
-        return Some("no `ip` (iproute2)".into());
-    }
-    None
+    common::netns_unavailable()
 }
 
 #[test]
@@ -69,10 +34,10 @@ fn piper_sdk_drives_the_emulator_in_a_netns() {
         }
     };
     let name = format!("vlac-sdk-{}", std::process::id());
-    let ns = Netns::create(&name).expect("create the loopback-only namespace");
+    let ns = common::Netns::create(&name).expect("create the loopback-only namespace");
     let exe = std::env::current_exe().unwrap();
     let mut child = Command::new("ip")
-        .args(["netns", "exec", &ns.0])
+        .args(["netns", "exec", ns.name()])
         .arg(&exe)
         .args(["sdk_netns_child", "--exact", "--nocapture", "--test-threads=1"])
         .env(CHILD_ENV, "1")

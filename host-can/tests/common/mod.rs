@@ -37,3 +37,51 @@ pub fn python_with(modules: &[&str]) -> Result<PathBuf, String> {
     assert!(std::env::var_os("CI").is_none(), "{why} (CI is set: the cross-check must run)");
     Err(why)
 }
+
+/// A loopback-only network namespace (NOTES.md): `lo` up with multicast and the 224.0.0.0/4 route;
+/// deleted when dropped, also when the test fails.
+pub struct Netns(String);
+
+impl Netns {
+    /// Creates the namespace `name` and sets up its loopback.
+    pub fn create(name: &str) -> Result<Self, String> {
+        run(&["ip", "netns", "add", name])?;
+        let ns = Self(name.to_owned()); // from here on, Drop deletes it
+        run(&["ip", "netns", "exec", name, "ip", "link", "set", "lo", "up"])?;
+        run(&["ip", "netns", "exec", name, "ip", "link", "set", "lo", "multicast", "on"])?;
+        run(&["ip", "netns", "exec", name, "ip", "route", "add", "224.0.0.0/4", "dev", "lo"])?;
+        Ok(ns)
+    }
+
+    /// The namespace's name (for `ip netns exec NAME`).
+    pub fn name(&self) -> &str {
+        &self.0
+    }
+}
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        let _ = Command::new("ip").args(["netns", "del", &self.0]).status();
+    }
+}
+
+fn run(args: &[&str]) -> Result<(), String> {
+    let out = Command::new(args[0]).args(&args[1..]).output().map_err(|e| format!("{args:?}: {e}"))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!("{args:?}: {}", String::from_utf8_lossy(&out.stderr).trim()))
+    }
+}
+
+/// Why no namespace can be made here (not root, no `ip`), or `None`.
+pub fn netns_unavailable() -> Option<String> {
+    let uid = Command::new("id").arg("-u").output().ok().map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned());
+    if uid.as_deref() != Some("0") {
+        return Some("needs root to create a network namespace".into());
+    }
+    if Command::new("ip").arg("-V").output().is_err() {
+        return Some("no `ip` (iproute2)".into());
+    }
+    None
+}
