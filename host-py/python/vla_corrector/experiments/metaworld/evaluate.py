@@ -289,7 +289,7 @@ def run_cells(
 def _ray_map(cells: Sequence[EvalCell], address: str, retries: int) -> Iterable[tuple[int, CellResult]]:
     """Runs the cells as Ray tasks (one CPU each); yields ``(index, result)`` as they finish."""
     try:
-        import ray  # type: ignore[import-not-found]
+        import ray  # type: ignore[import-not-found, unused-ignore]  # typed when installed (CI), absent elsewhere
     except ImportError as e:
         raise RuntimeError("--ray needs Ray: pip install 'ray[default]' (see host-py/requirements-lerobot.txt)") from e
     if not ray.is_initialized():
