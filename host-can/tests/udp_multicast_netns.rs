@@ -34,34 +34,14 @@ fn udp_multicast_with_python_can_in_a_netns() {
     }
     let python = common::python_with(&["can", "msgpack"]).unwrap();
     let started = Instant::now();
-    let name = format!("vlac-can-{}", std::process::id());
-    let ns = common::Netns::create(&name).expect("create the loopback-only namespace");
-    let exe = std::env::current_exe().unwrap();
-    let mut child = Command::new("ip")
-        .args(["netns", "exec", ns.name()])
-        .arg(&exe)
-        .args(["udp_interop_child", "--exact", "--nocapture", "--test-threads=1"])
-        .env(CHILD_ENV, "1")
-        .env("VLAC_CAN_PYTHON", &python)
-        .spawn()
-        .expect("run the child inside the namespace");
-    let deadline = Instant::now() + Duration::from_secs(90);
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("the namespace child did not finish in 90 s");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    drop(ns);
-    let gone = Command::new("ip").args(["netns", "list"]).output().unwrap();
-    assert!(!String::from_utf8_lossy(&gone.stdout).contains(&name), "namespace {name} left behind");
+    let status = common::run_child_in_netns(
+        "vlac-can",
+        "udp_interop_child",
+        &[(CHILD_ENV, std::ffi::OsStr::new("1")), ("VLAC_CAN_PYTHON", python.as_os_str())],
+        Duration::from_secs(90),
+    );
     assert!(status.success(), "the child failed: {status}");
-    eprintln!("udp_multicast interop in netns {name}: {:.2} s", started.elapsed().as_secs_f64());
+    eprintln!("udp_multicast interop in a netns: {:.2} s", started.elapsed().as_secs_f64());
 }
 
 /// Refuses unless the current network namespace has no interface but `lo`.

@@ -85,3 +85,45 @@ pub fn netns_unavailable() -> Option<String> {
     }
     None
 }
+
+/// Runs this test binary's test `child_test` inside a fresh loopback-only namespace named
+/// `{prefix}-{pid}` (with `env` set, and `CI` passed on), kills it after `timeout`, deletes the
+/// namespace and checks it is gone; returns the child's exit status.
+pub fn run_child_in_netns(
+    prefix: &str,
+    child_test: &str,
+    env: &[(&str, &std::ffi::OsStr)],
+    timeout: std::time::Duration,
+) -> std::process::ExitStatus {
+    use std::time::Instant;
+    let name = format!("{prefix}-{}", std::process::id());
+    let ns = Netns::create(&name).expect("create the loopback-only namespace");
+    let exe = std::env::current_exe().unwrap();
+    let mut command = Command::new("ip");
+    command.args(["netns", "exec", ns.name()]).arg(&exe).args([
+        child_test,
+        "--exact",
+        "--nocapture",
+        "--test-threads=1",
+    ]);
+    for (key, value) in env {
+        command.env(key, value);
+    }
+    let mut child = command.spawn().expect("run the child inside the namespace");
+    let deadline = Instant::now() + timeout;
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("the namespace child did not finish in {} s", timeout.as_secs());
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    drop(ns);
+    let gone = Command::new("ip").args(["netns", "list"]).output().unwrap();
+    assert!(!String::from_utf8_lossy(&gone.stdout).contains(&name), "namespace {name} left behind");
+    status
+}
