@@ -10,6 +10,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ExecutedAction.msg"
   "msg/StepReport.msg"
   "msg/InterruptEvent.msg"
+  "msg/EpisodeReset.msg"
   DEPENDENCIES std_msgs
 )
 

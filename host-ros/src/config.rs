@@ -234,6 +234,8 @@ pub struct Topics {
     pub reports: String,
     /// `InterruptEvent` output.
     pub interrupts: String,
+    /// `EpisodeReset` input: a new episode starts (the monitor state is reset).
+    pub reset: String,
 }
 
 impl Default for Topics {
@@ -243,6 +245,7 @@ impl Default for Topics {
             actions: "/vla_corrector/actions".into(),
             reports: "/vla_corrector/reports".into(),
             interrupts: "/vla_corrector/interrupts".into(),
+            reset: "/vla_corrector/reset".into(),
         }
     }
 }
@@ -257,7 +260,7 @@ pub enum Reliability {
     Reliable,
 }
 
-/// `QoS` of the four topics (all with `KeepLast(depth)` history, volatile durability).
+/// `QoS` of the topics (all with `KeepLast(depth)` history, volatile durability).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Qos {
@@ -268,6 +271,8 @@ pub struct Qos {
     pub reports: Reliability,
     /// Interrupt events (always worth resending: default `reliable`).
     pub interrupts: Reliability,
+    /// Episode resets (default `reliable`: a lost reset mixes two episodes).
+    pub reset: Reliability,
     /// History depth of every topic.
     pub depth: u32,
 }
@@ -278,6 +283,7 @@ impl Default for Qos {
             inputs: Reliability::Reliable,
             reports: Reliability::Reliable,
             interrupts: Reliability::Reliable,
+            reset: Reliability::Reliable,
             depth: 16,
         }
     }

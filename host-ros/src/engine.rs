@@ -15,20 +15,43 @@
 //!   `tokens * dim`, an action of the wrong length, a NaN or infinity in either, or a stamp with
 //!   `nanosec >= 1e9` is **invalid** and dropped at once; its partner, if it comes, ends unpaired.
 //! * A step the monitor refuses (a failing predictor) changes nothing and is counted.
+//! * An [`EpisodeReset`] with stamp `S` starts a new episode ([`Engine::reset`]): the monitor is
+//!   reset (the next step is step 0, in warm-up), pending messages older than `S` are dropped
+//!   (`reset_dropped`), those at or after `S` stay (all are dropped when `S` is not after the last
+//!   step: the clock restarted), and from then on a message is late when its
+//!   stamp is before `S` or not after the new episode's last step. Stamps may therefore restart
+//!   with a new episode.
+//!
+//! Every input message ends in exactly one verdict, so that at any moment `latents + actions =
+//! accounted + pending` ([`Counters::accounted`], [`Engine::pending`]). Messages that never reached the engine because DDS dropped them (a
+//! reader's or writer's `KeepLast` history overwritten by a flood, a best-effort sample lost) are
+//! counted by the node from the gaps in each writer's sequence numbers (`dds_lost_*`).
 
 use std::collections::BTreeMap;
 use std::fmt;
 
-use tracing::{debug, warn};
+use serde::Serialize;
+use tracing::{debug, info, warn};
 use vla_corrector_core::{
     CorrectorError, CorrectorPredictor, DetectorConfig, Event, LagDims, LoadedCorrector, Monitor, Predictor, Report,
     Score, State, StepError, Undefined,
 };
 
-use crate::msg::{ExecutedAction, Header, InterruptEvent, LatentFrame, StepReport, Time};
+use crate::msg::{EpisodeReset, ExecutedAction, Header, InterruptEvent, LatentFrame, StepReport, Time};
 
 /// The detector window capacity: the largest `window` a configuration may ask for.
 pub const WINDOW_CAPACITY: usize = 256;
+
+/// An input topic of the node.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Input {
+    /// `LatentFrame`.
+    Latent,
+    /// `ExecutedAction`.
+    Action,
+    /// `EpisodeReset`.
+    Reset,
+}
 
 /// The dynamics model behind the monitor.
 #[derive(Debug)]
@@ -95,6 +118,13 @@ pub enum Rejected {
         /// The last step's stamp.
         last: Time,
     },
+    /// The stamp is before the start of the current episode (an [`EpisodeReset`]'s stamp).
+    BeforeEpisode {
+        /// The message's stamp.
+        stamp: Time,
+        /// The episode's first stamp.
+        start: Time,
+    },
     /// A message with this stamp is already pending on the same input.
     Duplicate(Time),
     /// Wrong dimensions or length, non-finite values, a bad stamp.
@@ -107,6 +137,9 @@ impl fmt::Display for Rejected {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Self::Late { stamp, last } => write!(f, "late: stamp {stamp} is not after the last step's {last}"),
+            Self::BeforeEpisode { stamp, start } => {
+                write!(f, "late: stamp {stamp} is before the episode's start {start}")
+            }
             Self::Duplicate(s) => write!(f, "duplicate: stamp {s} is already pending"),
             Self::Invalid(e) => write!(f, "invalid: {e}"),
             Self::Step(e) => write!(f, "monitor refused the step: {e}"),
@@ -117,7 +150,7 @@ impl fmt::Display for Rejected {
 impl std::error::Error for Rejected {}
 
 /// What happened to every input so far.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 pub struct Counters {
     /// Latents received.
     pub latents: u64,
@@ -143,6 +176,35 @@ pub struct Counters {
     pub overflow: u64,
     /// Messages that did not decode (counted by the transport or the replay).
     pub undecodable: u64,
+    /// Episode resets applied.
+    pub resets: u64,
+    /// Resets dropped as invalid (a bad stamp).
+    pub invalid_resets: u64,
+    /// Pending messages dropped by a reset (older than the new episode's start).
+    pub reset_dropped: u64,
+    /// Latents DDS dropped before the node took them (gaps in the writers' sequence numbers).
+    pub dds_lost_latents: u64,
+    /// Actions DDS dropped before the node took them.
+    pub dds_lost_actions: u64,
+    /// Resets DDS dropped before the node took them.
+    pub dds_lost_resets: u64,
+}
+
+impl Counters {
+    /// Input messages with a verdict other than pending: `2 * (steps + step_errors) + late +
+    /// duplicate + invalid + unpaired_latents + unpaired_actions + overflow + reset_dropped`. Plus
+    /// [`Engine::pending`] this is always `latents + actions`.
+    #[must_use]
+    pub const fn accounted(&self) -> u64 {
+        2 * (self.steps + self.step_errors)
+            + self.late
+            + self.duplicate
+            + self.invalid
+            + self.unpaired_latents
+            + self.unpaired_actions
+            + self.overflow
+            + self.reset_dropped
+    }
 }
 
 impl fmt::Display for Counters {
@@ -150,7 +212,8 @@ impl fmt::Display for Counters {
         write!(
             f,
             "latents {} actions {} steps {} interrupts {} | late {} duplicate {} invalid {} step_errors {} \
-             unpaired_latents {} unpaired_actions {} overflow {} undecodable {}",
+             unpaired_latents {} unpaired_actions {} overflow {} undecodable {} | resets {} invalid_resets {} reset_dropped {} | \
+             dds_lost latents {} actions {} resets {}",
             self.latents,
             self.actions,
             self.steps,
@@ -162,7 +225,13 @@ impl fmt::Display for Counters {
             self.unpaired_latents,
             self.unpaired_actions,
             self.overflow,
-            self.undecodable
+            self.undecodable,
+            self.resets,
+            self.invalid_resets,
+            self.reset_dropped,
+            self.dds_lost_latents,
+            self.dds_lost_actions,
+            self.dds_lost_resets
         )
     }
 }
@@ -195,6 +264,7 @@ pub struct Engine {
     latents: BTreeMap<Time, LatentFrame>,
     actions: BTreeMap<Time, ExecutedAction>,
     last: Option<Time>,
+    start: Option<Time>,
     max_pending: usize,
     counters: Counters,
 }
@@ -222,6 +292,7 @@ impl Engine {
             latents: BTreeMap::new(),
             actions: BTreeMap::new(),
             last: None,
+            start: None,
             max_pending: max_pending.max(1),
             counters: Counters::default(),
         })
@@ -236,6 +307,49 @@ impl Engine {
     /// Counts a message that did not decode.
     pub const fn count_undecodable(&mut self) {
         self.counters.undecodable += 1;
+    }
+
+    /// Counts `n` messages of `input` that DDS dropped before the node took them.
+    pub const fn count_dds_lost(&mut self, input: Input, n: u64) {
+        match input {
+            Input::Latent => self.counters.dds_lost_latents += n,
+            Input::Action => self.counters.dds_lost_actions += n,
+            Input::Reset => self.counters.dds_lost_resets += n,
+        }
+    }
+
+    /// Messages waiting for their partner: `(latents, actions)`.
+    #[must_use]
+    pub fn pending(&self) -> (usize, usize) {
+        (self.latents.len(), self.actions.len())
+    }
+
+    /// A new episode starts at `reset.header.stamp` (see the module documentation).
+    ///
+    /// # Errors
+    /// The stamp is invalid (`nanosec >= 1e9`): nothing changes, the reset is counted invalid.
+    pub fn reset(&mut self, reset: &EpisodeReset) -> Result<(), Rejected> {
+        let start = reset.header.stamp;
+        if start.nanosec >= 1_000_000_000 {
+            let e = Rejected::Invalid(format!("reset stamp nanosec {} is not below 1e9", start.nanosec));
+            self.counters.invalid_resets += 1;
+            warn!(counters = %self.counters, "reset dropped: {e}");
+            return Err(e);
+        }
+        self.monitor.reset();
+        // A start not after the last step is a clock that restarted: everything pending is old.
+        let from =
+            if self.last.is_some_and(|last| start <= last) { Time { sec: i32::MAX, nanosec: u32::MAX } } else { start };
+        let keep_l = self.latents.split_off(&from);
+        let keep_a = self.actions.split_off(&from);
+        let dropped =
+            std::mem::replace(&mut self.latents, keep_l).len() + std::mem::replace(&mut self.actions, keep_a).len();
+        self.counters.reset_dropped += dropped as u64;
+        self.counters.resets += 1;
+        self.last = None;
+        self.start = Some(start);
+        info!(%start, episode = %reset.header.frame_id, dropped, "episode reset");
+        Ok(())
     }
 
     /// The monitor's dimensions.
@@ -291,7 +405,7 @@ impl Engine {
     fn count(&mut self, result: Result<Option<StepOutput>, Rejected>) -> Result<Option<StepOutput>, Rejected> {
         if let Err(e) = &result {
             match e {
-                Rejected::Late { .. } => self.counters.late += 1,
+                Rejected::Late { .. } | Rejected::BeforeEpisode { .. } => self.counters.late += 1,
                 Rejected::Duplicate(_) => self.counters.duplicate += 1,
                 Rejected::Invalid(_) => self.counters.invalid += 1,
                 Rejected::Step(_) => self.counters.step_errors += 1,
@@ -309,6 +423,11 @@ impl Engine {
             && stamp <= last
         {
             return Err(Rejected::Late { stamp, last });
+        }
+        if let Some(start) = self.start
+            && stamp < start
+        {
+            return Err(Rejected::BeforeEpisode { stamp, start });
         }
         if pending_same_side {
             return Err(Rejected::Duplicate(stamp));

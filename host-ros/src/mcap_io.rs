@@ -25,7 +25,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use crate::cdr::{self, CdrError};
 use crate::config::{Record, Topics};
-use crate::msg::{ExecutedAction, Header, InterruptEvent, LatentFrame, RosMessage, StepReport};
+use crate::msg::{EpisodeReset, ExecutedAction, Header, InterruptEvent, LatentFrame, RosMessage, StepReport};
 
 /// The name of the metadata record holding the run's settings.
 pub const METADATA_NAME: &str = "vla_corrector";
@@ -74,7 +74,7 @@ impl From<CdrError> for McapIoError {
     }
 }
 
-/// The four kinds of message a recording holds.
+/// The five kinds of message a recording holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Kind {
     /// `LatentFrame` (input).
@@ -85,11 +85,13 @@ pub enum Kind {
     Report,
     /// `InterruptEvent` (output).
     Interrupt,
+    /// `EpisodeReset` (input).
+    Reset,
 }
 
 impl Kind {
     /// Every kind.
-    pub const ALL: [Self; 4] = [Self::Latent, Self::Action, Self::Report, Self::Interrupt];
+    pub const ALL: [Self; 5] = [Self::Latent, Self::Action, Self::Report, Self::Interrupt, Self::Reset];
 
     /// The ROS 2 type name.
     #[must_use]
@@ -99,6 +101,7 @@ impl Kind {
             Self::Action => ExecutedAction::type_name(),
             Self::Report => StepReport::type_name(),
             Self::Interrupt => InterruptEvent::type_name(),
+            Self::Reset => EpisodeReset::type_name(),
         }
     }
 
@@ -108,6 +111,7 @@ impl Kind {
             Self::Action => ExecutedAction::ros2msg_schema(),
             Self::Report => StepReport::ros2msg_schema(),
             Self::Interrupt => InterruptEvent::ros2msg_schema(),
+            Self::Reset => EpisodeReset::ros2msg_schema(),
         }
     }
 
@@ -117,6 +121,7 @@ impl Kind {
             Self::Action => &topics.actions,
             Self::Report => &topics.reports,
             Self::Interrupt => &topics.interrupts,
+            Self::Reset => &topics.reset,
         }
     }
 
@@ -139,7 +144,7 @@ fn stamp_ns(h: &Header) -> u64 {
 /// Writes a recording.
 pub struct Recorder<W: Write + Seek> {
     writer: mcap::Writer<W>,
-    channels: [u16; 4],
+    channels: [u16; 5],
     sequence: u32,
     flush_every: Duration,
     unflushed_since: Option<Instant>,
@@ -169,7 +174,7 @@ impl Recorder<BufWriter<File>> {
 }
 
 impl<W: Write + Seek> Recorder<W> {
-    /// Starts a recording on `w`: header, the four schemas and channels, the settings `info` as the
+    /// Starts a recording on `w`: header, the five schemas and channels, the settings `info` as the
     /// metadata record [`METADATA_NAME`], flushed at once so that even an empty recording opens.
     ///
     /// # Errors
@@ -181,7 +186,7 @@ impl<W: Write + Seek> Recorder<W> {
             .compression(Some(mcap::Compression::Zstd))
             .chunk_size(Some(options.chunk_size.max(1024)))
             .create(w)?;
-        let mut channels = [0u16; 4];
+        let mut channels = [0u16; 5];
         for kind in Kind::ALL {
             let schema = writer.add_schema(&kind.type_name(), "ros2msg", kind.schema().as_bytes())?;
             let mut meta = BTreeMap::new();
@@ -283,7 +288,7 @@ pub trait HasHeader {
 macro_rules! has_header {
     ($($t:ty),*) => { $( impl HasHeader for $t { fn header(&self) -> &Header { &self.header } } )* };
 }
-has_header!(LatentFrame, ExecutedAction, StepReport, InterruptEvent);
+has_header!(LatentFrame, ExecutedAction, StepReport, InterruptEvent, EpisodeReset);
 
 /// One recorded message.
 #[derive(Clone, Debug, PartialEq, Eq)]

@@ -140,6 +140,13 @@ pub struct InterruptEvent {
     pub latent: Vec<f32>,
 }
 
+/// `vla_corrector_msgs/msg/EpisodeReset`: a new episode starts at `header.stamp`.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EpisodeReset {
+    /// The first stamp of the new episode; `frame_id` may name the episode.
+    pub header: Header,
+}
+
 /// `builtin_interfaces/msg/Time` as rosbag2 writes it into schemas.
 pub const TIME_DEFINITION: &str = "\
 # This message communicates ROS Time defined here:
@@ -246,5 +253,14 @@ impl RosMessage for InterruptEvent {
         check_len("target", self.target.len())?;
         check_len("latent", self.latent.len())?;
         Ok(())
+    }
+}
+
+impl RosMessage for EpisodeReset {
+    const NAME: &'static str = "EpisodeReset";
+    const DEFINITION: &'static str = include_str!("../msg/msg/EpisodeReset.msg");
+
+    fn check_lengths(&self) -> Result<(), CdrError> {
+        check_len("header.frame_id", self.header.frame_id.len())
     }
 }

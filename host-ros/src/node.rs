@@ -3,39 +3,114 @@
 //! Node `<namespace>/<node_name>` (default `/vla_corrector`). It subscribes to
 //! `vla_corrector_msgs/msg/LatentFrame` on `topics.latents` and `ExecutedAction` on
 //! `topics.actions`, pairs them by stamp ([`crate::engine`]), and publishes a `StepReport` per step
-//! on `topics.reports` and an `InterruptEvent` per Interrupt on `topics.interrupts`. On the wire the
+//! on `topics.reports` and an `InterruptEvent` per Interrupt on `topics.interrupts`; an
+//! `EpisodeReset` on `topics.reset` starts a new episode ([`Engine::reset`]). On the wire the
 //! topics are `rt/<name>` and the types `vla_corrector_msgs::msg::dds_::Name_`, as rmw does, so ROS 2
 //! nodes (`ros2 topic echo`, rclpy, rclcpp) and Cyclone DDS or Fast-DDS peers interoperate.
 //!
 //! `QoS` ([`crate::config::Qos`]): history `KeepLast(depth)`, volatile; inputs reliable by default
 //! (`best_effort` to match sensor-data publishers), reports and interrupts reliable. A producer
-//! faster than the monitor fills the reader's history: DDS then replaces the oldest unread samples
-//! (the monitor sees gaps in the stamps, which end as unpaired messages, counted).
+//! faster than the monitor fills the reader's history: DDS then replaces the oldest unread samples.
+//! The node sees those as gaps in each writer's RTPS sequence numbers (numbered from 1 per writer)
+//! and counts them per input (`dds_lost_*` in [`Counters`], logged); a writer's samples written
+//! before the node matched it count as lost too. What does reach the node gets one of the
+//! verdicts of [`crate::engine`] (processed in a step, or dropped with its reason), so that for
+//! each writer `written = taken + dds_lost` and `taken = processed + dropped + pending`.
 //!
 //! The loop waits on both subscriptions (mio) with a 50 ms timeout, which also drives the recorder's
 //! flush timer and checks the stop flag; `SIGINT`/`SIGTERM` set the flag, and the node then finishes
 //! the MCAP file (summary and footer) and returns its counters.
 
+use std::collections::HashMap;
 use std::fmt;
+use std::fs::File;
+use std::io::BufWriter;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token};
 use ros2_client::qos::{Durability, History, QosProfile, WhenFull};
-use ros2_client::{Context, ContextOptions, MessageTypeName, Name, NodeName, NodeOptions};
+use ros2_client::{
+    Context, ContextOptions, Gid, MessageInfo, MessageTypeName, Name, NodeName, NodeOptions, Subscription,
+};
+use serde::Serialize;
 use tracing::{info, warn};
 
 use crate::config::{NodeConfig, Reliability};
-use crate::engine::{Counters, Engine, StepOutput};
-use crate::mcap_io::{Kind, Recorder, now_ns};
-use crate::msg::{ExecutedAction, InterruptEvent, LatentFrame, PACKAGE, RosMessage, StepReport};
+use crate::engine::{Counters, Engine, Input, StepOutput};
+use crate::mcap_io::{HasHeader, Kind, Recorder, now_ns};
+use crate::msg::{EpisodeReset, ExecutedAction, InterruptEvent, LatentFrame, PACKAGE, RosMessage, StepReport};
 use crate::replay::RunSettings;
 
 impl ros2_client::Message for LatentFrame {}
 impl ros2_client::Message for ExecutedAction {}
 impl ros2_client::Message for StepReport {}
 impl ros2_client::Message for InterruptEvent {}
+impl ros2_client::Message for EpisodeReset {}
+
+/// What a node run ends with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct Summary {
+    /// Every verdict.
+    pub counters: Counters,
+    /// Latents still waiting for their action when the node stopped.
+    pub pending_latents: usize,
+    /// Actions still waiting for their latent when the node stopped.
+    pub pending_actions: usize,
+}
+
+/// The last sequence number taken from each writer of one subscription.
+#[derive(Debug, Default)]
+struct Gaps(HashMap<Gid, i64>);
+
+impl Gaps {
+    /// How many samples of this writer DDS dropped before this one (RTPS numbers each writer's
+    /// samples from 1; nothing is counted for a sample that comes out of order).
+    fn lost(&mut self, info: &MessageInfo) -> u64 {
+        let seq = info.sequence_number();
+        let previous = self.0.insert(info.publisher_gid(), seq).unwrap_or(0);
+        u64::try_from(seq - previous - 1).unwrap_or(0)
+    }
+}
+
+/// Takes one sample of `input`, counts (and logs) what DDS dropped before it and records it; sets
+/// `progressed` when there was a sample (an undecodable one is counted and gives `None`).
+fn take<M: RosMessage + HasHeader + ros2_client::Message + 'static>(
+    subscription: &Subscription<M>,
+    input: Input,
+    gaps: &mut Gaps,
+    engine: &mut Engine,
+    recorder: &mut Option<Recorder<BufWriter<File>>>,
+    progressed: &mut bool,
+) -> Result<Option<M>, NodeError> {
+    match subscription.take() {
+        Ok(Some((m, info))) => {
+            *progressed = true;
+            let lost = gaps.lost(&info);
+            if lost > 0 {
+                engine.count_dds_lost(input, lost);
+                warn!(?input, lost, seq = info.sequence_number(), counters = %engine.counters(), "samples dropped by DDS");
+            }
+            if let Some(r) = recorder.as_mut() {
+                let kind = match input {
+                    Input::Latent => Kind::Latent,
+                    Input::Action => Kind::Action,
+                    Input::Reset => Kind::Reset,
+                };
+                r.write(kind, now_ns(), &m).map_err(err("recording"))?;
+            }
+            Ok(Some(m))
+        }
+        Ok(None) => Ok(None),
+        Err(e) => {
+            *progressed = true;
+            engine.count_undecodable();
+            warn!(?input, "a sample did not decode: {e:?}");
+            Ok(None)
+        }
+    }
+}
 
 /// Why the node stopped with an error.
 #[derive(Debug)]
@@ -73,12 +148,12 @@ pub fn topic_name(full: &str) -> Result<Name, NodeError> {
     Name::parse(full).map_err(|e| NodeError(format!("topic {full:?}: {e:?}")))
 }
 
-/// Runs the node until `stop` is set; returns the counters.
+/// Runs the node until `stop` is set; returns the counters and what is still pending.
 ///
 /// # Errors
 /// Settings, corrector, DDS or recording setup failed, or the recording could not be written.
 #[allow(clippy::too_many_lines)]
-pub fn run(config: &NodeConfig, stop: &Arc<AtomicBool>) -> Result<Counters, NodeError> {
+pub fn run(config: &NodeConfig, stop: &Arc<AtomicBool>) -> Result<Summary, NodeError> {
     let (settings, model) = RunSettings::from_node(config).map_err(err("settings"))?;
     let mut engine: Engine = settings.engine(model).map_err(err("monitor"))?;
     let mut recorder = match &config.record.path {
@@ -106,19 +181,23 @@ pub fn run(config: &NodeConfig, stop: &Arc<AtomicBool>) -> Result<Counters, Node
     let reports_t = topic(&node, &config.topics.reports, StepReport::NAME, qos(config.qos.reports, depth))?;
     let interrupts_t =
         topic(&node, &config.topics.interrupts, InterruptEvent::NAME, qos(config.qos.interrupts, depth))?;
+    let reset_t = topic(&node, &config.topics.reset, EpisodeReset::NAME, qos(config.qos.reset, depth))?;
     let mut latents = node.create_subscription::<LatentFrame>(&latents_t, None).map_err(err("subscription"))?;
     let mut actions = node.create_subscription::<ExecutedAction>(&actions_t, None).map_err(err("subscription"))?;
+    let mut resets = node.create_subscription::<EpisodeReset>(&reset_t, None).map_err(err("subscription"))?;
     let reports = node.create_publisher::<StepReport>(&reports_t, None).map_err(err("publisher"))?;
     let interrupts = node.create_publisher::<InterruptEvent>(&interrupts_t, None).map_err(err("publisher"))?;
 
     let mut poll = Poll::new().map_err(err("poll"))?;
     poll.registry().register(&mut latents, Token(1), Interest::READABLE).map_err(err("poll"))?;
     poll.registry().register(&mut actions, Token(2), Interest::READABLE).map_err(err("poll"))?;
+    poll.registry().register(&mut resets, Token(3), Interest::READABLE).map_err(err("poll"))?;
+    let (mut latent_gaps, mut action_gaps, mut reset_gaps) = (Gaps::default(), Gaps::default(), Gaps::default());
     let mut events = Events::with_capacity(16);
     let dims = engine.dims();
     info!(
         node = %config.node_name, latents = %config.topics.latents, actions = %config.topics.actions,
-        reports = %config.topics.reports, interrupts = %config.topics.interrupts,
+        reports = %config.topics.reports, interrupts = %config.topics.interrupts, reset = %config.topics.reset,
         k = dims.k(), tokens = dims.tokens(), dim = dims.dim(), action = dims.action(),
         record = ?config.record.path, "vla-corrector node running"
     );
@@ -150,42 +229,24 @@ pub fn run(config: &NodeConfig, stop: &Arc<AtomicBool>) -> Result<Counters, Node
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
             Err(e) => return Err(NodeError(format!("poll: {e}"))),
         }
-        // Drain both readers (edge-triggered), latents first, in arrival order within each.
+        // Drain the readers (edge-triggered): resets, latents, actions, in arrival order within each.
         loop {
             let mut progressed = false;
-            match latents.take() {
-                Ok(Some((m, _))) => {
-                    progressed = true;
-                    if let Some(r) = recorder.as_mut() {
-                        r.write(Kind::Latent, now_ns(), &m).map_err(err("recording"))?;
-                    }
-                    if let Ok(Some(out)) = engine.on_latent(m) {
-                        publish(out, &mut recorder)?;
-                    }
-                }
-                Ok(None) => {}
-                Err(e) => {
-                    progressed = true;
-                    engine.count_undecodable();
-                    warn!("a latent did not decode: {e:?}");
-                }
+            if let Some(m) = take(&resets, Input::Reset, &mut reset_gaps, &mut engine, &mut recorder, &mut progressed)?
+            {
+                let _ = engine.reset(&m);
             }
-            match actions.take() {
-                Ok(Some((a, _))) => {
-                    progressed = true;
-                    if let Some(r) = recorder.as_mut() {
-                        r.write(Kind::Action, now_ns(), &a).map_err(err("recording"))?;
-                    }
-                    if let Ok(Some(out)) = engine.on_action(a) {
-                        publish(out, &mut recorder)?;
-                    }
-                }
-                Ok(None) => {}
-                Err(e) => {
-                    progressed = true;
-                    engine.count_undecodable();
-                    warn!("an action did not decode: {e:?}");
-                }
+            if let Some(m) =
+                take(&latents, Input::Latent, &mut latent_gaps, &mut engine, &mut recorder, &mut progressed)?
+                && let Ok(Some(out)) = engine.on_latent(m)
+            {
+                publish(out, &mut recorder)?;
+            }
+            if let Some(a) =
+                take(&actions, Input::Action, &mut action_gaps, &mut engine, &mut recorder, &mut progressed)?
+                && let Ok(Some(out)) = engine.on_action(a)
+            {
+                publish(out, &mut recorder)?;
             }
             if !progressed {
                 break;
@@ -202,8 +263,9 @@ pub fn run(config: &NodeConfig, stop: &Arc<AtomicBool>) -> Result<Counters, Node
     if let Some(r) = recorder {
         r.finish().map_err(err("finishing the recording"))?;
     }
-    info!(counters = %engine.counters(), "stopped");
-    Ok(*engine.counters())
+    let (pending_latents, pending_actions) = engine.pending();
+    info!(counters = %engine.counters(), pending_latents, pending_actions, "stopped");
+    Ok(Summary { counters: *engine.counters(), pending_latents, pending_actions })
 }
 
 /// Registers `SIGINT` and `SIGTERM` to set the returned flag.

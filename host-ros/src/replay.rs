@@ -1,6 +1,6 @@
 //! A recording through the monitor offline, into a new recording with the replayed reports.
 //!
-//! The inputs (latents and actions) are fed to a fresh [`Engine`] in the recorded order, with the
+//! The inputs (latents, actions and episode resets) are fed to a fresh [`Engine`] in the recorded order, with the
 //! recorded settings ([`RunSettings`], from the metadata record) or other detector settings and
 //! corrector. With the recorded settings the reports are the recorded ones, bit for bit
 //! ([`ReplayOutcome::identical`]).
@@ -17,7 +17,7 @@ use crate::cdr;
 use crate::config::{DetectorSettings, NodeConfig, Record, Topics};
 use crate::engine::{Counters, Engine, Model};
 use crate::mcap_io::{Kind, McapIoError, Recorder, Recording, now_ns, read_recording};
-use crate::msg::{ExecutedAction, InterruptEvent, LatentFrame, StepReport};
+use crate::msg::{EpisodeReset, ExecutedAction, InterruptEvent, LatentFrame, StepReport};
 
 /// The dynamics model of a run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -233,6 +233,14 @@ pub fn replay_recording(recording: &Recording, options: &ReplayOptions) -> Resul
                 };
                 engine.on_action(v)
             }
+            Kind::Reset => {
+                let Ok(v) = cdr::decode::<EpisodeReset>(&m.data) else {
+                    engine.count_undecodable();
+                    continue;
+                };
+                let _ = engine.reset(&v);
+                Ok(None)
+            }
             Kind::Report | Kind::Interrupt => continue,
         };
         if let Some(r) = recorder.as_mut() {
@@ -281,6 +289,7 @@ fn topics_of(recording: &Recording) -> Topics {
             Kind::Action => &mut topics.actions,
             Kind::Report => &mut topics.reports,
             Kind::Interrupt => &mut topics.interrupts,
+            Kind::Reset => &mut topics.reset,
         };
         slot.clone_from(&m.topic);
     }

@@ -9,7 +9,9 @@ use std::process::Command;
 
 use serde_json::Value;
 use vla_corrector_ros::cdr::{self, CdrError};
-use vla_corrector_ros::msg::{ExecutedAction, Header, InterruptEvent, LatentFrame, RosMessage, StepReport, Time};
+use vla_corrector_ros::msg::{
+    EpisodeReset, ExecutedAction, Header, InterruptEvent, LatentFrame, RosMessage, StepReport, Time,
+};
 
 fn header(v: &Value) -> Header {
     Header {
@@ -116,12 +118,16 @@ fn every_vector_both_ways() {
                         && bits32(&a.latent) == bits32(&b.latent)
                 });
             }
+            "EpisodeReset" => {
+                let m = EpisodeReset { header: header(&value["header"]) };
+                both_ways(case, &m, hex, |a, b| a.header == b.header);
+            }
             other => panic!("unknown type {other}"),
         }
         *counts.entry(ty.to_string()).or_default() += 1;
     }
     eprintln!("CDR vectors checked both ways: {counts:?}");
-    for ty in ["LatentFrame", "ExecutedAction", "StepReport", "InterruptEvent"] {
+    for ty in ["LatentFrame", "ExecutedAction", "StepReport", "InterruptEvent", "EpisodeReset"] {
         assert!(counts.get(ty).copied().unwrap_or(0) >= 10, "{ty}: too few vectors");
     }
 }

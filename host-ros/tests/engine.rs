@@ -4,7 +4,7 @@
 use vla_corrector_core::LagDims;
 use vla_corrector_ros::config::DetectorSettings;
 use vla_corrector_ros::engine::{Engine, Model, Rejected};
-use vla_corrector_ros::msg::{ExecutedAction, Header, LatentFrame, Time};
+use vla_corrector_ros::msg::{EpisodeReset, ExecutedAction, Header, LatentFrame, Time};
 
 fn engine(max_pending: usize) -> Engine {
     let dims = LagDims::new(1, 2, 3, 2).unwrap();
@@ -67,6 +67,49 @@ fn pairs_in_either_order_and_counts_every_drop() {
     assert_eq!(e.counters().overflow, 6);
     assert_eq!(e.on_action(act(19)).unwrap().unwrap().report.step, 4);
     assert_eq!(e.counters().unpaired_latents, 1 + 3);
+    balanced(&e);
+}
+
+/// Every input has exactly one verdict: processed, dropped with a reason, or still pending.
+fn balanced(e: &Engine) {
+    let c = e.counters();
+    let (l, a) = e.pending();
+    assert_eq!(c.accounted() + (l + a) as u64, c.latents + c.actions, "{c}");
+}
+
+fn reports(e: &mut Engine, stamps: std::ops::Range<i32>) -> Vec<Vec<u8>> {
+    stamps
+        .map(|t| {
+            assert!(e.on_latent(lat(t)).unwrap().is_none());
+            vla_corrector_ros::cdr::encode(&e.on_action(act(t)).unwrap().unwrap().report).unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn an_episode_reset_restarts_the_monitor_and_may_restart_the_stamps() {
+    let fresh = reports(&mut engine(8), 1..40);
+    let mut e = engine(8);
+    assert_eq!(reports(&mut e, 1..40), fresh);
+    // The clock restarts at 0: the old episode's pending latent is dropped, the new episode's reports
+    // are a fresh engine's.
+    e.on_latent(lat(45)).unwrap();
+    e.reset(&EpisodeReset { header: h(0) }).unwrap();
+    assert_eq!(e.pending(), (0, 0));
+    assert_eq!(reports(&mut e, 1..40), fresh);
+    // A reset that moves forward keeps what is pending from its start on; older stamps are late.
+    e.on_latent(lat(100)).unwrap();
+    e.on_action(act(60)).unwrap();
+    e.reset(&EpisodeReset { header: h(80) }).unwrap();
+    assert_eq!(e.pending(), (1, 0));
+    assert!(matches!(e.on_action(act(79)), Err(Rejected::BeforeEpisode { .. })));
+    assert_eq!(e.on_action(act(100)).unwrap().unwrap().report.step, 0);
+    let bad =
+        EpisodeReset { header: Header { stamp: Time { sec: 1, nanosec: 2_000_000_000 }, frame_id: String::new() } };
+    assert!(matches!(e.reset(&bad), Err(Rejected::Invalid(_))));
+    let c = *e.counters();
+    assert_eq!((c.resets, c.reset_dropped, c.late, c.invalid_resets, c.steps), (2, 2, 1, 1, 79));
+    balanced(&e);
 }
 
 #[test]

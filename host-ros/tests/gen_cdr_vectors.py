@@ -24,7 +24,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 PKG = "vla_corrector_msgs"
 MSG_DIR = Path(__file__).resolve().parent.parent / "msg" / "msg"
-NAMES = ["LatentFrame", "ExecutedAction", "StepReport", "InterruptEvent"]
+NAMES = ["LatentFrame", "ExecutedAction", "StepReport", "InterruptEvent", "EpisodeReset"]
 
 I32_MIN, I32_MAX, U32_MAX, U64_MAX = -(2**31), 2**31 - 1, 2**32 - 1, 2**64 - 1
 
@@ -127,6 +127,9 @@ class Gen:
                 header=h, step=step, tokens=tokens, dim=dim, target=f32_array(target), latent=f32_array(latent))
             value = {"header": hv, "step": step, "tokens": tokens, "dim": dim, "target": target, "latent": latent}
             self.add("InterruptEvent", f"ie{i}", msg, value)
+        for i in range(12):
+            h, hv = self.header(i + 2)
+            self.add("EpisodeReset", f"er{i}", types[f"{PKG}/msg/EpisodeReset"](header=h), {"header": hv})
         return {"generator": "host-ros/tests/gen_cdr_vectors.py", "rosbags": version("rosbags"),
                 "vectors": self.vectors}
 

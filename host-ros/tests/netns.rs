@@ -4,76 +4,16 @@
 
 mod common;
 
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
+
+use common::{Netns, terminate, wait_with_timeout};
 
 use vla_corrector_ros::mcap_io::{Kind, read_recording};
 use vla_corrector_ros::replay::{ReplayOptions, replay};
 
-/// A loopback-only namespace, deleted on drop.
-struct Netns(String);
-
-impl Netns {
-    fn create(name: &str) -> Option<Self> {
-        let ip =
-            |args: &[&str]| Command::new("ip").args(args).stderr(Stdio::null()).status().is_ok_and(|s| s.success());
-        let _ = ip(&["netns", "delete", name]);
-        if !ip(&["netns", "add", name]) {
-            return None;
-        }
-        let ns = Self(name.to_string());
-        for args in [
-            &["link", "set", "lo", "up"][..],
-            &["link", "set", "lo", "multicast", "on"],
-            &["route", "add", "224.0.0.0/4", "dev", "lo"],
-        ] {
-            let mut full = vec!["netns", "exec", name, "ip"];
-            full.extend_from_slice(args);
-            assert!(ip(&full), "ip {full:?} failed");
-        }
-        Some(ns)
-    }
-
-    fn spawn(&self, args: &[&str]) -> Child {
-        Command::new("ip")
-            .args(["netns", "exec", &self.0, env!("CARGO_BIN_EXE_vla-corrector-ros")])
-            .args(args)
-            .env("RUST_LOG", "info")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap()
-    }
-}
-
-impl Drop for Netns {
-    fn drop(&mut self) {
-        let _ = Command::new("ip").args(["netns", "delete", &self.0]).status();
-    }
-}
-
-fn wait_with_timeout(child: &mut Child, limit: Duration) -> bool {
-    let end = Instant::now() + limit;
-    while Instant::now() < end {
-        if child.try_wait().unwrap().is_some() {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let _ = child.kill();
-    let _ = child.wait();
-    false
-}
-
 #[test]
 fn publisher_node_subscriber_in_a_loopback_namespace() {
-    let name = format!("vlacros{}", std::process::id());
-    let Some(ns) = Netns::create(&name) else {
-        let reason = "cannot create a network namespace (needs root and iproute2)";
-        assert!(std::env::var_os("CI").is_none(), "CI is set, refusing to skip: {reason}");
-        eprintln!("SKIPPED: {reason}");
-        return;
-    };
+    let Some(ns) = Netns::create("rs") else { return };
     let dir = common::temp_dir("netns");
     let record = dir.join("node.mcap");
     let corrector = common::crate_dir().join("../fixtures/golden/corrector/tiny"); // D 3, A 2, k 1
@@ -86,34 +26,37 @@ fn publisher_node_subscriber_in_a_loopback_namespace() {
         ),
     )
     .unwrap();
-    let mut node = ns.spawn(&["run", "--params", params.to_str().unwrap(), "--record", record.to_str().unwrap()]);
-    let mut echo = ns.spawn(&["echo", "--count", "120", "--timeout", "40"]);
+    let mut node = ns.node(
+        &["run", "--params", params.to_str().unwrap(), "--record", record.to_str().unwrap()],
+        &dir.join("node.log"),
+    );
+    let mut echo = ns.node(&["echo", "--count", "120", "--timeout", "40"], &dir.join("echo.log"));
     std::thread::sleep(Duration::from_secs(1));
-    let mut publisher = ns.spawn(&[
-        "sim-publish",
-        "--steps",
-        "120",
-        "--rate",
-        "60",
-        "--tokens",
-        "4",
-        "--dim",
-        "3",
-        "--action",
-        "2",
-        "--wait",
-        "3",
-    ]);
+    let mut publisher = ns.node(
+        &[
+            "sim-publish",
+            "--steps",
+            "120",
+            "--rate",
+            "60",
+            "--tokens",
+            "4",
+            "--dim",
+            "3",
+            "--action",
+            "2",
+            "--wait",
+            "3",
+        ],
+        &dir.join("publisher.log"),
+    );
     assert!(wait_with_timeout(&mut publisher, Duration::from_secs(40)), "the publisher hung");
     assert!(wait_with_timeout(&mut echo, Duration::from_secs(45)), "the subscriber hung");
     let echo_out = echo.wait_with_output().unwrap();
-    let stop = Command::new("kill").arg("-TERM").arg(node.id().to_string()).status().unwrap();
-    assert!(stop.success());
-    // `ip netns exec` forwards the signal's effect: the node exits, finishing the MCAP file.
-    assert!(wait_with_timeout(&mut node, Duration::from_secs(20)), "the node did not stop on SIGTERM");
-    let node_out = node.wait_with_output().unwrap();
-    let node_log = String::from_utf8_lossy(&node_out.stderr).to_string();
-    assert!(node_out.status.success(), "node failed: {node_log}");
+    // `ip netns exec` execs the node: SIGTERM reaches it, and it exits finishing the MCAP file.
+    assert!(terminate(&mut node), "the node did not stop on SIGTERM");
+    let node_log = std::fs::read_to_string(dir.join("node.log")).unwrap();
+    assert!(node.wait().unwrap().success(), "node failed: {node_log}");
     drop(ns);
 
     let lines: Vec<serde_json::Value> =

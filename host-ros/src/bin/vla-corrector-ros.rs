@@ -36,6 +36,9 @@ enum Command {
         /// Record every input and output to this MCAP file (same as `--set record.path=...`).
         #[arg(long)]
         record: Option<PathBuf>,
+        /// On exit, write the counters and what is still pending to this file as JSON.
+        #[arg(long)]
+        stats: Option<PathBuf>,
     },
     /// Feed a recording through the monitor offline and write a new recording with the reports.
     Replay {
@@ -139,7 +142,7 @@ fn main() -> ExitCode {
 
 fn run(command: Command) -> Result<(), String> {
     match command {
-        Command::Run { params, set, record } => {
+        Command::Run { params, set, record, stats } => {
             let text = match &params {
                 Some(p) => std::fs::read_to_string(p).map_err(|e| format!("{}: {e}", p.display()))?,
                 None => String::new(),
@@ -149,8 +152,12 @@ fn run(command: Command) -> Result<(), String> {
                 config.record.path = record;
             }
             let stop = node::stop_flag().map_err(|e| e.to_string())?;
-            let counters = node::run(&config, &stop).map_err(|e| e.to_string())?;
-            info!(%counters, "node finished");
+            let summary = node::run(&config, &stop).map_err(|e| e.to_string())?;
+            info!(counters = %summary.counters, "node finished");
+            if let Some(path) = stats {
+                let json = serde_json::to_string(&summary).map_err(|e| e.to_string())?;
+                std::fs::write(&path, json + "\n").map_err(|e| format!("{}: {e}", path.display()))?;
+            }
             Ok(())
         }
         Command::Replay { input, output, preset, set, corrector } => {
