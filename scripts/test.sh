@@ -12,20 +12,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-venv=.venv
-if [ ! -x "$venv/bin/python" ]; then
-  py312=""
-  for candidate in "${PYTHON:-}" "$(pyenv root 2>/dev/null)/versions/3.12.1/bin/python3.12" python3.12; do
-    if [ -n "$candidate" ] && command -v "$candidate" >/dev/null 2>&1; then py312=$candidate; break; fi
-  done
-  if [ -z "$py312" ]; then
-    echo "error: no Python 3.12 found (tried \$PYTHON, pyenv's 3.12.1, python3.12 on PATH)" >&2
-    exit 1
-  fi
-  echo "== Creating $venv with $py312"
-  "$py312" -m venv "$venv"
-fi
-py=$venv/bin/python
+source scripts/venv.sh   # .venv (Python 3.12) and $py
 
 echo "== Python requirements into $venv (fixtures/, host-py/requirements-lerobot.txt, host-can/ and host-ros/requirements-test.txt)"
 # One resolution for all of them: lerobot 0.6.1 caps numpy and torch, the references follow its pins.

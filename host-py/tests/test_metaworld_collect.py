@@ -90,6 +90,27 @@ def test_observation_format(env: Any) -> None:
 
 
 @needs_render
+def test_frames_are_rendered_only_when_read(env: Any) -> None:
+    obs, _ = env.reset(4)
+    before = env.timing.frames
+    for _ in range(3):  # an open-loop executor between policy calls: observations never looked at
+        obs, *_ = env.step(np.zeros(4))
+    assert env.timing.frames == before
+    assert set(obs) == {IMAGE_KEY, STATE_KEY, "task"} and len(obs) == 3
+    first = obs[IMAGE_KEY]
+    assert obs[IMAGE_KEY] is first and env.timing.frames == before + 1  # rendered once, then kept
+    np.testing.assert_array_equal(env.frame.transpose(2, 0, 1) / np.float32(255.0), first)
+    assert env.timing.frames == before + 1  # env.frame shares the observation's render
+    stale, *_ = env.step(np.zeros(4))
+    env.step(np.zeros(4))
+    with pytest.raises(RuntimeError, match="moved on"):
+        stale[IMAGE_KEY]
+    np.testing.assert_array_equal(obs[STATE_KEY], obs[STATE_KEY])  # the state stays readable
+    with pytest.raises(KeyError):
+        obs["observation.images.other"]
+
+
+@needs_render
 def test_determinism(env: Any) -> None:
     obs_a, info_a = env.reset(11)
     frame_a, state_a = env.frame.copy(), obs_a[STATE_KEY].copy()

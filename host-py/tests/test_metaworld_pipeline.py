@@ -52,6 +52,10 @@ def test_every_stage_runs_and_a_rerun_is_a_no_op(smoke):
     assert all(e["steps"] == cfg.eval.episode_length for e in episodes)  # full length, no early stop
     assert all(e["guided_calls"] == 0 for e in episodes if e["variant"] != "truncation_ogg")
     assert all(e["guided_calls"] == e["interrupts"] for e in episodes if e["variant"] == "truncation_ogg")
+    # frames are rendered only when read: at each policy call in open loop, at every step with a monitor
+    assert all(e["frames"] == e["calls"] for e in episodes if e["variant"] == "open_loop")
+    assert all(e["frames"] == e["steps"] for e in episodes if e["variant"] != "open_loop")
+    assert {e["disturbance"] for e in episodes} == {None, *cfg.eval.disturbances}
     corrector = run_train_corrector(workdir, cfg, progress=False)
     assert corrector.cached and (corrector.path / "loss.png").is_file()
     assert run_train_policy(workdir, cfg, progress=False).cached
@@ -70,9 +74,9 @@ def test_ray_runs_the_same_cells_to_the_same_results(smoke):
     finally:
         ray.shutdown()
     assert all(r.error is None for r in results)
-    by_ray = sorted((outcome(e) for r in results for e in r.episodes), key=lambda e: (e["horizon"], e["variant"], e["seed"]))
+    by_ray = sorted((outcome(e) for r in results for e in r.episodes), key=lambda e: (e["disturbance"] or "", e["horizon"], e["variant"], e["seed"]))
     local = [json.loads(line) for line in (first.path / "episodes.jsonl").read_text().splitlines()]
-    local = sorted((outcome(e) for e in local), key=lambda e: (e["horizon"], e["variant"], e["seed"]))
+    local = sorted((outcome(e) for e in local), key=lambda e: (e["disturbance"] or "", e["horizon"], e["variant"], e["seed"]))
     assert by_ray == local
 
 
@@ -88,10 +92,37 @@ def test_the_report_has_its_tables_and_plots(smoke, tmp_path):
     workdir, cfg, _ = smoke
     report = run_report(workdir, cfg, workers=1, progress=False, docs=tmp_path / "docs", command="smoke")
     for name in ("results.md", "summary.csv", "per_task.csv", "summary.json", "pareto.png", "efficiency_gain.png",
-                 "scores.png", "interrupts_phase.png", "eta_sweep.png"):
+                 "scores.png", "interrupts_phase.png", "eta_sweep.png", "disturbances.png"):
         assert (report.path / name).is_file() and (tmp_path / "docs" / name).is_file(), name
     text = (report.path / "results.md").read_text()
     assert "Produced by `smoke`" in text and "| 10 | open_loop |" in text and "| 50 | 48.72 |" in text
+    assert "## Disturbance suite" in text and all(f"### {kind}" in text for kind in cfg.eval.disturbances)
     rows = json.loads((report.path / "summary.json").read_text())["rows"]
-    assert {(r["horizon"], r["variant"]) for r in rows} == {(h, v) for h in cfg.eval.horizons
-                                                            for v in ("open_loop", "truncation", "truncation_ogg")}
+    variants = ("open_loop", "truncation", "truncation_ogg")
+    assert {(r["disturbance"], r["horizon"], r["variant"]) for r in rows} == {
+        (None, h, v) for h in cfg.eval.horizons for v in variants} | {
+        (d, h, v) for d in cfg.eval.disturbances for h in cfg.eval.disturbance_horizons for v in variants}
+
+
+def test_a_shipped_run_drives_the_demo(smoke, tmp_path):
+    from vla_corrector.experiments.metaworld.demo import Shipped, run_demo, ship
+
+    workdir, cfg, _ = smoke
+    policy = run_train_policy(workdir, cfg, progress=False)
+    corrector = run_train_corrector(workdir, cfg, progress=False)
+    provenance = {"task": cfg.collect.tasks[0], "horizon": 10, "eta": 1.0, "image_size": cfg.collect.image_size,
+                  "episode_length": cfg.eval.episode_length}
+    root = ship(policy.path, corrector.path, provenance, cfg.eval.preset, tmp_path / "shipped")
+    shipped = Shipped.load(root)
+    assert shipped.preset == cfg.eval.preset
+    rows = run_demo(episodes=1, workers=1, progress=False, shipped=shipped)
+    assert [r["variant"] for r in rows] == ["open_loop", "truncation", "truncation_ogg"]
+    # the demo's episodes are the sweep's (same seeds, models and settings)
+    sweep = [json.loads(line) for line in (run_eval(workdir, cfg, progress=False).path / "episodes.jsonl")
+             .read_text().splitlines()]
+    for row in rows:
+        (same,) = [e for e in sweep if e["horizon"] == 10 and e["variant"] == row["variant"] and not e["disturbance"]]
+        assert row["success_rate"] == float(same["success"]) and row["mean_calls"] == same["calls"]
+    (root / "corrector" / "config.json").unlink()
+    with pytest.raises(FileNotFoundError, match="incomplete"):
+        Shipped.load(root)

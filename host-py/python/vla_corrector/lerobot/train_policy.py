@@ -110,6 +110,60 @@ def dataset_stats(meta_stats: Mapping[str, Mapping[str, Any]], keys: tuple[str, 
     return out
 
 
+class InMemoryChunks(torch.utils.data.Dataset):  # type: ignore[type-arg]  # torch's Dataset is generic
+    """A ``LeRobotDataset`` opened with ``delta_timestamps``, held in memory: the same items, read once.
+
+    LeRobot 0.6.1 reads a delta-timestamp window as ``hf_dataset[key][indices]``, which materializes
+    the whole column on every item (about 30 ms an item on 10k frames, 97% of a training step's time on
+    this CPU). Here each row is read once (images decoded once) and each windowed column is stacked
+    once; an item is then its row, the window ``column[q]`` with
+    ``q_j = clamp(i + delta_j, episode_from, episode_to - 1)`` and ``<key>_is_pad`` where
+    ``i + delta_j`` falls outside the episode, and the task text: LeRobot's ``DatasetReader.get_item``.
+
+    ``check`` items (spread over the dataset) are compared with the dataset's own ``__getitem__`` at
+    construction, key for key with ``torch.equal``; a difference raises ``ValueError``. Video datasets
+    and image transforms are refused (their items would not be the rows).
+    """
+
+    def __init__(self, dataset: Any, check: int = 16) -> None:
+        reader = dataset._ensure_reader()
+        if reader.hf_dataset is None:
+            reader.load_and_activate()
+        if dataset.meta.video_keys:
+            raise ValueError(f"InMemoryChunks: video features {dataset.meta.video_keys} are not supported")
+        if reader._image_transforms is not None:
+            raise ValueError("InMemoryChunks: image transforms are not supported (they are random per item)")
+        if reader._absolute_to_relative_idx is not None:
+            raise ValueError("InMemoryChunks: an episode-filtered dataset is not supported")
+        hf = reader.hf_dataset
+        self.meta = dataset.meta
+        self._deltas: dict[str, list[int]] = dict(reader.delta_indices or {})
+        self._rows = [hf[i] for i in range(len(hf))]
+        self._windows = {key: torch.stack(list(hf[key])) for key in self._deltas}
+        self._episodes = {int(e["episode_index"]): (int(e["dataset_from_index"]), int(e["dataset_to_index"]))
+                          for e in self.meta.episodes}
+        self._tasks = [str(name) for name in self.meta.tasks.index]
+        for i in torch.linspace(0, len(self) - 1, min(check, len(self))).round().long().tolist():
+            mine, theirs = self[i], dataset[i]
+            same = mine.keys() == theirs.keys() and all(
+                torch.equal(v, theirs[k]) if isinstance(v, torch.Tensor) else v == theirs[k] for k, v in mine.items())
+            if not same:
+                raise ValueError(f"InMemoryChunks: item {i} differs from the dataset's own")
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def __getitem__(self, idx: int) -> dict[str, Any]:
+        item = dict(self._rows[idx])
+        start, end = self._episodes[int(item["episode_index"])]
+        here = int(item["index"])
+        for key, deltas in self._deltas.items():
+            item[f"{key}_is_pad"] = torch.BoolTensor([(here + d < start) | (here + d >= end) for d in deltas])
+            item[key] = self._windows[key][[max(start, min(end - 1, here + d)) for d in deltas]]
+        item["task"] = self._tasks[int(item["task_index"])]
+        return item
+
+
 def cosine_with_warmup(step: int, total: int, warmup: int, floor: float = 0.05) -> float:
     """The learning-rate factor at ``step``: ``step / warmup`` during the warm-up, then
     ``floor + (1 - floor) (1 + cos(pi p)) / 2`` with ``p`` the fraction of the rest done."""
@@ -152,7 +206,7 @@ def train_policy(
     optimizer = torch.optim.AdamW(policy.parameters(), lr=lr, weight_decay=weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: cosine_with_warmup(s, steps, warmup))
     loader_gen = torch.Generator().manual_seed(seed)
-    loader = DataLoader(dataset, batch_size=batch_size, shuffle=True, drop_last=False, generator=loader_gen,
+    loader = DataLoader(InMemoryChunks(dataset), batch_size=batch_size, shuffle=True, drop_last=False, generator=loader_gen,
                         num_workers=0)
     history = PolicyHistory()
     began = time.perf_counter()

@@ -2,7 +2,8 @@
 
 Stages: ``collect`` (scripted experts into a LeRobotDataset), ``train-policy``, ``extract``,
 ``train-corrector``, ``eval``, ``report`` (each runs the ones before it, cached), plus ``expert-check``
-(expert success per task, the measurement behind ``tasks.DEFAULT_TASKS``) and ``bench``.  Each finished stage is cached in
+(expert success per task, the measurement behind ``tasks.DEFAULT_TASKS``), ``bench``, ``ship`` (a run's
+models into the package) and ``demo`` (the shipped models against open loop on one task).  Each finished stage is cached in
 ``<workdir>/<stage>/<key>/``: rerunning it with the same inputs prints ``cached`` and does nothing.
 
 To mount it as ``vlac metaworld STAGE`` (in ``vla_corrector/cli.py``)::
@@ -136,6 +137,16 @@ def _floats(text: str) -> tuple[float, ...]:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
 
 
+def _names(text: str) -> tuple[str, ...]:
+    from vla_corrector.experiments.metaworld.disturb import KINDS
+
+    names = () if text.strip() == "none" else tuple(x.strip() for x in text.split(",") if x.strip())
+    unknown = [n for n in names if n not in KINDS]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown disturbance(s) {unknown}: expected 'none' or some of {KINDS}")
+    return names
+
+
 def _pipeline_args(p: argparse.ArgumentParser, *, eval_args: bool) -> None:
     """The options of every stage after ``collect``: the collection's (they name its run), the policy's,
     the corrector's and, for ``eval`` / ``report``, the sweep's. Defaults are the experiment's."""
@@ -168,6 +179,10 @@ def _pipeline_args(p: argparse.ArgumentParser, *, eval_args: bool) -> None:
         g.add_argument("--preset", default=ep.preset,
                        help=f"detector preset: paper, reference_eval or a JSON file of DetectorConfig keywords [{ep.preset}]")
         g.add_argument("--episode-length", type=int, default=ep.episode_length, help=f"eval steps per episode [{ep.episode_length}]")
+        g.add_argument("--disturbances", type=_names, default=ep.disturbances,
+                       help=f"the disturbance suite's disturbances, or 'none' [{','.join(ep.disturbances)}]")
+        g.add_argument("--disturbance-horizons", type=_ints, default=ep.disturbance_horizons,
+                       help=f"the disturbance suite's horizons [{','.join(map(str, ep.disturbance_horizons))}]")
         g.add_argument("--workers", type=int, default=2, help="local worker processes [2]")
         g.add_argument("--ray", metavar="ADDRESS", default=None,
                        help="run the cells on the Ray cluster at ADDRESS ('local': start one here)")
@@ -203,7 +218,9 @@ def _pipeline_config(args: argparse.Namespace) -> Any:
     if hasattr(args, "horizons"):
         cfg = replace(cfg, eval=EvalParams(horizons=tuple(args.horizons), episodes=args.eval_episodes, block=args.block,
                                            etas=tuple(args.etas), eta_horizon=args.eta_horizon, preset=args.preset,
-                                           episode_length=args.episode_length))
+                                           episode_length=args.episode_length,
+                                           disturbances=tuple(args.disturbances),
+                                           disturbance_horizons=tuple(args.disturbance_horizons)))
     return cfg
 
 
@@ -244,6 +261,46 @@ def _run_pipeline_stage(name: str) -> Callable[[argparse.Namespace], int]:
     return run_it
 
 
+def _demo_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", default=None, help="task (default: the shipped models' task)")
+    p.add_argument("--episodes", type=int, default=4, help="paired episodes per variant [4]")
+    p.add_argument("--horizon", type=int, default=None, help="action horizon H (default: the shipped one)")
+    p.add_argument("--workers", type=int, default=2, help="local worker processes [2]")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _run_demo(args: argparse.Namespace) -> int:
+    from vla_corrector.experiments.metaworld.demo import main_demo
+
+    return main_demo(args.task, args.episodes, args.horizon, args.workers, not args.no_progress)
+
+
+def _ship_args(p: argparse.ArgumentParser) -> None:
+    _pipeline_args(p, eval_args=True)
+    p.add_argument("--demo-task", required=True, help="the demo's default task")
+    p.add_argument("--demo-horizon", type=int, required=True, help="the demo's default horizon")
+    p.add_argument("--to", default=None, help="target folder [the package's shipped/]")
+
+
+def _run_ship(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    from vla_corrector.experiments.metaworld import demo
+    from vla_corrector.experiments.metaworld import pipeline as pl
+
+    cfg = _pipeline_config(args)
+    policy = pl.run_train_policy(args.workdir, cfg, progress=not args.no_progress)
+    corrector = pl.run_train_corrector(args.workdir, cfg, progress=not args.no_progress)
+    provenance = {"task": resolve_tasks(args.demo_task)[0], "horizon": args.demo_horizon, "eta": cfg.eval.etas[0],
+                  "image_size": cfg.collect.image_size, "episode_length": cfg.eval.episode_length,
+                  "run": {"train-policy": policy.key, "train-corrector": corrector.key},
+                  "config": asdict(cfg), "command": _command_line()}
+    root = demo.ship(policy.path, corrector.path, provenance, cfg.eval.preset,
+                     Path(args.to) if args.to else demo.SHIPPED)
+    print(f"ship: {root}")
+    return 0
+
+
 _STAGES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]] = {
     "collect": ("scripted experts into a LeRobotDataset (corner2 PNG frames, agent_pos, actions, task text)",
                 _collect_args, _run_collect),
@@ -261,6 +318,10 @@ _STAGES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callabl
              lambda p: _pipeline_args(p, eval_args=True), _run_pipeline_stage("eval")),
     "report": ("tables, plots and docs/results.md from the sweep (runs everything before it)",
                lambda p: _pipeline_args(p, eval_args=True), _run_pipeline_stage("report")),
+    "demo": ("VLA-Corrector vs open loop on one task with the shipped policy and corrector (prints the table)",
+             _demo_args, _run_demo),
+    "ship": ("copy a pipeline run's policy and corrector into the package as the demo's defaults",
+             _ship_args, _run_ship),
 }
 
 

@@ -23,7 +23,8 @@ prescribes and LeRobot's ``lerobot/envs/metaworld.py`` does:
   (:attr:`MetaWorldEnv.clip_steps`, :attr:`MetaWorldEnv.clipped_components`,
   :attr:`MetaWorldEnv.max_clip_excess`, and per step ``info["clipped"]``); non-finite actions raise.
 
-Observations are LeRobot observation dicts (:data:`IMAGE_KEY`, :data:`STATE_KEY`, ``"task"``):
+Observations are LeRobot observation dicts (:class:`Observation`, a read-only mapping with
+:data:`IMAGE_KEY`, :data:`STATE_KEY`, ``"task"``; its frame is rendered when first read):
 
 * ``observation.images.corner2``: float32 ``(3, H, W)`` in ``[0, 1]`` (absent with ``render=False``);
 * ``observation.state``: float32 ``(4,)``, LeRobot's ``agent_pos`` = the first 4 MetaWorld obs dims:
@@ -55,6 +56,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import importlib
 import time
 import weakref
+from collections.abc import Iterator, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any, Final
 
@@ -71,6 +73,7 @@ __all__ = [
     "LEROBOT_CORNER2_POS",
     "EnvConfig",
     "PhaseSignals",
+    "Observation",
     "MetaWorldEnv",
     "rendering_available",
     "make_expert",
@@ -245,6 +248,42 @@ class _Timing:
     extra: dict[str, float] = field(default_factory=dict)
 
 
+class Observation(Mapping[str, Any]):
+    """LeRobot's observation dict of one env state, whose frame is rendered when first read.
+
+    Keys: :data:`STATE_KEY`, ``"task"`` and, when the env renders, :data:`IMAGE_KEY` (float32
+    ``(3, H, W)`` in ``[0, 1]``). Rendering costs ~20 ms a frame on llvmpipe, and an open-loop executor
+    reads the image only when it calls the policy, so unread frames are never rendered. The frame must
+    be read before the env's next ``step`` / ``reset``; a later read raises ``RuntimeError`` (it would be
+    another state's frame).
+    """
+
+    def __init__(self, env: MetaWorldEnv, moment: int, state: npt.NDArray[np.float32]) -> None:
+        self._env = env
+        self._moment = moment
+        self._state = state
+        self._image: npt.NDArray[np.float32] | None = None
+        self._keys = (STATE_KEY, "task", IMAGE_KEY) if env._viewer is not None else (STATE_KEY, "task")
+
+    def __getitem__(self, key: str) -> Any:
+        if key == STATE_KEY:
+            return self._state
+        if key == "task":
+            return self._env.task_text
+        if key == IMAGE_KEY and len(self._keys) == 3:
+            if self._image is None:
+                frame = self._env._frame_at(self._moment)
+                self._image = np.ascontiguousarray(frame.transpose(2, 0, 1), dtype=np.float32) / np.float32(255.0)
+            return self._image
+        raise KeyError(key)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._keys)
+
+    def __len__(self) -> int:
+        return len(self._keys)
+
+
 class MetaWorldEnv:
     """One MetaWorld v3 task with seeded resets, corner2 frames and LeRobot observation dicts.
 
@@ -304,6 +343,7 @@ class MetaWorldEnv:
         self._expert: Any = None
         self._raw_obs: FloatArray = np.zeros(39)
         self._frame: npt.NDArray[np.uint8] | None = None
+        self._moment = 0  # counts observations handed out; 0: none yet
         self._last_info: dict[str, Any] = {}
         self._seed: int | None = None
         self._steps = 0
@@ -328,10 +368,11 @@ class MetaWorldEnv:
 
     @property
     def frame(self) -> npt.NDArray[np.uint8]:
-        """The last frame, uint8 ``(H, W, 3)``, flipped per :attr:`EnvConfig.flips`."""
-        if self._frame is None:
+        """The frame of the current state (rendered on first read), uint8 ``(H, W, 3)``, flipped per
+        :attr:`EnvConfig.flips`."""
+        if self._viewer is None or self._moment == 0:
             raise RuntimeError("no frame: rendering is off or reset() was not called")
-        return self._frame
+        return self._frame_at(self._moment)
 
     @property
     def seed(self) -> int | None:
@@ -380,19 +421,21 @@ class MetaWorldEnv:
 
     # ------------------------------------------------------------------ episode
 
-    def _observation(self) -> dict[str, Any]:
-        obs: dict[str, Any] = {
-            STATE_KEY: self._raw_obs[:STATE_DIM].astype(np.float32),
-            "task": self.task_text,
-        }
-        if self._viewer is not None:
-            self._frame = self.render()
-            obs[IMAGE_KEY] = np.ascontiguousarray(
-                self._frame.transpose(2, 0, 1), dtype=np.float32
-            ) / np.float32(255.0)
-        return obs
+    def _observation(self) -> Observation:
+        self._moment += 1
+        self._frame = None
+        return Observation(self, self._moment, self._raw_obs[:STATE_DIM].astype(np.float32))
 
-    def reset(self, seed: int) -> tuple[dict[str, Any], dict[str, Any]]:
+    def _frame_at(self, moment: int) -> npt.NDArray[np.uint8]:
+        """The frame of observation ``moment``, rendered on first use; the env must not have moved since."""
+        if moment != self._moment:
+            raise RuntimeError("observation read after the env moved on: its frame can no longer be rendered "
+                               "(read the image before the next step or reset)")
+        if self._frame is None:
+            self._frame = self.render()
+        return self._frame
+
+    def reset(self, seed: int) -> tuple[Observation, dict[str, Any]]:
         """Start an episode whose initial state is a pure function of ``seed``.
 
         Calls ``env.seed(seed)`` then ``env.reset()`` (MetaWorld ignores a seed passed to reset) and
@@ -418,7 +461,7 @@ class MetaWorldEnv:
 
     def step(
         self, action: npt.ArrayLike
-    ) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
+    ) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
         """Execute one 4-D action; gymnasium's ``(obs, reward, terminated, truncated, info)``.
 
         ``terminated`` is always ``False`` (no early stop on success); ``truncated`` is ``True`` on

@@ -55,7 +55,8 @@ class EvalCell:
             ``DetectorConfig`` keywords.
         eta: OGG strength (``truncation_ogg`` only).
         image_size, episode_length: the env's (as the policy was trained).
-        disturbance: the name of a disturbance (None: none), applied by ``disturb`` hooks.
+        disturbance: one of :data:`~.disturb.KINDS` (None: undisturbed), fired once per episode by
+            task phase (:class:`~.disturb.Disturbance`).
     """
 
     task: str
@@ -77,6 +78,13 @@ class EvalCell:
             raise ValueError(f"horizon: expected >= 1, got {self.horizon}")
         if not self.seeds:
             raise ValueError("seeds: a cell needs at least one episode")
+        if self.disturbance is not None:
+            from vla_corrector.experiments.metaworld.disturb import DISTURBABLE_TASKS, KINDS
+
+            if self.disturbance not in KINDS:
+                raise ValueError(f"disturbance: expected one of {KINDS} or None, got {self.disturbance!r}")
+            if self.task not in DISTURBABLE_TASKS:
+                raise ValueError(f"disturbance: {self.task} is not disturbable (only {DISTURBABLE_TASKS})")
 
     @property
     def key(self) -> str:
@@ -144,15 +152,15 @@ def run_episode(
     env: Any,
     adapter: Any,
     corrector: Any,
-    disturb: Callable[[Any, int], None] | None = None,
 ) -> tuple[dict[str, Any], dict[str, npt.NDArray[Any]]]:
     """One full-length episode of ``cell`` from env seed ``seed``: ``(result, trace columns)``.
 
-    ``disturb(env, step)``, when given, runs before every step and may move objects (the disturbance
-    suite); it must decide from the task phase, identically for every variant."""
+    With ``cell.disturbance``, its :class:`~.disturb.Disturbance` runs before every step and fires
+    once, at the task phase (the same jump for every variant and horizon of ``seed``)."""
     import torch
 
     import vla_corrector as vc
+    from vla_corrector.experiments.metaworld.disturb import Disturbance
 
     if cell.horizon > adapter.chunk_size:
         raise ValueError(f"horizon {cell.horizon} exceeds the policy's chunk size {adapter.chunk_size}")
@@ -164,8 +172,10 @@ def run_episode(
         ogg = vc.OggSchedule(eta=cell.eta) if cell.variant == "truncation_ogg" else None
         executor = vc.AdaptiveHorizonExecutor(adapter, horizon=cell.horizon, corrector=corrector,
                                               config=detector_config(cell.preset), ogg=ogg)
+    disturb = Disturbance(cell.disturbance, seed) if cell.disturbance is not None else None
     torch.manual_seed(seed)
     obs, _ = env.reset(seed)
+    frames = env.timing.frames
     began = time.perf_counter()
     truncated = False
     while not truncated:
@@ -185,6 +195,7 @@ def run_episode(
         "eta": cell.eta if cell.variant == "truncation_ogg" else None,
         "preset": cell.preset,
         "disturbance": cell.disturbance,
+        "disturbed_at": disturb.fired_at if disturb is not None else None,
         "seed": seed,
         "success": bool(env.ever_succeeded),
         "success_step": env.success_step,
@@ -197,6 +208,7 @@ def run_episode(
         "realized_horizons": list(summary.realized_horizons),
         "mean_realized_horizon": summary.mean_realized_horizon,
         "clip_steps": env.clip_steps,
+        "frames": env.timing.frames - frames,
         "ms_per_call": float(np.median(plain_calls["policy_ms"])) if len(plain_calls) else None,
         "ms_per_guided_call": float(np.median(guided["policy_ms"] + guided["guidance_ms"])) if len(guided) else None,
         "wall_s": wall,
@@ -205,7 +217,7 @@ def run_episode(
     return result, columns
 
 
-def run_cell(cell: EvalCell, disturb_factory: Callable[[EvalCell], Callable[[Any, int], None] | None] | None = None) -> CellResult:
+def run_cell(cell: EvalCell) -> CellResult:
     """Runs every episode of ``cell`` in this process (policy and corrector loaded once per process)."""
     import torch
 
@@ -218,8 +230,7 @@ def run_cell(cell: EvalCell, disturb_factory: Callable[[EvalCell], Callable[[Any
     episodes, traces = [], []
     try:
         for seed in cell.seeds:
-            disturb = disturb_factory(cell) if disturb_factory is not None else None
-            result, trace = run_episode(cell, seed, env, adapter, corrector, disturb)
+            result, trace = run_episode(cell, seed, env, adapter, corrector)
             episodes.append(result)
             traces.append(trace)
     finally:

@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from vla_corrector.experiments.metaworld.disturb import DISTURBABLE_TASKS, KINDS
 from vla_corrector.experiments.metaworld.collect import EVAL_SEEDS, CollectConfig, open_dataset, run_collect
 from vla_corrector.experiments.metaworld.evaluate import VARIANTS, CellResult, EvalCell, cell_to_dict, run_cells
 from vla_corrector.experiments.metaworld.stages import StageResult, fingerprint, run_stage
@@ -76,7 +77,9 @@ class CorrectorParams:
 @dataclass(frozen=True)
 class EvalParams:
     """``eval``: the sweep. ``episodes`` per (task, horizon, variant), in cells of ``block`` episodes;
-    ``etas`` for OGG at ``eta_horizon`` (the first is used at every horizon)."""
+    ``etas`` for OGG at ``eta_horizon`` (the first is used at every horizon). The disturbance suite runs
+    each of ``disturbances`` on the tasks of ``disturbance_tasks`` that are in the task set, at
+    ``disturbance_horizons``, every variant, the same paired seeds."""
 
     horizons: tuple[int, ...] = (10, 20, 30, 40, 50)
     variants: tuple[str, ...] = VARIANTS
@@ -87,6 +90,9 @@ class EvalParams:
     preset: str = "reference_eval"
     seed_offset: int = 0
     episode_length: int = 300
+    disturbances: tuple[str, ...] = KINDS
+    disturbance_tasks: tuple[str, ...] = DISTURBABLE_TASKS
+    disturbance_horizons: tuple[int, ...] = (10, 30, 50)
 
 
 @dataclass(frozen=True)
@@ -194,23 +200,26 @@ def run_train_corrector(workdir: str | Path, cfg: PipelineConfig, *, progress: b
 
 def eval_cells(cfg: PipelineConfig, policy_dir: Path, corrector_dir: Path, tasks: tuple[str, ...] | None = None) -> list[EvalCell]:
     """The sweep: every task x horizon x variant (OGG at ``etas[0]``, and the other etas at
-    ``eta_horizon``), in blocks of paired seeds."""
+    ``eta_horizon``), then the disturbance suite (OGG at ``etas[0]``), in blocks of paired seeds."""
     e = cfg.eval
     seeds = EVAL_SEEDS.seeds(e.episodes, e.seed_offset)
     blocks = [tuple(seeds[i : i + e.block]) for i in range(0, len(seeds), e.block)]
-    cells = []
-    for task in tasks or cfg.collect.tasks:
+    task_set = tasks or cfg.collect.tasks
+    runs: list[tuple[str, int, str, float, str | None]] = []
+    for task in task_set:
         for horizon in e.horizons:
             for variant in e.variants:
                 etas = (e.etas[0],) if variant != "truncation_ogg" else (
                     e.etas if horizon == e.eta_horizon else e.etas[:1])
-                for eta in etas:
-                    for block in blocks:
-                        cells.append(EvalCell(task=task, horizon=horizon, variant=variant, seeds=block,
-                                              policy_dir=str(policy_dir), corrector_dir=str(corrector_dir),
-                                              preset=e.preset, eta=eta, image_size=cfg.collect.image_size,
-                                              episode_length=e.episode_length))
-    return cells
+                runs.extend((task, horizon, variant, eta, None) for eta in etas)
+    for disturbance in e.disturbances:
+        for task in (t for t in task_set if t in e.disturbance_tasks):
+            for horizon in e.disturbance_horizons:
+                runs.extend((task, horizon, variant, e.etas[0], disturbance) for variant in e.variants)
+    return [EvalCell(task=task, horizon=horizon, variant=variant, seeds=block, policy_dir=str(policy_dir),
+                     corrector_dir=str(corrector_dir), preset=e.preset, eta=eta, image_size=cfg.collect.image_size,
+                     episode_length=e.episode_length, disturbance=disturbance)
+            for task, horizon, variant, eta, disturbance in runs for block in blocks]
 
 
 def run_eval(
@@ -282,15 +291,16 @@ def run_eval(
     return run_stage(workdir, "eval", params, work, upstream=upstream, force=force)
 
 
-def smoke_config(tasks: tuple[str, ...] = ("plate-slide-v3",)) -> PipelineConfig:
+def smoke_config(tasks: tuple[str, ...] = ("push-v3",)) -> PipelineConfig:
     """A pipeline that runs end to end in minutes (the CI smoke run): one task, a few demos, a short
-    training, two horizons, one paired episode per variant."""
+    training, two horizons, one paired episode per variant, and both disturbances at one horizon."""
     return PipelineConfig(
-        collect=CollectConfig(tasks=tasks, episodes=3, image_size=32, max_steps=120, tail_steps=20),
+        collect=CollectConfig(tasks=tasks, episodes=3, image_size=32, max_steps=150, tail_steps=20),
         policy=PolicyParams(chunk_size=20, num_steps=4, vision_width=32, text_width=32, steps=40, batch_size=16,
                             warmup=5),
         corrector=CorrectorParams(k=5, widths=(64, 64), action_embed_dim=16, epochs=3, batch_size=64),
-        eval=EvalParams(horizons=(10, 20), episodes=1, block=1, etas=(1.0,), eta_horizon=20, episode_length=60),
+        eval=EvalParams(horizons=(10, 20), episodes=1, block=1, etas=(1.0,), eta_horizon=20, episode_length=60,
+                        disturbance_horizons=(20,)),
     )
 
 

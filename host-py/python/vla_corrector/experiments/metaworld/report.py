@@ -9,7 +9,8 @@ and of a guided policy call.
 
 Plots: ``pareto.png`` (success against calls per horizon, the paper's figure), ``efficiency_gain.png``,
 ``scores.png`` (the smoothed score ``e_t`` over the episode, successful against failed episodes),
-``interrupts_phase.png`` (where in the episode interrupts fall) and ``eta_sweep.png``.
+``interrupts_phase.png`` (where in the episode interrupts fall), ``eta_sweep.png`` and, with the
+disturbance suite, ``disturbances.png`` (success per horizon and variant under each disturbance).
 ``results.md`` has the tables beside the paper's numbers (SPEC section 6), the machine and each stage's
 wall time, all read from the runs: nothing typed by hand.
 """
@@ -28,9 +29,10 @@ from typing import Any
 
 import numpy as np
 
+from vla_corrector.experiments.metaworld.evaluate import VARIANTS
 from vla_corrector.experiments.metaworld.stages import StageResult, load_done, run_stage
 
-__all__ = ["aggregate", "run_report", "PAPER"]
+__all__ = ["aggregate", "markdown_table", "run_report", "PAPER"]
 
 #: SPEC section 6: the paper's MetaWorld numbers (pi0.5, chunk 50): H -> (base succ %, base calls,
 #: corrected succ %, corrected calls); and the H = 50 ablation.
@@ -76,18 +78,21 @@ def summarize(episodes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
 
 def aggregate(episodes: Sequence[Mapping[str, Any]], by_task: bool = False) -> list[dict[str, Any]]:
-    """One row per (horizon, variant, eta) (and task when ``by_task``), with the efficiency gain
-    against the open loop of the same horizon (and task)."""
+    """One row per (disturbance, horizon, variant, eta) (and task when ``by_task``), with the efficiency
+    gain against the open loop of the same disturbance, horizon (and task)."""
     groups: dict[tuple[Any, ...], list[Mapping[str, Any]]] = defaultdict(list)
     for e in episodes:
-        key = (e["task"] if by_task else "all", e["horizon"], e["variant"], e["eta"])
+        key = (e.get("disturbance") or "", e["task"] if by_task else "all", e["horizon"], e["variant"], e["eta"])
         groups[key].append(e)
     rows = []
-    for (task, horizon, variant, eta), eps in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2], kv[0][3] or 0)):
-        rows.append({"task": task, "horizon": horizon, "variant": variant, "eta": eta} | summarize(eps))
+    order = {v: i for i, v in enumerate(VARIANTS)}
+    for (dist, task, horizon, variant, eta), eps in sorted(
+            groups.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2], order[kv[0][3]], kv[0][4] or 0)):
+        rows.append({"disturbance": dist or None, "task": task, "horizon": horizon, "variant": variant, "eta": eta}
+                    | summarize(eps) | {"disturbed_share": sum(e.get("disturbed_at") is not None for e in eps) / len(eps)})
     for row in rows:
         base = next((r for r in rows if r["task"] == row["task"] and r["horizon"] == row["horizon"]
-                     and r["variant"] == "open_loop"), None)
+                     and r["disturbance"] == row["disturbance"] and r["variant"] == "open_loop"), None)
         spc, base_spc = row["success_per_call"], base["success_per_call"] if base else None
         row["efficiency_gain"] = spc / base_spc - 1 if spc is not None and base_spc else None
     return rows
@@ -101,7 +106,8 @@ def _fmt(v: Any, pct: bool = False) -> str:
     return str(v)
 
 
-def _table(rows: Sequence[Mapping[str, Any]]) -> str:
+def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The rows of :func:`aggregate` as a markdown table (one line per row)."""
     head = ("| H | variant | eta | episodes | success % | calls | guided calls | interrupts | success/call | "
             "efficiency gain | recovery % | realized H | ms/call | ms/guided call |")
     lines = [head, "|" + "---|" * 14]
@@ -200,6 +206,36 @@ def _plots(rows: Sequence[Mapping[str, Any]], episodes: Sequence[Mapping[str, An
     save(fig, "eta_sweep.png")
 
 
+def _disturbed_share(rows: Sequence[Mapping[str, Any]], kind: str) -> str:
+    picked = [r for r in rows if r["disturbance"] == kind]
+    n = sum(r["episodes"] for r in picked)
+    fired = sum(r["disturbed_share"] * r["episodes"] for r in picked)
+    return f"{round(fired)} of {n}"
+
+
+def _disturbance_plot(rows: Sequence[Mapping[str, Any]], out: Path) -> None:
+    """``disturbances.png``: success per horizon and variant, one panel per disturbance."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    kinds = sorted({r["disturbance"] for r in rows})
+    fig = Figure(figsize=(5.2 * len(kinds), 3.8))
+    FigureCanvasAgg(fig)
+    for k, kind in enumerate(kinds):
+        ax = fig.add_subplot(1, len(kinds), k + 1)
+        horizons = sorted({r["horizon"] for r in rows if r["disturbance"] == kind})
+        for i, variant in enumerate(VARIANTS):
+            vals = [next((100 * r["success_rate"] for r in rows if r["disturbance"] == kind and r["horizon"] == h
+                          and r["variant"] == variant), 0.0) for h in horizons]
+            ax.bar([j + 0.27 * i for j in range(len(horizons))], vals, width=0.25, label=variant)
+        ax.set_xticks([j + 0.27 for j in range(len(horizons))], [f"H{h}" for h in horizons])
+        ax.set_ylabel("success %")
+        ax.set_title(kind)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "disturbances.png", dpi=110)
+
+
 def _write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
     with open(path, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -215,13 +251,18 @@ def build_report(eval_dir: Path, out: Path, stage_times: Mapping[str, Any], comm
         raise ValueError(f"{eval_dir}: no episodes")
     with np.load(eval_dir / "traces.npz") as npz:
         traces = {k: npz[k] for k in npz.files}
-    rows = aggregate(episodes)
+    all_rows = aggregate(episodes)
     per_task = aggregate(episodes, by_task=True)
-    _write_csv(out / "summary.csv", rows)
+    _write_csv(out / "summary.csv", all_rows)
     _write_csv(out / "per_task.csv", per_task)
-    (out / "summary.json").write_text(json.dumps({"rows": rows, "per_task": per_task, "stages": stage_times},
+    (out / "summary.json").write_text(json.dumps({"rows": all_rows, "per_task": per_task, "stages": stage_times},
                                                  indent=1, default=str))
-    _plots(rows, episodes, traces, out, eta_horizon, episode_length)
+    rows = [r for r in all_rows if r["disturbance"] is None]
+    disturbed = [r for r in all_rows if r["disturbance"] is not None]
+    plain = [e for e in episodes if e.get("disturbance") is None]
+    _plots(rows, plain, traces, out, eta_horizon, episode_length)
+    if disturbed:
+        _disturbance_plot(disturbed, out)
     tasks = sorted({e["task"] for e in episodes})
     paper = "\n".join(f"| {h} | {b:.2f} | {bc:.2f} | {c:.2f} | {cc:.2f} |" for h, (b, bc, c, cc) in PAPER["sweep"].items())
     times = "\n".join(f"| {name} | {t.get('wall_time_s', '-')} | {t.get('machine', '-')} |" for name, t in stage_times.items())
@@ -232,7 +273,7 @@ below is read from that run's files. Tasks: {', '.join(tasks)}; {len(episodes)} 
 
 ## Sweep (all tasks pooled)
 
-{_table(rows)}
+{markdown_table(rows)}
 
 `success/call` is success rate / mean calls; the efficiency gain is against open loop at the same
 horizon, `(succ/calls) / (succ_base/calls_base) - 1` (`-` when the baseline never succeeds); recovery is
@@ -259,6 +300,23 @@ Ablation at H = 50: open loop {PAPER['ablation_h50']['open_loop']}, truncation o
 {times}
 
 Per task: `per_task.csv`.
+"""
+    if disturbed:
+        kinds = sorted({r["disturbance"] for r in disturbed})
+        dtasks = sorted({e["task"] for e in episodes if e.get("disturbance")})
+        sections = "\n\n".join(f"### {kind}\n\n{markdown_table([r for r in disturbed if r['disturbance'] == kind])}\n\n"
+                                f"Disturbed episodes (the phase was reached and the jump made): "
+                                f"{_disturbed_share(disturbed, kind)}" for kind in kinds)
+        text += f"""
+## Disturbance suite
+
+Tasks: {', '.join(dtasks)}; the same paired seeds as the sweep. Each episode is disturbed once, when its
+own execution reaches the phase (`object-at-grasp`: the object jumps when the gripper is about to grasp
+it; `goal-after-grasp`: the goal jumps once the object is held or pushed; `vla_corrector.experiments.metaworld.disturb`).
+
+{sections}
+
+![disturbance suite](disturbances.png)
 """
     (out / "results.md").write_text(text)
     return {"rows": len(rows), "episodes": len(episodes), "tasks": tasks}
