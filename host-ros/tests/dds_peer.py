@@ -512,17 +512,21 @@ def bench_one(kind: str, tokens: int, dim: int, args: argparse.Namespace, work: 
         driver.ping_pong(5, 10)  # warm-up
         lat = driver.ping_pong(args.count, 10)
         p = np.percentile(np.asarray(lat) * 1e3, [50, 99]) if lat else [math.nan, math.nan]
-        held = 0.0
+        held, limit = 0.0, "none of the rates tried failed"
         for rate in args.rates:
             n = max(20, int(rate * args.seconds))
             got, achieved = driver.at_rate(rate, n, 10 + 2 * n / rate)
             print(f"#   {kind} {tokens}x{dim}: {rate:g}/s x {n}: {got}/{n} reports, sent at {achieved:.0f}/s",
                   file=sys.stderr, flush=True)
-            if got < n or achieved < 0.95 * rate:
+            if got < n:
+                limit = f"{n - got} of {n} reports missing at {rate:g}/s"
+                break
+            if achieved < 0.95 * rate:
+                limit = f"the Python sender reached only {achieved:.0f}/s of {rate:g}/s"
                 break
             held = rate
         return {"kind": kind, "size": f"{tokens}x{dim}", "n": len(lat), "lost_pings": args.count - len(lat),
-                "p50": p[0], "p99": p[1], "max": max(lat) * 1e3 if lat else math.nan, "held": held}
+                "p50": p[0], "p99": p[1], "max": max(lat) * 1e3 if lat else math.nan, "held": held, "limit": limit}
     finally:
         driver.close()
         proc.terminate()
@@ -543,14 +547,20 @@ def bench(args: argparse.Namespace) -> int:
         tokens, dim = (int(x) for x in size.split("x"))
         for kind in ("node", "floor"):
             rows.append(bench_one(kind, tokens, dim, args, work))
-    print("| L x D | path | p50 ms | p99 ms | max ms | highest rate held without loss (steps/s) |")
-    print("|---|---|---|---|---|---|")
+    print("| L x D | path | p50 ms | p99 ms | max ms | highest rate without loss (steps/s) | next rate tried |")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
         name = "node (RustDDS, monitor)" if r["kind"] == "node" else "floor: Python cyclonedds echo"
-        print(f"| {r['size']} | {name} | {r['p50']:.2f} | {r['p99']:.2f} | {r['max']:.2f} | {r['held']:g} |")
+        print(f"| {r['size']} | {name} | {r['p50']:.2f} | {r['p99']:.2f} | {r['max']:.2f} | {r['held']:g} | "
+              f"{r['limit']} |")
+    for r in rows:
+        if r["lost_pings"]:
+            print(f"{r['size']} {r['kind']}: {r['lost_pings']} of {args.count} single steps got no report within 10 s")
+    print(f"load average {os.getloadavg()[0]:.2f} at the end")
     for size in args.sizes:
         node, floor = (next(r for r in rows if r["size"] == size and r["kind"] == k) for k in ("node", "floor"))
-        print(f"ratio node / floor at {size}: p50 {node['p50'] / floor['p50']:.2f}, p99 {node['p99'] / floor['p99']:.2f}")
+        print(f"ratio node / floor at {size}: p50 {node['p50'] / floor['p50']:.2f}, "
+              f"p99 {node['p99'] / floor['p99']:.2f}, rate {node['held'] / max(floor['held'], 1e-9):.2f}")
     return 0
 
 
@@ -590,7 +600,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     b.add_argument("--work", required=True)
     b.add_argument("--sizes", nargs="+", default=["1x512", "256x2048"])
     b.add_argument("--count", type=int, default=200)
-    b.add_argument("--rates", type=float, nargs="+", default=[10, 20, 50, 100, 200, 500, 1000, 2000])
+    b.add_argument("--rates", type=float, nargs="+", default=[10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10000])
     b.add_argument("--seconds", type=float, default=2.0)
     b.add_argument("--depth", type=int, default=16)
     args = ap.parse_args(argv)
