@@ -8,8 +8,8 @@
 //! * [`config`]: the node's parameters from YAML (plain or a ROS 2 `ros__parameters` file) and
 //!   `--set key=value` overrides: detector preset and options, corrector folder, `k`, topics, `QoS`.
 //! * [`engine`]: pairs latents and executed actions by stamp, runs the core [`Monitor`], turns each
-//!   step into a [`msg::StepReport`] and each Interrupt into a [`msg::InterruptEvent`], and counts
-//!   every rejected input with its reason.
+//!   step into a [`msg::StepReport`] and each Interrupt into a [`msg::InterruptEvent`], starts a new
+//!   episode on a [`msg::EpisodeReset`], and counts every rejected input with its reason.
 //! * [`mcap_io`]: recording every input and output to MCAP (profile `ros2`, `ros2msg` schemas, CDR,
 //!   zstd chunks flushed on a timer, so a killed node loses at most the last interval) and reading
 //!   recordings back, truncated ones included.
