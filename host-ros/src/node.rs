@@ -66,11 +66,16 @@ struct Gaps(HashMap<Gid, i64>);
 
 impl Gaps {
     /// How many samples of this writer DDS dropped before this one (RTPS numbers each writer's
-    /// samples from 1; nothing is counted for a sample that comes out of order).
+    /// samples from 1; a sample older than the newest taken changes nothing).
     fn lost(&mut self, info: &MessageInfo) -> u64 {
         let seq = info.sequence_number();
-        let previous = self.0.insert(info.publisher_gid(), seq).unwrap_or(0);
-        u64::try_from(seq - previous - 1).unwrap_or(0)
+        let newest = self.0.entry(info.publisher_gid()).or_insert(0);
+        if seq <= *newest {
+            return 0;
+        }
+        let lost = u64::try_from(seq - *newest - 1).unwrap_or(0);
+        *newest = seq;
+        lost
     }
 }
 
@@ -278,4 +283,25 @@ pub fn stop_flag() -> Result<Arc<AtomicBool>, NodeError> {
         signal_hook::flag::register(sig, Arc::clone(&stop)).map_err(err("signal handler"))?;
     }
     Ok(stop)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info(writer: u8, seq: i64) -> MessageInfo {
+        MessageInfo::new(None, None, seq, Gid::from([writer; 16]), None)
+    }
+
+    #[test]
+    fn gaps_in_each_writers_sequence_numbers_are_the_dds_drops() {
+        let mut g = Gaps::default();
+        let lost: Vec<u64> = [(1, 1), (1, 2), (2, 3), (1, 5), (1, 4), (2, 4), (1, 9), (1, 9)]
+            .into_iter()
+            .map(|(w, s)| g.lost(&info(w, s)))
+            .collect();
+        // writer 1: 1, 2, then 3 and 4 lost (4 comes late: not counted again), 6..8 lost;
+        // writer 2 starts at 3: 1 and 2 were lost (or written before the node matched it).
+        assert_eq!(lost, [0, 0, 2, 2, 0, 0, 3, 0]);
+    }
 }
