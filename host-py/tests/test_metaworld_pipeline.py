@@ -126,3 +126,28 @@ def test_a_shipped_run_drives_the_demo(smoke, tmp_path):
     (root / "corrector" / "config.json").unlink()
     with pytest.raises(FileNotFoundError, match="incomplete"):
         Shipped.load(root)
+
+
+def test_tune_sets_the_floor_from_the_tuning_seeds(smoke):
+    import numpy as np
+
+    import vla_corrector as vc
+    from vla_corrector.experiments.metaworld.collect import TUNE_SEEDS
+    from vla_corrector.experiments.metaworld.evaluate import detector_config
+    from vla_corrector.experiments.metaworld.tune import TuneParams, replay_interrupts, run_tune
+
+    workdir, cfg, _ = smoke
+    params = TuneParams(horizon=10, episodes=1, quantile=0.9)
+    tuned = run_tune(workdir, cfg, params, workers=1, progress=False)
+    data = np.load(tuned.path / "tune_data.npz")
+    assert all(TUNE_SEEDS.start <= s < TUNE_SEEDS.stop for s in data["seed"])  # never an evaluation seed
+    smoothed = data["smoothed"][np.isfinite(data["smoothed"])]
+    preset = detector_config(str(tuned.path / "preset.json"))
+    assert preset.floor == tuned.summary["floor"] == float(np.quantile(smoothed, 0.9))
+    base = vc.DetectorConfig.reference_eval()
+    assert (preset.window, preset.ewma_alpha, preset.hard_retrigger) == (base.window, base.ewma_alpha, base.hard_retrigger)
+    # the offline replay through the base detector finds the interrupts the episodes had online
+    streams = [np.asarray(s, np.float64) for s in data["score"]]
+    assert len(streams) == len(cfg.collect.tasks) * params.episodes
+    assert replay_interrupts(base, streams) == data["interrupt"].sum(axis=1).tolist()
+    assert run_tune(workdir, cfg, params, workers=1, progress=False).cached

@@ -2,8 +2,9 @@
 
 Stages: ``collect`` (scripted experts into a LeRobotDataset), ``train-policy``, ``extract``,
 ``train-corrector``, ``eval``, ``report`` (each runs the ones before it, cached), plus ``expert-check``
-(expert success per task, the measurement behind ``tasks.DEFAULT_TASKS``), ``bench``, ``ship`` (a run's
-models into the package) and ``demo`` (the shipped models against open loop on one task).  Each finished stage is cached in
+(expert success per task, the measurement behind ``tasks.DEFAULT_TASKS``), ``bench``, ``tune`` (a
+detector preset from the tuning seeds), ``ship`` (a run's models into the package) and ``demo`` (the
+shipped models against open loop on one task).  Each finished stage is cached in
 ``<workdir>/<stage>/<key>/``: rerunning it with the same inputs prints ``cached`` and does nothing.
 
 To mount it as ``vlac metaworld STAGE`` (in ``vla_corrector/cli.py``)::
@@ -261,6 +262,30 @@ def _run_pipeline_stage(name: str) -> Callable[[argparse.Namespace], int]:
     return run_it
 
 
+def _tune_args(p: argparse.ArgumentParser) -> None:
+    from vla_corrector.experiments.metaworld.tune import TuneParams
+
+    _pipeline_args(p, eval_args=True)
+    t = TuneParams()
+    g = p.add_argument_group("tune")
+    g.add_argument("--tune-horizon", type=int, default=t.horizon, help=f"horizon of the tuning episodes [{t.horizon}]")
+    g.add_argument("--tune-episodes", type=int, default=t.episodes, help=f"tuning episodes per task [{t.episodes}]")
+    g.add_argument("--tune-quantile", type=float, default=t.quantile,
+                   help=f"the floor is this quantile of the smoothed score [{t.quantile}]")
+
+
+def _run_tune(args: argparse.Namespace) -> int:
+    from vla_corrector.experiments.metaworld.tune import TuneParams, run_tune
+
+    cfg = _pipeline_config(args)
+    params = TuneParams(horizon=args.tune_horizon, episodes=args.tune_episodes, quantile=args.tune_quantile,
+                        base=cfg.eval.preset)
+    res = run_tune(args.workdir, cfg, params, workers=args.workers, progress=not args.no_progress, force=args.force)
+    _print_done(res)
+    print(f"preset: {res.path / 'preset.json'}  (use it with --preset)")
+    return 0
+
+
 def _demo_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", default=None, help="task (default: the shipped models' task)")
     p.add_argument("--episodes", type=int, default=4, help="paired episodes per variant [4]")
@@ -318,6 +343,8 @@ _STAGES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callabl
              lambda p: _pipeline_args(p, eval_args=True), _run_pipeline_stage("eval")),
     "report": ("tables, plots and docs/results.md from the sweep (runs everything before it)",
                lambda p: _pipeline_args(p, eval_args=True), _run_pipeline_stage("report")),
+    "tune": ("a detector preset for this setting: the floor from the scores of episodes on the tuning seeds",
+             _tune_args, _run_tune),
     "demo": ("VLA-Corrector vs open loop on one task with the shipped policy and corrector (prints the table)",
              _demo_args, _run_demo),
     "ship": ("copy a pipeline run's policy and corrector into the package as the demo's defaults",

@@ -1,0 +1,130 @@
+"""The ``tune`` stage: a detector preset for this setting, from episodes on the tuning seeds.
+
+A preset's threshold floor is a score level: ``reference_eval``'s 0.25 fits the scores of the authors'
+setting, not necessarily those of another policy and corrector. This stage measures the scores here and
+sets the floor from them; every other option stays the base preset's.
+
+1. ``truncation`` episodes at :attr:`TuneParams.horizon` on :data:`~.collect.TUNE_SEEDS` (never the
+   evaluation seeds), ``episodes`` per task, with the base preset; their per-step scores ``E_t`` and
+   smoothed scores ``e_t`` are kept (``tune_data.npz``).
+2. ``floor = quantile(e_t, q)`` over every defined step of those episodes: an Interrupt then needs the
+   smoothed score above what the execution shows in a share ``q`` of its steps (and the median/MAD rule).
+3. ``preset.json``: the base preset's options with that floor (``DetectorConfig`` keywords, the file
+   ``--preset`` takes). The summary has the interrupts per episode when the recorded score streams are
+   replayed offline through the base and the tuned detector, for successful and failed episodes.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+import numpy.typing as npt
+
+from vla_corrector.experiments.metaworld.collect import TUNE_SEEDS
+from vla_corrector.experiments.metaworld.evaluate import EvalCell, detector_config, run_cells
+from vla_corrector.experiments.metaworld.stages import StageResult, run_stage
+
+__all__ = ["OPTIONS", "TuneParams", "config_to_dict", "replay_interrupts", "run_tune"]
+
+#: The ``DetectorConfig`` keywords, in SPEC section 3's order.
+OPTIONS: Final = ("window", "lambda_on", "lambda_off", "mad_scale", "mad_min", "floor", "min_scores",
+                  "warmup_threshold", "ewma_alpha", "window_includes_current", "clip_history_in_alert",
+                  "counter_rule", "trigger_margin", "patience", "jump_trigger", "reset_steps", "cooldown",
+                  "hard_retrigger")
+
+
+@dataclass(frozen=True)
+class TuneParams:
+    """``tune``: ``episodes`` per task at ``horizon`` on the tuning seeds, floor at ``quantile`` of
+    ``e_t``, the other options from ``base`` (a preset name or JSON file)."""
+
+    horizon: int = 50
+    episodes: int = 3
+    quantile: float = 0.95
+    base: str = "reference_eval"
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.quantile < 1.0:
+            raise ValueError(f"quantile: expected a number in (0, 1), got {self.quantile}")
+        if self.episodes < 1 or self.horizon < 1:
+            raise ValueError("episodes and horizon must be >= 1")
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """A ``DetectorConfig`` as the JSON-able keywords that rebuild it."""
+    out = {name: getattr(config, name) for name in OPTIONS}
+    if out["hard_retrigger"] is not None:
+        out["hard_retrigger"] = list(out["hard_retrigger"])
+    return out
+
+
+def replay_interrupts(config: Any, streams: list[npt.NDArray[np.float64]]) -> list[int]:
+    """Interrupts per score stream (``NaN``: undefined step) through a fresh detector of ``config``."""
+    import vla_corrector as vc
+
+    counts = []
+    for scores in streams:
+        detector = vc.Detector(config)
+        counts.append(sum(detector.step(None if np.isnan(s) else float(s)).interrupt for s in scores))
+    return counts
+
+
+def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int = 2, progress: bool = True,
+             force: bool = False) -> StageResult:
+    """The cached ``tune`` stage (after ``train-corrector``): ``preset.json``, ``tune_data.npz``."""
+    import vla_corrector as vc
+    from vla_corrector.experiments.metaworld.pipeline import run_train_corrector, run_train_policy
+
+    workdir = Path(workdir)
+    policy = run_train_policy(workdir, cfg, progress=progress)
+    corrector = run_train_corrector(workdir, cfg, progress=progress)
+
+    def work(out: Path) -> dict[str, Any]:
+        seeds = tuple(TUNE_SEEDS.seeds(params.episodes, 0))
+        cells = [EvalCell(task=task, horizon=params.horizon, variant="truncation", seeds=seeds,
+                          policy_dir=str(policy.path), corrector_dir=str(corrector.path), preset=params.base,
+                          image_size=cfg.collect.image_size, episode_length=cfg.eval.episode_length)
+                 for task in cfg.collect.tasks]
+        began = time.perf_counter()
+        results = run_cells(cells, workers=workers, progress=progress)
+        failed = [r for r in results if r.error is not None]
+        if failed:
+            raise RuntimeError(f"tune: {len(failed)} cell(s) failed; first:\n{failed[0].error}")
+        episodes = [(e, t) for r in results for e, t in zip(r.episodes, r.traces, strict=True)]
+        smoothed = np.concatenate([t["smoothed"] for _, t in episodes]).astype(np.float64)
+        smoothed = smoothed[np.isfinite(smoothed)]
+        if smoothed.size == 0:
+            raise RuntimeError("tune: no defined score in any tuning episode")
+        base = detector_config(params.base)
+        tuned = config_to_dict(base) | {"floor": float(np.quantile(smoothed, params.quantile))}
+        if tuned["hard_retrigger"] is not None:
+            tuned["hard_retrigger"] = tuple(tuned["hard_retrigger"])
+        tuned_config = vc.DetectorConfig(**tuned)
+        (out / "preset.json").write_text(json.dumps(config_to_dict(tuned_config), indent=1) + "\n")
+        streams = [np.asarray(t["score"], dtype=np.float64) for _, t in episodes]
+        success = np.array([bool(e["success"]) for e, _ in episodes])
+        np.savez_compressed(out / "tune_data.npz", score=np.stack(streams),
+                            smoothed=np.stack([np.asarray(t["smoothed"], np.float64) for _, t in episodes]),
+                            interrupt=np.stack([np.asarray(t["interrupt"], bool) for _, t in episodes]),
+                            success=success, task=np.array([e["task"] for e, _ in episodes]),
+                            seed=np.array([e["seed"] for e, _ in episodes]))
+        replayed = {name: np.asarray(replay_interrupts(c, streams), dtype=np.float64)
+                    for name, c in (("base", base), ("tuned", tuned_config))}
+
+        def mean(x: npt.NDArray[np.float64]) -> float | None:
+            return float(x.mean()) if x.size else None
+
+        return {"floor": tuned_config.floor, "base_floor": base.floor, "quantile": params.quantile,
+                "episodes": len(episodes), "successes": int(success.sum()), "steps": int(smoothed.size),
+                "smoothed_quantiles": {str(q): float(np.quantile(smoothed, q)) for q in (0.5, 0.9, 0.95, 0.99)},
+                "interrupts_per_episode": {name: {"successful": mean(x[success]), "failed": mean(x[~success])}
+                                           for name, x in replayed.items()},
+                "seconds": time.perf_counter() - began}
+
+    return run_stage(workdir, "tune", asdict(params), work,
+                     upstream={"train-policy": policy, "train-corrector": corrector}, force=force)
