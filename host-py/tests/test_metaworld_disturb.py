@@ -75,11 +75,15 @@ def test_bad_disturbances_are_refused() -> None:
         env.reset(SEED)
         with pytest.raises(ValueError, match="not disturbable"):
             Disturbance("object-at-grasp", SEED)(env, 0)
-    common: dict[str, Any] = {"horizon": 10, "variant": "open_loop", "seeds": (SEED,), "policy_dir": "p",
-                              "corrector_dir": "c"}
+    common: dict[str, Any] = {"horizon": 10, "variant": "open_loop", "preset": None, "seeds": (SEED,),
+                              "policy_dir": "p", "corrector_dir": "c"}
     with pytest.raises(ValueError, match="not disturbable"):
         EvalCell(task="plate-slide-v3", disturbance="object-at-grasp", **common)
     with pytest.raises(ValueError, match="expected one of"):
         EvalCell(task="push-v3", disturbance="wind", **common)
     assert EvalCell(task="push-v3", disturbance="goal-after-grasp", **common).key.endswith(
         "/open_loop/goal-after-grasp/seeds1000003-1000003")
+    with pytest.raises(ValueError, match="None exactly for open_loop"):
+        EvalCell(task="push-v3", **(common | {"preset": "reference_eval"}))
+    with pytest.raises(ValueError, match="None exactly for open_loop"):
+        EvalCell(task="push-v3", **(common | {"variant": "truncation"}))

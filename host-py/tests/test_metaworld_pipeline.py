@@ -81,7 +81,7 @@ def test_ray_runs_the_same_cells_to_the_same_results(smoke):
 
 
 def test_a_failing_cell_is_retried_then_reported(tmp_path):
-    bad = EvalCell(task="plate-slide-v3", horizon=10, variant="open_loop", seeds=(1_000_000,),
+    bad = EvalCell(task="plate-slide-v3", horizon=10, variant="open_loop", preset=None, seeds=(1_000_000,),
                    policy_dir=str(tmp_path / "no-policy"), corrector_dir="", episode_length=10)
     (result,) = run_cells([bad], workers=1, retries=1, progress=False)
     assert result.error is not None and "not a trained policy folder" in result.error

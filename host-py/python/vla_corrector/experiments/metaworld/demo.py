@@ -99,7 +99,8 @@ def run_demo(
         raise ValueError(f"episodes: expected >= 1, got {episodes}")
     seeds = tuple(EVAL_SEEDS.seeds(episodes, 0))
     cells = [EvalCell(task=name, horizon=h, variant=v, seeds=(s,), policy_dir=str(models.root / "policy"),
-                      corrector_dir=str(models.root / "corrector"), preset=models.preset, eta=float(prov["eta"]),
+                      corrector_dir=str(models.root / "corrector"), preset=None if v == "open_loop" else models.preset,
+                      eta=float(prov["eta"]),
                       image_size=int(prov["image_size"]), episode_length=int(prov["episode_length"]))
              for v in VARIANTS for s in seeds]
     results = run_cells(cells, workers=workers, progress=progress)

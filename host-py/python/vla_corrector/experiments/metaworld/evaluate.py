@@ -51,7 +51,8 @@ class EvalCell:
         policy_dir: a folder written by ``vla_corrector.lerobot.train_policy``.
         corrector_dir: a corrector folder (``model.safetensors`` + ``config.json``); unused by
             ``open_loop``.
-        preset: the detector preset, ``"paper"`` or ``"reference_eval"``, or a path to a JSON file of
+        preset: ``None`` for ``open_loop`` (no detector; so its cells do not depend on the preset); else
+            the detector preset, ``"paper"`` or ``"reference_eval"``, or a path to a JSON file of
             ``DetectorConfig`` keywords.
         eta: OGG strength (``truncation_ogg`` only).
         image_size, episode_length: the env's (as the policy was trained).
@@ -65,7 +66,7 @@ class EvalCell:
     seeds: tuple[int, ...]
     policy_dir: str
     corrector_dir: str
-    preset: str = "reference_eval"
+    preset: str | None = "reference_eval"
     eta: float = 1.0
     image_size: int = 64
     episode_length: int = 300
@@ -78,6 +79,9 @@ class EvalCell:
             raise ValueError(f"horizon: expected >= 1, got {self.horizon}")
         if not self.seeds:
             raise ValueError("seeds: a cell needs at least one episode")
+        if (self.preset is None) != (self.variant == "open_loop"):
+            raise ValueError(f"preset: None exactly for open_loop (it has no detector); got {self.preset!r} "
+                             f"for {self.variant}")
         if self.disturbance is not None:
             from vla_corrector.experiments.metaworld.disturb import DISTURBABLE_TASKS, KINDS
 
@@ -171,7 +175,7 @@ def run_episode(
             raise ValueError(f"variant {cell.variant} needs a corrector")
         ogg = vc.OggSchedule(eta=cell.eta) if cell.variant == "truncation_ogg" else None
         executor = vc.AdaptiveHorizonExecutor(adapter, horizon=cell.horizon, corrector=corrector,
-                                              config=detector_config(cell.preset), ogg=ogg)
+                                              config=detector_config(str(cell.preset)), ogg=ogg)
     disturb = Disturbance(cell.disturbance, seed) if cell.disturbance is not None else None
     torch.manual_seed(seed)
     obs, _ = env.reset(seed)

@@ -217,7 +217,8 @@ def eval_cells(cfg: PipelineConfig, policy_dir: Path, corrector_dir: Path, tasks
             for horizon in e.disturbance_horizons:
                 runs.extend((task, horizon, variant, e.etas[0], disturbance) for variant in e.variants)
     return [EvalCell(task=task, horizon=horizon, variant=variant, seeds=block, policy_dir=str(policy_dir),
-                     corrector_dir=str(corrector_dir), preset=e.preset, eta=eta, image_size=cfg.collect.image_size,
+                     corrector_dir=str(corrector_dir), preset=None if variant == "open_loop" else e.preset, eta=eta,
+                     image_size=cfg.collect.image_size,
                      episode_length=e.episode_length, disturbance=disturbance)
             for task, horizon, variant, eta, disturbance in runs for block in blocks]
 

@@ -206,6 +206,19 @@ def _plots(rows: Sequence[Mapping[str, Any]], episodes: Sequence[Mapping[str, An
     save(fig, "eta_sweep.png")
 
 
+def _cell_times(eval_dir: Path) -> str:
+    """A line on the sweep's cells: how many, their summed wall time, how many an earlier run left."""
+    path = eval_dir / "cells.json"
+    if not path.is_file():
+        return ""
+    cells = json.loads(path.read_text())
+    total = sum(float(c.get("seconds", 0.0)) for c in cells)
+    reused = sum(bool(c.get("reused")) for c in cells)
+    return (f"The sweep's {len(cells)} cells took {total:.0f} s of worker time in all ({total / 3600:.2f} h; each "
+            f"cell runs in one process on one core); {reused} of them were stored by an earlier run and reused, so "
+            "the eval stage's own wall time above leaves them out.")
+
+
 def _disturbed_share(rows: Sequence[Mapping[str, Any]], kind: str) -> str:
     picked = [r for r in rows if r["disturbance"] == kind]
     n = sum(r["episodes"] for r in picked)
@@ -298,6 +311,8 @@ Ablation at H = 50: open loop {PAPER['ablation_h50']['open_loop']}, truncation o
 | stage | wall time (s) | machine |
 |---|---|---|
 {times}
+
+{_cell_times(eval_dir)}
 
 Per task: `per_task.csv`.
 """
