@@ -134,20 +134,27 @@ def test_tune_sets_the_floor_from_the_tuning_seeds(smoke):
     import vla_corrector as vc
     from vla_corrector.experiments.metaworld.collect import TUNE_SEEDS
     from vla_corrector.experiments.metaworld.evaluate import detector_config
-    from vla_corrector.experiments.metaworld.tune import TuneParams, replay_interrupts, run_tune
+    from vla_corrector.experiments.metaworld.tune import TuneParams, config_to_dict, replay_interrupts, run_tune
 
     workdir, cfg, _ = smoke
-    params = TuneParams(horizon=10, episodes=1, quantile=0.9)
+    params = TuneParams(horizon=10, episodes=1, budget=1.0)
     tuned = run_tune(workdir, cfg, params, workers=1, progress=False)
     data = np.load(tuned.path / "tune_data.npz")
     assert all(TUNE_SEEDS.start <= s < TUNE_SEEDS.stop for s in data["seed"])  # never an evaluation seed
-    smoothed = data["smoothed"][np.isfinite(data["smoothed"])]
-    preset = detector_config(str(tuned.path / "preset.json"))
-    assert preset.floor == tuned.summary["floor"] == float(np.quantile(smoothed, 0.9))
-    base = vc.DetectorConfig.reference_eval()
-    assert (preset.window, preset.ewma_alpha, preset.hard_retrigger) == (base.window, base.ewma_alpha, base.hard_retrigger)
-    # the offline replay through the base detector finds the interrupts the episodes had online
     streams = [np.asarray(s, np.float64) for s in data["score"]]
     assert len(streams) == len(cfg.collect.tasks) * params.episodes
+    base = vc.DetectorConfig.reference_eval()
+    # the offline replay through the base detector finds the interrupts the episodes had online
     assert replay_interrupts(base, streams) == data["interrupt"].sum(axis=1).tolist()
+    # the floor: the lowest smoothed-score quantile within the alarm budget
+    smoothed = data["smoothed"][np.isfinite(data["smoothed"])]
+    preset = detector_config(str(tuned.path / "preset.json"))
+    q = tuned.summary["quantile"]
+    assert preset.floor == tuned.summary["floor"] == float(np.quantile(smoothed, q))
+    assert (preset.window, preset.ewma_alpha, preset.hard_retrigger) == (base.window, base.ewma_alpha, base.hard_retrigger)
+    assert np.mean(replay_interrupts(preset, streams)) <= params.budget or q == 0.99
+    if q > 0.5:  # and the next lower quantile is over it
+        options = config_to_dict(base) | {"floor": float(np.quantile(smoothed, round(q - 0.01, 2)))}
+        options["hard_retrigger"] = tuple(options["hard_retrigger"])
+        assert np.mean(replay_interrupts(vc.DetectorConfig(**options), streams)) > params.budget
     assert run_tune(workdir, cfg, params, workers=1, progress=False).cached

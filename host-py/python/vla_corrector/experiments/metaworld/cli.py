@@ -270,15 +270,15 @@ def _tune_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("tune")
     g.add_argument("--tune-horizon", type=int, default=t.horizon, help=f"horizon of the tuning episodes [{t.horizon}]")
     g.add_argument("--tune-episodes", type=int, default=t.episodes, help=f"tuning episodes per task [{t.episodes}]")
-    g.add_argument("--tune-quantile", type=float, default=t.quantile,
-                   help=f"the floor is this quantile of the smoothed score [{t.quantile}]")
+    g.add_argument("--tune-budget", type=float, default=t.budget,
+                   help=f"Interrupts per episode the tuned detector may give on the tuning episodes [{t.budget}]")
 
 
 def _run_tune(args: argparse.Namespace) -> int:
     from vla_corrector.experiments.metaworld.tune import TuneParams, run_tune
 
     cfg = _pipeline_config(args)
-    params = TuneParams(horizon=args.tune_horizon, episodes=args.tune_episodes, quantile=args.tune_quantile,
+    params = TuneParams(horizon=args.tune_horizon, episodes=args.tune_episodes, budget=args.tune_budget,
                         base=cfg.eval.preset)
     res = run_tune(args.workdir, cfg, params, workers=args.workers, progress=not args.no_progress, force=args.force)
     _print_done(res)
@@ -343,7 +343,7 @@ _STAGES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callabl
              lambda p: _pipeline_args(p, eval_args=True), _run_pipeline_stage("eval")),
     "report": ("tables, plots and docs/results.md from the sweep (runs everything before it)",
                lambda p: _pipeline_args(p, eval_args=True), _run_pipeline_stage("report")),
-    "tune": ("a detector preset for this setting: the floor from the scores of episodes on the tuning seeds",
+    "tune": ("a detector preset for this setting: the floor from an alarm budget on tuning-seed episodes",
              _tune_args, _run_tune),
     "demo": ("VLA-Corrector vs open loop on one task with the shipped policy and corrector (prints the table)",
              _demo_args, _run_demo),

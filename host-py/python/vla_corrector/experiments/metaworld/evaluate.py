@@ -33,7 +33,7 @@ from typing import Any, Final
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["VARIANTS", "EvalCell", "CellResult", "run_cell", "run_episode", "run_cells"]
+__all__ = ["VARIANTS", "EvalCell", "CellResult", "preset_identity", "run_cell", "run_episode", "run_cells"]
 
 #: The variants of the ablation, in report order.
 VARIANTS: Final = ("open_loop", "truncation", "truncation_ogg")
@@ -127,6 +127,19 @@ def detector_config(preset: str) -> Any:
     if "hard_retrigger" in raw and raw["hard_retrigger"] is not None:
         raw["hard_retrigger"] = tuple(raw["hard_retrigger"])
     return vc.DetectorConfig(**raw)
+
+
+def preset_identity(preset: str | None) -> str | None:
+    """What a cell's results depend on in ``preset``: a preset name, or ``sha256:<hex>`` of a JSON file's
+    bytes (so the same file under another path is the same preset, and an edited file is another)."""
+    import hashlib
+
+    if preset is None or preset in ("paper", "reference_eval"):
+        return preset
+    try:
+        return "sha256:" + hashlib.sha256(Path(preset).read_bytes()).hexdigest()
+    except OSError as e:
+        raise ValueError(f"preset: cannot read {preset!r}: {e}") from e
 
 
 class _Loaded:

@@ -27,7 +27,14 @@ from typing import Any
 
 from vla_corrector.experiments.metaworld.disturb import DISTURBABLE_TASKS, KINDS
 from vla_corrector.experiments.metaworld.collect import EVAL_SEEDS, CollectConfig, open_dataset, run_collect
-from vla_corrector.experiments.metaworld.evaluate import VARIANTS, CellResult, EvalCell, cell_to_dict, run_cells
+from vla_corrector.experiments.metaworld.evaluate import (
+    VARIANTS,
+    CellResult,
+    EvalCell,
+    cell_to_dict,
+    preset_identity,
+    run_cells,
+)
 from vla_corrector.experiments.metaworld.stages import StageResult, fingerprint, run_stage
 
 __all__ = [
@@ -246,6 +253,7 @@ def run_eval(
 
     def cell_file(cell: EvalCell) -> Path:
         ident = {k: v for k, v in cell_to_dict(cell).items() if k not in ("policy_dir", "corrector_dir")}
+        ident["preset"] = preset_identity(cell.preset)
         return cell_dir / f"{fingerprint({'cell': ident, 'upstream': [policy.key, corrector.key]})}.json"
 
     def store(result: CellResult) -> None:
@@ -288,7 +296,7 @@ def run_eval(
         return {"cells": len(cells), "episodes": len(episodes), "ran": len(todo),
                 "seconds": time.perf_counter() - began}
 
-    params = asdict(cfg.eval) | {"tasks": list(cfg.collect.tasks)}
+    params = asdict(cfg.eval) | {"tasks": list(cfg.collect.tasks), "preset": preset_identity(cfg.eval.preset)}
     return run_stage(workdir, "eval", params, work, upstream=upstream, force=force)
 
 

@@ -7,11 +7,14 @@ sets the floor from them; every other option stays the base preset's.
 1. ``truncation`` episodes at :attr:`TuneParams.horizon` on :data:`~.collect.TUNE_SEEDS` (never the
    evaluation seeds), ``episodes`` per task, with the base preset; their per-step scores ``E_t`` and
    smoothed scores ``e_t`` are kept (``tune_data.npz``).
-2. ``floor = quantile(e_t, q)`` over every defined step of those episodes: an Interrupt then needs the
-   smoothed score above what the execution shows in a share ``q`` of its steps (and the median/MAD rule).
+2. The floor is the lowest quantile ``q`` of those ``e_t`` (``q`` = 0.50, 0.51, ..., 0.99, over every
+   defined step) at which the recorded score streams, replayed offline through the detector with
+   ``floor = quantile(e_t, q)``, give at most :attr:`TuneParams.budget` Interrupts per episode on
+   average: an alarm budget. A detector that fires a dozen times an episode turns every chunk into a
+   short one and gives up what long chunks save; one that never fires is open loop.
 3. ``preset.json``: the base preset's options with that floor (``DetectorConfig`` keywords, the file
-   ``--preset`` takes). The summary has the interrupts per episode when the recorded score streams are
-   replayed offline through the base and the tuned detector, for successful and failed episodes.
+   ``--preset`` takes). The summary has the interrupts per episode of the base and the tuned detector
+   on the recorded streams, for successful and failed episodes, and the quantile chosen.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from vla_corrector.experiments.metaworld.collect import TUNE_SEEDS
 from vla_corrector.experiments.metaworld.evaluate import EvalCell, detector_config, run_cells
 from vla_corrector.experiments.metaworld.stages import StageResult, run_stage
 
-__all__ = ["OPTIONS", "TuneParams", "config_to_dict", "replay_interrupts", "run_tune"]
+__all__ = ["OPTIONS", "TuneParams", "config_to_dict", "replay_interrupts", "choose_floor", "run_tune"]
 
 #: The ``DetectorConfig`` keywords, in SPEC section 3's order.
 OPTIONS: Final = ("window", "lambda_on", "lambda_off", "mad_scale", "mad_min", "floor", "min_scores",
@@ -40,17 +43,17 @@ OPTIONS: Final = ("window", "lambda_on", "lambda_off", "mad_scale", "mad_min", "
 
 @dataclass(frozen=True)
 class TuneParams:
-    """``tune``: ``episodes`` per task at ``horizon`` on the tuning seeds, floor at ``quantile`` of
-    ``e_t``, the other options from ``base`` (a preset name or JSON file)."""
+    """``tune``: ``episodes`` per task at ``horizon`` on the tuning seeds, the floor from the alarm
+    ``budget`` (Interrupts per episode), the other options from ``base`` (a preset name or JSON file)."""
 
     horizon: int = 50
     episodes: int = 3
-    quantile: float = 0.95
+    budget: float = 2.0
     base: str = "reference_eval"
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.quantile < 1.0:
-            raise ValueError(f"quantile: expected a number in (0, 1), got {self.quantile}")
+        if not self.budget >= 0.0:
+            raise ValueError(f"budget: expected a number >= 0, got {self.budget}")
         if self.episodes < 1 or self.horizon < 1:
             raise ValueError("episodes and horizon must be >= 1")
 
@@ -72,6 +75,23 @@ def replay_interrupts(config: Any, streams: list[npt.NDArray[np.float64]]) -> li
         detector = vc.Detector(config)
         counts.append(sum(detector.step(None if np.isnan(s) else float(s)).interrupt for s in scores))
     return counts
+
+
+def choose_floor(base: Any, streams: list[npt.NDArray[np.float64]], smoothed: npt.NDArray[np.float64],
+                 budget: float) -> tuple[float, Any]:
+    """``(q, config)``: the lowest ``q`` in 0.50, 0.51, ..., 0.99 whose ``floor = quantile(smoothed, q)``
+    keeps the mean Interrupts per stream within ``budget`` (else 0.99), and ``base`` with that floor."""
+    import vla_corrector as vc
+
+    options = config_to_dict(base)
+    if options["hard_retrigger"] is not None:
+        options["hard_retrigger"] = tuple(options["hard_retrigger"])
+    config = base
+    for q in np.round(np.arange(0.50, 1.0, 0.01), 2):
+        config = vc.DetectorConfig(**(options | {"floor": float(np.quantile(smoothed, q))}))
+        if np.mean(replay_interrupts(config, streams)) <= budget:
+            return float(q), config
+    return 0.99, config
 
 
 def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int = 2, progress: bool = True,
@@ -101,12 +121,9 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
         if smoothed.size == 0:
             raise RuntimeError("tune: no defined score in any tuning episode")
         base = detector_config(params.base)
-        tuned = config_to_dict(base) | {"floor": float(np.quantile(smoothed, params.quantile))}
-        if tuned["hard_retrigger"] is not None:
-            tuned["hard_retrigger"] = tuple(tuned["hard_retrigger"])
-        tuned_config = vc.DetectorConfig(**tuned)
-        (out / "preset.json").write_text(json.dumps(config_to_dict(tuned_config), indent=1) + "\n")
         streams = [np.asarray(t["score"], dtype=np.float64) for _, t in episodes]
+        quantile, tuned_config = choose_floor(base, streams, smoothed, params.budget)
+        (out / "preset.json").write_text(json.dumps(config_to_dict(tuned_config), indent=1) + "\n")
         success = np.array([bool(e["success"]) for e, _ in episodes])
         np.savez_compressed(out / "tune_data.npz", score=np.stack(streams),
                             smoothed=np.stack([np.asarray(t["smoothed"], np.float64) for _, t in episodes]),
@@ -119,7 +136,7 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
         def mean(x: npt.NDArray[np.float64]) -> float | None:
             return float(x.mean()) if x.size else None
 
-        return {"floor": tuned_config.floor, "base_floor": base.floor, "quantile": params.quantile,
+        return {"floor": tuned_config.floor, "base_floor": base.floor, "quantile": quantile, "budget": params.budget,
                 "episodes": len(episodes), "successes": int(success.sum()), "steps": int(smoothed.size),
                 "smoothed_quantiles": {str(q): float(np.quantile(smoothed, q)) for q in (0.5, 0.9, 0.95, 0.99)},
                 "interrupts_per_episode": {name: {"successful": mean(x[success]), "failed": mean(x[~success])}
