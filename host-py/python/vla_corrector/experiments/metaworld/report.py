@@ -20,6 +20,8 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
+import time
 import shutil
 import warnings
 from collections import defaultdict
@@ -30,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from vla_corrector.experiments.metaworld.evaluate import VARIANTS
-from vla_corrector.experiments.metaworld.stages import StageResult, load_done, run_stage
+from vla_corrector.experiments.metaworld.stages import StageResult, cpu_model, load_done, run_stage
 
 __all__ = ["aggregate", "markdown_table", "run_report", "PAPER"]
 
@@ -206,6 +208,34 @@ def _plots(rows: Sequence[Mapping[str, Any]], episodes: Sequence[Mapping[str, An
     save(fig, "eta_sweep.png")
 
 
+def _per_task_table(per_task: Sequence[Mapping[str, Any]]) -> str:
+    """Success % per task (rows) and horizon x variant (columns), undisturbed episodes."""
+    from vla_corrector.experiments.metaworld.tasks import DIFFICULTY_TO_TASKS, split_of
+
+    rows = [r for r in per_task if r["disturbance"] is None and (r["variant"] != "truncation_ogg" or r["eta"] == 1.0)]
+    cols = sorted({(r["horizon"], r["variant"]) for r in rows}, key=lambda c: (c[0], VARIANTS.index(c[1])))
+    short = {"open_loop": "OL", "truncation": "T", "truncation_ogg": "T+OGG"}
+    lines = ["| task | split | " + " | ".join(f"H{h} {short[v]}" for h, v in cols) + " |", "|" + "---|" * (len(cols) + 2)]
+    for task in sorted({r["task"] for r in rows}, key=lambda t: (list(DIFFICULTY_TO_TASKS).index(split_of(t)), t)):
+        cells = {(r["horizon"], r["variant"]): r["success_rate"] for r in rows if r["task"] == task}
+        lines.append(f"| {task} | {split_of(task)} | " + " | ".join(_fmt(cells.get(c), True) for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def _preset_line(episodes: Sequence[Mapping[str, Any]]) -> str:
+    """The monitored episodes' preset(s): a name, or a file with its floor."""
+    presets = sorted({str(e["preset"]) for e in episodes if e.get("preset")})
+    parts = []
+    for preset in presets:
+        path = Path(preset)
+        if path.is_file():
+            floor = json.loads(path.read_text()).get("floor")
+            parts.append(f"`{path.name}` (floor {floor:.3f}; `vlac metaworld tune`, its data in `docs/tune/`)")
+        else:
+            parts.append(f"`{preset}`")
+    return ", ".join(parts) or "none (open loop only)"
+
+
 def _cell_times(eval_dir: Path) -> str:
     """A line on the sweep's cells: how many, their summed wall time, how many an earlier run left."""
     path = eval_dir / "cells.json"
@@ -282,7 +312,9 @@ def build_report(eval_dir: Path, out: Path, stage_times: Mapping[str, Any], comm
     text = f"""# MetaWorld results
 
 Produced by `{command}` (the `report` stage of `vla_corrector.experiments.metaworld`); every number
-below is read from that run's files. Tasks: {', '.join(tasks)}; {len(episodes)} episodes.
+below is read from that run's files. Tasks: {', '.join(tasks)}; {len(episodes)} episodes. Report written
+{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} on {cpu_model()} ({os.cpu_count()} CPUs); the detector
+preset: {_preset_line(episodes)}.
 
 ## Sweep (all tasks pooled)
 
@@ -314,7 +346,11 @@ Ablation at H = 50: open loop {PAPER['ablation_h50']['open_loop']}, truncation o
 
 {_cell_times(eval_dir)}
 
-Per task: `per_task.csv`.
+## Success per task (%; OL open loop, T truncation, T+OGG truncation + OGG)
+
+{_per_task_table(per_task)}
+
+Every metric per task: `per_task.csv`.
 """
     if disturbed:
         kinds = sorted({r["disturbance"] for r in disturbed})

@@ -74,11 +74,22 @@ def fingerprint(obj: Any, length: int = 16) -> str:
     return hashlib.sha256(canonical_json(obj).encode()).hexdigest()[:length]
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; the platform's processor string elsewhere)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
 def machine_line() -> str:
-    """One line naming the machine: host, OS, CPU count, Python."""
+    """One line naming the machine: host, OS, CPU model and count, Python."""
     return (
         f"{socket.gethostname()} | {platform.system()} {platform.release()} {platform.machine()} | "
-        f"{os.cpu_count()} CPUs | Python {platform.python_version()}"
+        f"{cpu_model()}, {os.cpu_count()} CPUs | Python {platform.python_version()}"
     )
 
 
