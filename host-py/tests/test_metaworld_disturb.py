@@ -10,7 +10,7 @@ import pytest
 
 pytest.importorskip("metaworld")
 
-from vla_corrector.experiments.metaworld.disturb import DISTURBABLE_TASKS, KINDS, Disturbance  # noqa: E402
+from vla_corrector.experiments.metaworld.disturb import DISTURBABLE_TASKS, GOAL_BODIES, TASKS_OF, Disturbance  # noqa: E402
 from vla_corrector.experiments.metaworld.env import EnvConfig, MetaWorldEnv  # noqa: E402
 from vla_corrector.experiments.metaworld.evaluate import EvalCell  # noqa: E402
 
@@ -32,9 +32,8 @@ def expert_episode(task: str, kind: str, seed: int = SEED, steps: int = 150) -> 
         return d, [seen, phases, np.asarray(space.low), np.asarray(space.high)]
 
 
-@pytest.mark.parametrize("task", DISTURBABLE_TASKS)
-@pytest.mark.parametrize("kind", KINDS)
-def test_fires_once_at_the_phase_with_the_seeds_jump(task: str, kind: str) -> None:
+@pytest.mark.parametrize(("kind", "task"), [(k, t) for k, tasks in TASKS_OF.items() for t in tasks])
+def test_fires_once_at_the_phase_with_the_seeds_jump(kind: str, task: str) -> None:
     d, (seen, phases, low, high) = expert_episode(task, kind)
     assert d.fired_at is not None, "the expert reaches both phases on every disturbable task"
     at, trigger = phases[d.fired_at], seen[d.fired_at]
@@ -55,6 +54,14 @@ def test_fires_once_at_the_phase_with_the_seeds_jump(task: str, kind: str) -> No
         assert at.gripper_obj_dist > trigger.gripper_obj_dist  # it jumped away from the approaching gripper
     else:
         np.testing.assert_allclose(at.goal_pos, after, atol=1e-12)
+        if task in GOAL_BODIES:  # the visible goal moved with it
+            with MetaWorldEnv(EnvConfig(task, render=False)) as env:
+                env.reset(SEED)
+                d2 = Disturbance(kind, SEED)
+                while d2.fired_at is None and env.steps < 150:
+                    d2(env, env.steps)
+                    env.step(env.expert_action())
+                np.testing.assert_allclose(env.inner.model.body(GOAL_BODIES[task]).pos, after)
         assert all(np.allclose(p.goal_pos, before) for p in seen[: d.fired_at + 1])  # the goal stood still before
     again, _ = expert_episode(task, kind)
     assert (again.fired_at, again.before, again.after) == (d.fired_at, d.before, d.after)
@@ -73,12 +80,13 @@ def test_bad_disturbances_are_refused() -> None:
         Disturbance("earthquake", 1)
     with MetaWorldEnv(EnvConfig("plate-slide-v3", render=False)) as env:
         env.reset(SEED)
-        with pytest.raises(ValueError, match="not disturbable"):
+        with pytest.raises(ValueError, match="has no object-at-grasp"):
             Disturbance("object-at-grasp", SEED)(env, 0)
     common: dict[str, Any] = {"horizon": 10, "variant": "open_loop", "preset": None, "seeds": (SEED,),
                               "policy_dir": "p", "corrector_dir": "c"}
-    with pytest.raises(ValueError, match="not disturbable"):
+    with pytest.raises(ValueError, match="has no object-at-grasp"):
         EvalCell(task="plate-slide-v3", disturbance="object-at-grasp", **common)
+    assert set(DISTURBABLE_TASKS) == {t for tasks in TASKS_OF.values() for t in tasks}
     with pytest.raises(ValueError, match="expected one of"):
         EvalCell(task="push-v3", disturbance="wind", **common)
     assert EvalCell(task="push-v3", disturbance="goal-after-grasp", **common).key.endswith(

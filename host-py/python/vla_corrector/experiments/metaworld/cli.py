@@ -182,6 +182,8 @@ def _pipeline_args(p: argparse.ArgumentParser, *, eval_args: bool) -> None:
         g.add_argument("--episode-length", type=int, default=ep.episode_length, help=f"eval steps per episode [{ep.episode_length}]")
         g.add_argument("--disturbances", type=_names, default=ep.disturbances,
                        help=f"the disturbance suite's disturbances, or 'none' [{','.join(ep.disturbances)}]")
+        g.add_argument("--disturbance-tasks", default=",".join(ep.disturbance_tasks),
+                       help=f"the disturbance suite's tasks (those of --tasks among them run) [{','.join(ep.disturbance_tasks)}]")
         g.add_argument("--disturbance-horizons", type=_ints, default=ep.disturbance_horizons,
                        help=f"the disturbance suite's horizons [{','.join(map(str, ep.disturbance_horizons))}]")
         g.add_argument("--workers", type=int, default=2, help="local worker processes [2]")
@@ -221,7 +223,8 @@ def _pipeline_config(args: argparse.Namespace) -> Any:
                                            etas=tuple(args.etas), eta_horizon=args.eta_horizon, preset=args.preset,
                                            episode_length=args.episode_length,
                                            disturbances=tuple(args.disturbances),
-                                           disturbance_horizons=tuple(args.disturbance_horizons)))
+                                           disturbance_horizons=tuple(args.disturbance_horizons),
+                                           disturbance_tasks=resolve_tasks(args.disturbance_tasks)))
     return cfg
 
 

@@ -16,8 +16,9 @@ least :attr:`Disturbance.shift` away in the table plane (the farthest draw when 
 and horizons of a seed therefore see the same jump, at the moment their own execution reaches the
 phase.
 
-Tasks: those with a free object and a visible goal marker that ``_set_obj_xyz`` / ``_target_pos`` +
-the ``goal`` site move consistently (:data:`DISTURBABLE_TASKS`).
+Tasks (:data:`TASKS_OF`): ``object-at-grasp`` where the object is a free body at ``qpos[9:12]``
+(``_set_obj_xyz``) sampled from a box; ``goal-after-grasp`` where the goal is ``_target_pos`` with a
+visible marker (the ``goal`` site, and in plate-slide the ``puck_goal`` cabinet body, :data:`GOAL_BODIES`).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import numpy.typing as npt
 
 from vla_corrector.experiments.metaworld.env import MetaWorldEnv
 
-__all__ = ["KINDS", "DISTURBABLE_TASKS", "Disturbance"]
+__all__ = ["KINDS", "DISTURBABLE_TASKS", "TASKS_OF", "GOAL_BODIES", "Disturbance"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -38,7 +39,17 @@ FloatArray = npt.NDArray[np.float64]
 KINDS: Final = ("object-at-grasp", "goal-after-grasp")
 
 #: Tasks whose object is a free body at ``qpos[9:12]`` and whose goal is the visible ``goal`` site.
-DISTURBABLE_TASKS: Final = ("push-wall-v3", "pick-place-v3", "push-v3", "pick-place-wall-v3")
+_FREE_OBJECT: Final = ("push-wall-v3", "pick-place-v3", "push-v3", "pick-place-wall-v3")
+
+#: The tasks each disturbance applies to (plate-slide's puck starts at a fixed place, so it has no
+#: sampling box to jump within; its goal, the cabinet, has one).
+TASKS_OF: Final = {"object-at-grasp": _FREE_OBJECT, "goal-after-grasp": ("plate-slide-v3", *_FREE_OBJECT)}
+
+#: Every task with at least one disturbance.
+DISTURBABLE_TASKS: Final = ("plate-slide-v3", *_FREE_OBJECT)
+
+#: Bodies that carry a task's visible goal and move with it.
+GOAL_BODIES: Final = {"plate-slide-v3": "puck_goal"}
 
 
 @dataclass
@@ -70,8 +81,8 @@ class Disturbance:
 
     def __call__(self, env: MetaWorldEnv, step: int) -> None:
         """Fire if this is the phase (and it has not fired yet)."""
-        if env.config.task not in DISTURBABLE_TASKS:
-            raise ValueError(f"disturbance: {env.config.task} is not disturbable (only {DISTURBABLE_TASKS})")
+        if env.config.task not in TASKS_OF[self.kind]:
+            raise ValueError(f"disturbance: {env.config.task} has no {self.kind} (only {TASKS_OF[self.kind]})")
         if self.fired_at is not None:
             return
         phase = env.phase()
@@ -110,5 +121,7 @@ class Disturbance:
         target = self._target(goal, space.low[3:], space.high[3:], 2)
         inner._target_pos = target
         inner.model.site("goal").pos = target
+        if env.config.task in GOAL_BODIES:
+            inner.model.body(GOAL_BODIES[env.config.task]).pos = target
         mujoco.mj_forward(inner.model, inner.data)
         self.before, self.after = goal.tolist(), env.phase().goal_pos.tolist()

@@ -83,12 +83,12 @@ class EvalCell:
             raise ValueError(f"preset: None exactly for open_loop (it has no detector); got {self.preset!r} "
                              f"for {self.variant}")
         if self.disturbance is not None:
-            from vla_corrector.experiments.metaworld.disturb import DISTURBABLE_TASKS, KINDS
+            from vla_corrector.experiments.metaworld.disturb import KINDS, TASKS_OF
 
             if self.disturbance not in KINDS:
                 raise ValueError(f"disturbance: expected one of {KINDS} or None, got {self.disturbance!r}")
-            if self.task not in DISTURBABLE_TASKS:
-                raise ValueError(f"disturbance: {self.task} is not disturbable (only {DISTURBABLE_TASKS})")
+            if self.task not in TASKS_OF[self.disturbance]:
+                raise ValueError(f"disturbance: {self.task} has no {self.disturbance} (only {TASKS_OF[self.disturbance]})")
 
     @property
     def key(self) -> str:

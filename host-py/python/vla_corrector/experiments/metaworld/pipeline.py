@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from vla_corrector.experiments.metaworld.disturb import DISTURBABLE_TASKS, KINDS
+from vla_corrector.experiments.metaworld.disturb import DISTURBABLE_TASKS, KINDS, TASKS_OF
 from vla_corrector.experiments.metaworld.collect import EVAL_SEEDS, CollectConfig, open_dataset, run_collect
 from vla_corrector.experiments.metaworld.evaluate import (
     VARIANTS,
@@ -220,7 +220,7 @@ def eval_cells(cfg: PipelineConfig, policy_dir: Path, corrector_dir: Path, tasks
                     e.etas if horizon == e.eta_horizon else e.etas[:1])
                 runs.extend((task, horizon, variant, eta, None) for eta in etas)
     for disturbance in e.disturbances:
-        for task in (t for t in task_set if t in e.disturbance_tasks):
+        for task in (t for t in task_set if t in e.disturbance_tasks and t in TASKS_OF[disturbance]):
             for horizon in e.disturbance_horizons:
                 runs.extend((task, horizon, variant, e.etas[0], disturbance) for variant in e.variants)
     return [EvalCell(task=task, horizon=horizon, variant=variant, seeds=block, policy_dir=str(policy_dir),
