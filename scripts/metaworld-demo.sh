@@ -13,9 +13,10 @@ stamp=$venv/.vlac-demo-installed
 if [ ! -f "$stamp" ] || [ -n "$(find host-py -newer "$stamp" -not -path '*/__pycache__*' -print -quit)" ]; then
   echo "== Installing the pinned LeRobot stack and vla_corrector into $venv (first run: a few minutes)"
   start=$SECONDS
+  touch "$stamp.new"  # before the build: a source edited during it is newer and triggers the next install
   "$py" -m pip install --quiet --disable-pip-version-check -r host-py/requirements-lerobot.txt
   "$py" -m pip install --quiet --disable-pip-version-check ./host-py
-  touch "$stamp"
+  mv "$stamp.new" "$stamp"
   echo "   installed in $((SECONDS - start)) s"
 fi
 export MUJOCO_GL=${MUJOCO_GL:-egl}

@@ -121,6 +121,7 @@ def main_demo(task: str | None, episodes: int, horizon: int | None, workers: int
           f"{episodes} paired episode(s) per variant, {prov['episode_length']} steps each, "
           f"detector {Path(models.preset).name}, eta {prov['eta']} ({time.perf_counter() - began:.0f} s)\n")
     print(markdown_table(rows))
-    print(f"\nShipped policy and corrector: {models.root} (from pipeline run {prov.get('run', '?')}; "
-          "the full sweep: docs/results.md)")
+    run = ", ".join(f"{stage} {key}" for stage, key in prov.get("run", {}).items()) or "unknown"
+    print(f"\nShipped policy and corrector: {models.root} (from the pipeline run {run}; the full sweep: "
+          "docs/results.md)")
     return 0
