@@ -480,16 +480,6 @@ class Driver:
         self.thread.join()
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def bench_one(kind: str, tokens: int, dim: int, args: argparse.Namespace, work: Path) -> dict:
     action = 8
     corrector = work / f"corrector_d{dim}"
@@ -537,7 +527,10 @@ def bench_one(kind: str, tokens: int, dim: int, args: argparse.Namespace, work: 
 def bench(args: argparse.Namespace) -> int:
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
-    print(f"CPU: {cpu_model()} ({os.cpu_count()} CPUs), Python {platform.python_version()}, "
+    sys.path.insert(0, str(FIXTURES))
+    from machine import cpu_line  # the fixtures' CPU line, as the other benchmarks print it
+
+    print(f"{cpu_line()}, Python {platform.python_version()}, "
           f"load average {os.getloadavg()[0]:.2f} at start")
     print(f"latency: {args.count} steps one at a time (each latent after the previous report); "
           f"rate: open loop at {', '.join(f'{r:g}' for r in args.rates)} steps/s, {args.seconds} s each, "
