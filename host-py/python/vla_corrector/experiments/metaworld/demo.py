@@ -115,8 +115,8 @@ def main_demo(task: str | None, episodes: int, horizon: int | None, workers: int
     models = Shipped.load()
     prov = models.provenance
     began = time.perf_counter()
-    rows = run_demo(task, episodes, horizon, workers=workers, progress=progress, shipped=models)
-    name = resolve_tasks(task)[0] if task else prov["task"]
+    name = resolve_tasks(task)[0] if task else str(prov["task"])
+    rows = run_demo(name, episodes, horizon, workers=workers, progress=progress, shipped=models)
     print(f"\nVLA-Corrector vs open loop on {name} at H = {rows[0]['horizon']}: "
           f"{episodes} paired episode(s) per variant, {prov['episode_length']} steps each, "
           f"detector {Path(models.preset).name}, eta {prov['eta']} ({time.perf_counter() - began:.0f} s)\n")

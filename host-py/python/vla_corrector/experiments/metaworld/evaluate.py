@@ -25,7 +25,7 @@ from __future__ import annotations
 import os
 import time
 import traceback
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -33,7 +33,7 @@ from typing import Any, Final
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["VARIANTS", "EvalCell", "CellResult", "preset_identity", "run_cell", "run_episode", "run_cells"]
+__all__ = ["VARIANTS", "EvalCell", "CellResult", "config_from_dict", "detector_config", "preset_identity", "run_cell", "run_episode", "run_cells"]
 
 #: The variants of the ablation, in report order.
 VARIANTS: Final = ("open_loop", "truncation", "truncation_ogg")
@@ -123,10 +123,17 @@ def detector_config(preset: str) -> Any:
     path = Path(preset)
     if not path.is_file():
         raise ValueError(f"preset: expected 'paper', 'reference_eval' or a JSON file, got {preset!r}")
-    raw = json.loads(path.read_text())
-    if "hard_retrigger" in raw and raw["hard_retrigger"] is not None:
-        raw["hard_retrigger"] = tuple(raw["hard_retrigger"])
-    return vc.DetectorConfig(**raw)
+    return config_from_dict(json.loads(path.read_text()))
+
+
+def config_from_dict(raw: Mapping[str, Any]) -> Any:
+    """The ``DetectorConfig`` of a preset file's keywords (``hard_retrigger`` as a JSON list or a tuple)."""
+    import vla_corrector as vc
+
+    options = dict(raw)
+    if options.get("hard_retrigger") is not None:
+        options["hard_retrigger"] = tuple(options["hard_retrigger"])
+    return vc.DetectorConfig(**options)
 
 
 def preset_identity(preset: str | None) -> str | None:

@@ -29,7 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from vla_corrector.experiments.metaworld.collect import TUNE_SEEDS
-from vla_corrector.experiments.metaworld.evaluate import EvalCell, detector_config, run_cells
+from vla_corrector.experiments.metaworld.evaluate import EvalCell, config_from_dict, detector_config, run_cells
 from vla_corrector.experiments.metaworld.stages import StageResult, run_stage
 
 __all__ = ["OPTIONS", "TuneParams", "config_to_dict", "replay_interrupts", "choose_floor", "run_tune"]
@@ -78,26 +78,23 @@ def replay_interrupts(config: Any, streams: list[npt.NDArray[np.float64]]) -> li
 
 
 def choose_floor(base: Any, streams: list[npt.NDArray[np.float64]], smoothed: npt.NDArray[np.float64],
-                 budget: float) -> tuple[float, Any]:
-    """``(q, config)``: the lowest ``q`` in 0.50, 0.51, ..., 0.99 whose ``floor = quantile(smoothed, q)``
-    keeps the mean Interrupts per stream within ``budget`` (else 0.99), and ``base`` with that floor."""
-    import vla_corrector as vc
-
+                 budget: float) -> tuple[float, Any, list[int]]:
+    """``(q, config, interrupts)``: the lowest ``q`` in 0.50, 0.51, ..., 0.99 whose
+    ``floor = quantile(smoothed, q)`` keeps the mean Interrupts per stream within ``budget`` (else 0.99),
+    ``base`` with that floor, and its Interrupts per stream."""
     options = config_to_dict(base)
-    if options["hard_retrigger"] is not None:
-        options["hard_retrigger"] = tuple(options["hard_retrigger"])
-    config = base
-    for q in np.round(np.arange(0.50, 1.0, 0.01), 2):
-        config = vc.DetectorConfig(**(options | {"floor": float(np.quantile(smoothed, q))}))
-        if np.mean(replay_interrupts(config, streams)) <= budget:
-            return float(q), config
-    return 0.99, config
+
+    def attempt(q: float) -> tuple[float, Any, list[int]]:
+        config = config_from_dict(options | {"floor": float(np.quantile(smoothed, q))})
+        return q, config, replay_interrupts(config, streams)
+
+    tried = (attempt(float(q)) for q in np.round(np.arange(0.50, 1.0, 0.01), 2))
+    return next((t for t in tried if np.mean(t[2]) <= budget), None) or attempt(0.99)
 
 
 def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int = 2, progress: bool = True,
              force: bool = False) -> StageResult:
     """The cached ``tune`` stage (after ``train-corrector``): ``preset.json``, ``tune_data.npz``."""
-    import vla_corrector as vc
     from vla_corrector.experiments.metaworld.pipeline import run_train_corrector, run_train_policy
 
     workdir = Path(workdir)
@@ -122,7 +119,7 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
             raise RuntimeError("tune: no defined score in any tuning episode")
         base = detector_config(params.base)
         streams = [np.asarray(t["score"], dtype=np.float64) for _, t in episodes]
-        quantile, tuned_config = choose_floor(base, streams, smoothed, params.budget)
+        quantile, tuned_config, tuned_counts = choose_floor(base, streams, smoothed, params.budget)
         (out / "preset.json").write_text(json.dumps(config_to_dict(tuned_config), indent=1) + "\n")
         success = np.array([bool(e["success"]) for e, _ in episodes])
         np.savez_compressed(out / "tune_data.npz", score=np.stack(streams),
@@ -130,8 +127,8 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
                             interrupt=np.stack([np.asarray(t["interrupt"], bool) for _, t in episodes]),
                             success=success, task=np.array([e["task"] for e, _ in episodes]),
                             seed=np.array([e["seed"] for e, _ in episodes]))
-        replayed = {name: np.asarray(replay_interrupts(c, streams), dtype=np.float64)
-                    for name, c in (("base", base), ("tuned", tuned_config))}
+        replayed = {name: np.asarray(counts, dtype=np.float64)
+                    for name, counts in (("base", replay_interrupts(base, streams)), ("tuned", tuned_counts))}
 
         def mean(x: npt.NDArray[np.float64]) -> float | None:
             return float(x.mean()) if x.size else None
