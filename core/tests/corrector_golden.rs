@@ -195,7 +195,19 @@ fn forward_and_grad_with<K: vla_corrector_core::Matmul + Copy>(kernel: K, label:
 #[test]
 fn golden_cases_portable_kernel() {
     use vla_corrector_core::kernels::{Blocked, KernelChoice};
-    forward_and_grad_with(Blocked::with_choice(KernelChoice::Portable), "portable");
+    forward_and_grad_with(Blocked::with_choice(KernelChoice::Portable).unwrap(), "portable");
+}
+
+/// The goldens on each SIMD path, forced (where the CPU has it; `tests/kernels.rs` checks that no
+/// path the CPU has is skipped).
+#[test]
+fn golden_cases_every_simd_kernel() {
+    use vla_corrector_core::kernels::{Blocked, KernelChoice};
+    for (choice, label) in [(KernelChoice::Avx2, "avx2"), (KernelChoice::Avx512, "avx512")] {
+        if let Ok(kernel) = Blocked::with_choice(choice) {
+            forward_and_grad_with(kernel, label);
+        }
+    }
 }
 
 #[cfg(feature = "faer")]

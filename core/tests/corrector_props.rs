@@ -280,10 +280,15 @@ proptest! {
     #![proptest_config(cases())]
 
     #[test]
-    fn kernels_match_naive(m in 1usize..40, n in 1usize..70, k in 1usize..300, pa in 0usize..3, pw in 0usize..3, pc in 0usize..3, choice in 0u8..3, seed in any::<u64>()) {
+    fn kernels_match_naive(m in 1usize..40, n in 1usize..70, k in 1usize..300, pa in 0usize..3, pw in 0usize..3, pc in 0usize..3, choice in 0u8..5, seed in any::<u64>()) {
+        let forced = |c| Blocked::with_choice(c).ok();
         match choice {
             0 => matches_naive(Blocked::new(), m, n, k, (pa, pw, pc), seed)?,
-            1 => matches_naive(Blocked::with_choice(KernelChoice::Portable), m, n, k, (pa, pw, pc), seed)?,
+            1 => matches_naive(Blocked::with_choice(KernelChoice::Portable).unwrap(), m, n, k, (pa, pw, pc), seed)?,
+            // Each SIMD path forced where the CPU has it (`every_kernel_path_is_tested_here` checks
+            // that none is skipped on a CPU that has it).
+            2 => if let Some(kern) = forced(KernelChoice::Avx2) { matches_naive(kern, m, n, k, (pa, pw, pc), seed)? },
+            3 => if let Some(kern) = forced(KernelChoice::Avx512) { matches_naive(kern, m, n, k, (pa, pw, pc), seed)? },
             #[cfg(feature = "faer")]
             _ => matches_naive(vla_corrector_core::kernels::Faer, m, n, k, (pa, pw, pc), seed)?,
             #[cfg(not(feature = "faer"))]
@@ -358,7 +363,7 @@ proptest! {
         let m = random_model(&config, seed);
         let w = weights(config, &m).unwrap();
         let fast = Corrector::new(w);
-        let slow = Corrector::with_kernel(w, Blocked::with_choice(KernelChoice::Portable));
+        let slow = Corrector::with_kernel(w, Blocked::with_choice(KernelChoice::Portable).unwrap());
         let mut rng = Rng(seed ^ 7);
         let z = rng.vec(l * d, 1.0, 0.0);
         let a = rng.vec(4, 1.0, 0.0);

@@ -13,6 +13,7 @@ use vla_corrector_core::corrector::{
     Corrector, CorrectorConfig, CorrectorError, CorrectorWeights, LoadError, LoadedCorrector, WeightSource,
     WeightsError, parse_config,
 };
+use vla_corrector_core::kernels::{Blocked, KernelChoice, SimdLevel};
 
 use crate::arrays::{Axis, borrow_f32, latent_axes, non_finite, same_latent_shape};
 use crate::session::PyGuidedSession;
@@ -123,9 +124,35 @@ fn convert_pt(
 }
 
 impl PyCorrector {
-    /// A corrector over `loaded`, with an empty workspace cache.
-    pub fn from_loaded(loaded: LoadedCorrector) -> Self {
-        Self { inner: Corrector::new(SharedWeights(Arc::new(loaded))), workspace: Arc::default() }
+    /// A corrector over `loaded` on `kernel`, with an empty workspace cache.
+    pub fn from_loaded(loaded: LoadedCorrector, kernel: Blocked) -> Self {
+        Self { inner: Corrector::with_kernel(SharedWeights(Arc::new(loaded)), kernel), workspace: Arc::default() }
+    }
+}
+
+/// The names of the kernel paths, as `Corrector.load(kernel=...)` takes them.
+const KERNELS: [(&str, KernelChoice); 4] = [
+    ("auto", KernelChoice::Auto),
+    ("avx512", KernelChoice::Avx512),
+    ("avx2", KernelChoice::Avx2),
+    ("portable", KernelChoice::Portable),
+];
+
+/// The kernel named `name` (one of [`KERNELS`]), if this CPU runs it.
+fn kernel_named(name: &str) -> PyResult<Blocked> {
+    let choice = KERNELS.iter().find(|(n, _)| *n == name).map(|(_, c)| *c).ok_or_else(|| {
+        let names: Vec<&str> = KERNELS.iter().map(|(n, _)| *n).collect();
+        PyValueError::new_err(format!("kernel {name:?}: expected one of {}", names.join(", ")))
+    })?;
+    Blocked::with_choice(choice).map_err(|e| PyValueError::new_err(format!("kernel {name:?}: {e}")))
+}
+
+/// The name of a [`SimdLevel`] as [`KERNELS`] spells it.
+const fn level_name(level: SimdLevel) -> &'static str {
+    match level {
+        SimdLevel::Avx512 => "avx512",
+        SimdLevel::Avx2 => "avx2",
+        SimdLevel::Portable => "portable",
     }
 }
 
@@ -137,15 +164,21 @@ impl PyCorrector {
     /// `unsafe_full_load` allows pickled objects from a trusted file). Raises `OSError` for an
     /// unreadable file, `ValueError` for invalid contents (naming the key or tensor), `ImportError`
     /// for a `.pt` without torch.
+    ///
+    /// `kernel` picks the matrix-product path: `"auto"` (the fastest this CPU runs), or `"avx512"`,
+    /// `"avx2"`, `"portable"` to force one (a `ValueError` if the CPU lacks it). Every path computes
+    /// in exact fp32.
     #[classmethod]
-    #[pyo3(signature = (path, *, k_step = None, unsafe_full_load = false))]
+    #[pyo3(signature = (path, *, k_step = None, unsafe_full_load = false, kernel = "auto"))]
     fn load(
         _cls: &Bound<'_, PyType>,
         py: Python<'_>,
         path: PathBuf,
         k_step: Option<usize>,
         unsafe_full_load: bool,
+        kernel: &str,
     ) -> PyResult<Self> {
+        let kernel = kernel_named(kernel)?;
         let io_or_value = |e: LoadError| match e {
             LoadError::Io { .. } => PyOSError::new_err(e.to_string()),
             other => PyValueError::new_err(other.to_string()),
@@ -154,7 +187,7 @@ impl PyCorrector {
             let (bytes, config) = convert_pt(py, &path, k_step, unsafe_full_load)?;
             let config = parse_config(&config).map_err(io_or_value)?;
             let loaded = py.detach(|| LoadedCorrector::from_bytes(config, &bytes)).map_err(io_or_value)?;
-            return Ok(Self::from_loaded(loaded));
+            return Ok(Self::from_loaded(loaded, kernel));
         }
         if k_step.is_some() || unsafe_full_load {
             return Err(PyValueError::new_err(
@@ -162,7 +195,7 @@ impl PyCorrector {
             ));
         }
         let loaded = py.detach(move || LoadedCorrector::from_dir(path)).map_err(io_or_value)?;
-        Ok(Self::from_loaded(loaded))
+        Ok(Self::from_loaded(loaded, kernel))
     }
 
     /// `D`, the token dimension.
@@ -193,6 +226,12 @@ impl PyCorrector {
     #[getter]
     fn k_step(&self) -> usize {
         self.inner.config().k_step()
+    }
+
+    /// The kernel path this corrector runs: `"avx512"`, `"avx2"` or `"portable"`.
+    #[getter]
+    fn kernel(&self) -> &'static str {
+        level_name(self.inner.kernel().path())
     }
 
     /// `dZ_hat = M(z, a)`: float32 of the shape of `z` (`(L, D)`, or `(L*D,)` flat) for `a` of shape

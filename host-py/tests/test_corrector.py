@@ -30,6 +30,39 @@ def test_forward_and_loss_and_grad_match_the_reference(case):
     assert rel_err(grad, io["grad_a"]) < TOL_GRAD
 
 
+def _cpu_flags() -> set[str]:
+    try:
+        text = open("/proc/cpuinfo").read()
+    except OSError:
+        return set()
+    return next((set(line.split(":", 1)[1].split()) for line in text.splitlines() if line.startswith("flags")), set())
+
+
+@pytest.mark.parametrize("kernel", ["portable", "avx2", "avx512"])
+@pytest.mark.parametrize("case", INDEX["cases"])
+def test_every_forced_kernel_matches_the_reference(case, kernel):
+    flags = _cpu_flags()
+    has = {"portable": True, "avx2": {"avx2", "fma"} <= flags, "avx512": {"avx512f", "fma"} <= flags}[kernel]
+    folder = GOLDEN / "corrector" / case
+    if not has:
+        with pytest.raises(ValueError, match="not available on this CPU"):
+            vc.Corrector.load(folder, kernel=kernel)
+        return
+    corrector = vc.Corrector.load(folder, kernel=kernel)
+    assert corrector.kernel == kernel
+    io = read_safetensors(folder / "io.safetensors")
+    assert rel_err(corrector.forward(io["z"], io["a"]), io["forward_out"]) < TOL_FORWARD
+    _, grad = corrector.loss_and_grad(io["z"], io["a"], io["target"])
+    assert rel_err(grad, io["grad_a"]) < TOL_GRAD
+
+
+def test_kernel_names_are_checked():
+    folder = GOLDEN / "corrector" / INDEX["cases"][0]
+    assert vc.Corrector.load(folder).kernel in ("portable", "avx2", "avx512")
+    with pytest.raises(ValueError, match="expected one of auto, avx512, avx2, portable"):
+        vc.Corrector.load(folder, kernel="amx")
+
+
 @pytest.mark.parametrize("case", INDEX["cases"])
 def test_loss_and_grad_at_the_guided_actions(case):
     corrector, io = load(case)

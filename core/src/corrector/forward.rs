@@ -39,17 +39,25 @@ fn linear_fwd<K: Matmul>(
     k.gemm_nt(GemmDims::new(l, lin.out, lin.inp), x, lin.inp, lin.weight, lin.inp, y, lin.out, scratch)
 }
 
-/// `e = W_a a + b_a` and `c = W_in[:, D:] e + b_in` (the per-call action terms).
-pub(crate) fn action_terms(w: &CorrectorWeights<'_>, a: &[f32], e: &mut [f32], c: &mut [f32]) {
+/// `e = W_a a + b_a` and `c = W_in[:, D:] e + b_in` (the per-call action terms). The second is a
+/// `1 × Ea` by `Ea × W0` product (`W_in[:, D:]` read in place, stride `D + Ea`) on the kernel: as
+/// a scalar loop it was a chain of dependent adds, most of a one-token forward's time.
+pub(crate) fn action_terms<K: Matmul>(
+    k: &K,
+    w: &CorrectorWeights<'_>,
+    a: &[f32],
+    e: &mut [f32],
+    c: &mut [f32],
+    scratch: &mut [f32],
+) -> Result<(), MatmulError> {
     let ap = &w.action_proj;
     for ((ej, row), b) in e.iter_mut().zip(ap.weight.chunks_exact(ap.inp)).zip(ap.bias) {
         *ej = b + row.iter().zip(a).map(|(x, y)| x * y).sum::<f32>();
     }
     let ip = &w.in_proj;
     let d = w.config.token_dim();
-    for ((cn, row), b) in c.iter_mut().zip(ip.weight.chunks_exact(ip.inp)).zip(ip.bias) {
-        *cn = b + row[d..].iter().zip(e.iter()).map(|(x, y)| x * y).sum::<f32>();
-    }
+    c.copy_from_slice(ip.bias);
+    k.gemm_nt(GemmDims::new(1, ip.out, ip.inp - d), e, e.len(), &ip.weight[d..], ip.inp, c, ip.out, scratch)
 }
 
 /// `zc = Z W_in[:, :D]ᵀ` (no bias), the action-independent half of `in_proj`.
@@ -78,7 +86,7 @@ pub(crate) fn forward<K: Matmul>(
     let eps = cfg.layer_norm_eps();
     let widths = cfg.widths();
     let l = b.l;
-    action_terms(w, a, b.e, b.c);
+    action_terms(k, w, a, b.e, b.c, b.scratch)?;
     let w0 = widths[0];
     for (xr, zr) in b.x[..l * w0].chunks_exact_mut(w0).zip(b.zc.chunks_exact(w0)) {
         for ((xv, zv), cv) in xr.iter_mut().zip(zr).zip(b.c.iter()) {

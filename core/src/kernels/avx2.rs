@@ -1,26 +1,224 @@
-//! AVX2 + FMA path: for now the portable kernels compiled with AVX2 enabled (LLVM vectorizes their
-//! lane loops to 256-bit registers; the products and sums stay separate instructions, because
-//! `core` has no fused multiply-add for scalars).
+//! AVX2 + FMA path (8 `f32` lanes, 16 vector registers), for CPUs without AVX-512.
+//!
+//! Both products run on one packed outer-product engine, in the manner of BLIS's Haswell kernels:
+//! a 6 × 16 register tile (12 accumulators, 2 right-hand vectors, 1 broadcast: 15 of the 16
+//! registers), the left operand packed into 6-row micro-panels interleaved along `k`
+//! (`ap[q * 6 + r]`, so a `k` step's six broadcasts read consecutive floats), the right operand into
+//! 16-column panels (`bp[q * 16 + s]`) that stay in L1: copied from `B` for `gemm_nn`, transposed
+//! from `W` for `gemm_nt`. Loop order: `k` blocks of `kc`, row blocks of `mc` (packed once, in L2),
+//! 16-column panels, 6-row tiles; `kc` and `mc` come from the caches ([`Blocking`]).
+//!
+//! Fewer than [`MIN_ROWS`] rows would leave most of a 6-row tile idle; those products run the
+//! portable kernels compiled with AVX2 enabled (a dot-product `gemm_nt` that reads each weight
+//! once, an outer-product `gemm_nn` over 4-row panels; LLVM vectorizes their lane loops).
 
+use core::arch::x86_64::{
+    __m256, _mm256_add_ps, _mm256_broadcast_ss, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_setzero_ps, _mm256_storeu_ps,
+};
+
+use super::blocking::Blocking;
 use super::dims::GemmDims;
 use super::portable;
 
-/// `C[m×n] += A[m×k] Wᵀ` (bounds checked by the caller).
-#[allow(clippy::too_many_arguments)]
-pub(super) fn gemm_nt(dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: usize, c: &mut [f32], ldc: usize) {
-    #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    fn imp(dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: usize, c: &mut [f32], ldc: usize) {
-        portable::gemm_nt(dims, a, lda, w, ldw, c, ldc);
-    }
-    // SAFETY: this path is only chosen when AVX2 and FMA are present.
-    #[allow(unsafe_code)]
-    unsafe {
-        imp(dims, a, lda, w, ldw, c, ldc);
+/// Rows of the register tile.
+const MR: usize = 6;
+/// Columns of the register tile (two vectors).
+const NR: usize = 16;
+/// Products with fewer rows of `A` run the portable kernels (see the module documentation).
+pub(super) const MIN_ROWS: usize = MR;
+
+/// This machine's blocks for the engine (16-column panels, 6-row tiles).
+pub(super) fn blocking() -> Blocking {
+    Blocking::for_machine(NR, MR)
+}
+
+/// Floats of scratch the engine needs for `m` rows (any `n`, `k`) with blocks `bl`: one packed row
+/// block (`mc` rows, rounded up to whole tiles) and one right-hand panel.
+pub(super) const fn scratch_len(bl: Blocking, m: usize) -> usize {
+    let rows = if m < bl.mc { m } else { bl.mc };
+    rows.div_ceil(MR) * MR * bl.kc + bl.kc * NR
+}
+
+/// Packs rows `i0 .. i0 + rows` (`rows <= mc`), columns `kb .. kb + kc` of `A` into 6-row
+/// micro-panels: `ap[(p kc + q) 6 + r] = A[i0 + 6 p + r][kb + q]`, zero past the last row.
+fn pack_a(a: &[f32], lda: usize, i0: usize, rows: usize, kb: usize, kc: usize, ap: &mut [f32]) {
+    for (p, panel) in ap.chunks_exact_mut(kc * MR).take(rows.div_ceil(MR)).enumerate() {
+        for r in 0..MR {
+            let row = 6 * p + r;
+            if row < rows {
+                let src = &a[(i0 + row) * lda + kb..][..kc];
+                for (q, v) in src.iter().enumerate() {
+                    panel[q * MR + r] = *v;
+                }
+            } else {
+                for q in 0..kc {
+                    panel[q * MR + r] = 0.0;
+                }
+            }
+        }
     }
 }
 
-/// `C[m×n] += A[m×k] B` (bounds and scratch checked by the caller).
+/// One right-hand panel of columns `j .. j + nr` (`nr <= 16`), `k` range `kb .. kb + kc`:
+/// `bp[q 16 + s] = R[kb + q][j + s]`, zero for `s >= nr`; `R = B` (`[k×n]`, stride `ld`) or, with
+/// `TRANS`, `R = Wᵀ` (`W` is `[n×k]`).
+fn pack_b<const TRANS: bool>(src: &[f32], ld: usize, j: usize, nr: usize, kb: usize, kc: usize, bp: &mut [f32]) {
+    let bp = &mut bp[..kc * NR];
+    if TRANS {
+        if nr < NR {
+            bp.fill(0.0);
+        }
+        for s in 0..nr {
+            let row = &src[(j + s) * ld + kb..][..kc];
+            for (q, v) in row.iter().enumerate() {
+                bp[q * NR + s] = *v;
+            }
+        }
+    } else {
+        for (q, dst) in bp.chunks_exact_mut(NR).enumerate() {
+            let row = &src[(kb + q) * ld + j..][..nr];
+            dst[..nr].copy_from_slice(row);
+            dst[nr..].fill(0.0);
+        }
+    }
+}
+
+/// `C[mr×nr] += P[6×kc] · Q[kc×16]` restricted to its first `mr` rows and `nr` columns, `P` one
+/// packed micro-panel of `ap`, `Q` the packed panel `bp`.
+///
+/// # Safety
+/// AVX2 and FMA are available; `ap` has `6 kc` and `bp` `16 kc` readable floats; `c` has `mr <= 6`
+/// rows (stride `ldc`) of `nr <= 16` writable floats.
+#[inline(never)] // its own function: LLVM then keeps the 12 accumulators in registers
+#[target_feature(enable = "avx2,fma")]
+unsafe fn micro(kc: usize, ap: *const f32, bp: *const f32, c: *mut f32, ldc: usize, mr: usize, nr: usize) {
+    let mut acc = [[_mm256_setzero_ps(); 2]; MR];
+    let step = |acc: &mut [[__m256; 2]; MR], q: usize| {
+        // SAFETY: q < kc: inside both panels (contract).
+        let (b0, b1) = unsafe { (_mm256_loadu_ps(bp.add(q * NR)), _mm256_loadu_ps(bp.add(q * NR + 8))) };
+        for (i, row) in acc.iter_mut().enumerate() {
+            // SAFETY: as above, float q * 6 + i < 6 kc of the micro-panel.
+            let x = unsafe { _mm256_broadcast_ss(&*ap.add(q * MR + i)) };
+            row[0] = _mm256_fmadd_ps(x, b0, row[0]);
+            row[1] = _mm256_fmadd_ps(x, b1, row[1]);
+        }
+    };
+    // Four `k` steps per loop trip: the loop's own instructions then cost little of the front end.
+    let quads = kc / 4;
+    for g in 0..quads {
+        for u in 0..4 {
+            step(&mut acc, 4 * g + u);
+        }
+    }
+    for q in 4 * quads..kc {
+        step(&mut acc, q);
+    }
+    if mr == MR && nr == NR {
+        for (i, row) in acc.iter().enumerate() {
+            // SAFETY: row i < 6 of C has 16 writable floats (contract, full tile).
+            unsafe {
+                let ci = c.add(i * ldc);
+                _mm256_storeu_ps(ci, _mm256_add_ps(_mm256_loadu_ps(ci), row[0]));
+                _mm256_storeu_ps(ci.add(8), _mm256_add_ps(_mm256_loadu_ps(ci.add(8)), row[1]));
+            }
+        }
+        return;
+    }
+    let mut tile = [[0.0f32; NR]; MR];
+    for (t, row) in tile.iter_mut().zip(&acc) {
+        // SAFETY: 16 floats of a local row.
+        unsafe {
+            _mm256_storeu_ps(t.as_mut_ptr(), row[0]);
+            _mm256_storeu_ps(t.as_mut_ptr().add(8), row[1]);
+        }
+    }
+    for (i, t) in tile.iter().enumerate().take(mr) {
+        for (s, v) in t.iter().enumerate().take(nr) {
+            // SAFETY: row i < mr, column s < nr of C (contract).
+            unsafe { *c.add(i * ldc + s) += *v };
+        }
+    }
+}
+
+/// `C[m×n] += A[m×k] · R` on the engine, `R = B` or (`TRANS`) `Wᵀ`, for `m >= MIN_ROWS`.
+///
+/// # Safety
+/// AVX2 and FMA are available; the slices hold the shapes with their strides (checked by the
+/// caller); `scratch` has [`scratch_len`] floats.
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn packed<const TRANS: bool>(
+    dims: GemmDims,
+    a: &[f32],
+    lda: usize,
+    r: &[f32],
+    ldr: usize,
+    c: &mut [f32],
+    ldc: usize,
+    scratch: &mut [f32],
+) {
+    let GemmDims { m, n, k } = dims;
+    let bl = blocking();
+    let (ap, rest) = scratch.split_at_mut(m.min(bl.mc).div_ceil(MR) * MR * bl.kc);
+    let bp = &mut rest[..bl.kc * NR];
+    let pc = c.as_mut_ptr();
+    let mut kb = 0;
+    while kb < k {
+        let kc = bl.kc.min(k - kb);
+        let mut ic = 0;
+        while ic < m {
+            let rows = bl.mc.min(m - ic);
+            pack_a(a, lda, ic, rows, kb, kc, ap);
+            let mut j = 0;
+            while j < n {
+                let nr = NR.min(n - j);
+                pack_b::<TRANS>(r, ldr, j, nr, kb, kc, bp);
+                let mut i = 0;
+                while i < rows {
+                    let mr = MR.min(rows - i);
+                    // SAFETY: micro-panel i / 6 of the packed block (6 kc floats from i kc), the
+                    // panel bp (16 kc floats), rows ic + i .. + mr <= m and columns j .. j + nr <= n
+                    // of the checked C.
+                    unsafe { micro(kc, ap.as_ptr().add(i * kc), bp.as_ptr(), pc.add((ic + i) * ldc + j), ldc, mr, nr) };
+                    i += MR;
+                }
+                j += NR;
+            }
+            ic += rows;
+        }
+        kb += kc;
+    }
+}
+
+/// `C[m×n] += A[m×k] Wᵀ` (bounds and scratch checked by the caller; AVX2 and FMA present).
+#[allow(clippy::too_many_arguments)]
+pub(super) fn gemm_nt(
+    dims: GemmDims,
+    a: &[f32],
+    lda: usize,
+    w: &[f32],
+    ldw: usize,
+    c: &mut [f32],
+    ldc: usize,
+    scratch: &mut [f32],
+) {
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    fn small(dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: usize, c: &mut [f32], ldc: usize) {
+        portable::gemm_nt(dims, a, lda, w, ldw, c, ldc);
+    }
+    // SAFETY (both): this path is only chosen when AVX2 and FMA are present; slices and scratch
+    // checked by the caller.
+    unsafe {
+        if dims.m < MIN_ROWS {
+            small(dims, a, lda, w, ldw, c, ldc);
+        } else {
+            packed::<true>(dims, a, lda, w, ldw, c, ldc, scratch);
+        }
+    }
+}
+
+/// `C[m×n] += A[m×k] B` (bounds and scratch checked by the caller; AVX2 and FMA present).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn gemm_nn(
     dims: GemmDims,
@@ -34,20 +232,15 @@ pub(super) fn gemm_nn(
 ) {
     #[target_feature(enable = "avx2,fma")]
     #[allow(clippy::too_many_arguments)]
-    fn imp(
-        dims: GemmDims,
-        a: &[f32],
-        lda: usize,
-        b: &[f32],
-        ldb: usize,
-        c: &mut [f32],
-        ldc: usize,
-        scratch: &mut [f32],
-    ) {
-        portable::gemm_nn(dims, a, lda, b, ldb, c, ldc, scratch);
+    fn small(dims: GemmDims, a: &[f32], lda: usize, b: &[f32], ldb: usize, c: &mut [f32], ldc: usize, s: &mut [f32]) {
+        portable::gemm_nn(dims, a, lda, b, ldb, c, ldc, s);
     }
-    // SAFETY: this path is only chosen when AVX2 and FMA are present.
+    // SAFETY (both): as in `gemm_nt`.
     unsafe {
-        imp(dims, a, lda, b, ldb, c, ldc, scratch);
+        if dims.m < MIN_ROWS {
+            small(dims, a, lda, b, ldb, c, ldc, scratch);
+        } else {
+            packed::<false>(dims, a, lda, b, ldb, c, ldc, scratch);
+        }
     }
 }

@@ -12,6 +12,7 @@ use core::arch::x86_64::{
     _mm512_unpacklo_ps,
 };
 
+use super::blocking::Blocking;
 use super::dims::GemmDims;
 
 const NT_MR: usize = 6;
@@ -192,8 +193,8 @@ unsafe fn gemm_nt_impl(dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: us
 // ---------------------------------------------------------------------------------------------
 // Packed outer-product engine: `P[rows×cols] (+)= L[rows×k] · R[k×cols]`.
 //
-// * `L` is packed by plain row copies into a block of `PK_KC`-float rows (`lp[r * PK_KC + q]`),
-//   read by the micro-kernel with broadcasts (one stream per row, all in L1);
+// * `L` is packed per register tile of `H` rows, interleaved (`lp[q * H + r]`, 16×16 in-register
+//   transposes), so that the micro-kernel's broadcasts read one stream;
 // * `R` is packed into `PK_NR`-column micro-panels `rp[q * PK_NR + s]` (zero past the last
 //   column), either copied from a row-major `[k×cols]` matrix or transposed (16×16 in-register
 //   transposes) from a row-major `[cols×k]` one;
@@ -204,42 +205,38 @@ unsafe fn gemm_nt_impl(dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: us
 // the end (transposing `A` and `C` moves `m (n + k)` floats through shuffles instead of `n k`).
 // ---------------------------------------------------------------------------------------------
 
-/// `k` depth of one packed block (a `PK_KC × PK_NR` panel of `R` is 32 KiB, in L1 with the
-/// `12 × PK_KC` rows of `L`).
-pub(super) const PK_KC: usize = 256;
-/// `k` depth of one block of `Cᵀ = W · Aᵀ` (its `R` panels of `Aᵀ` stream from L2, only the
-/// `12 × PK_KT` rows of `W` stay in L1, so it may differ from `PK_KC`; 512 measured no faster).
-pub(super) const PK_KT: usize = 256;
 /// Columns of one `R` micro-panel (two vectors).
 pub(super) const PK_NR: usize = 32;
 /// The tallest register tile.
 const PK_MR: usize = 12;
-/// Floats of `C` one column block of `C = A · R` may span, to stay in L2 with the packed operands
-/// (small in unit tests, so that they cross blocks).
-const PK_C_BUDGET: usize = if cfg!(test) { 2048 } else { 192 * 1024 };
-/// The same for the `Cᵀ` block of `Cᵀ = W · Aᵀ` of at most 128 rows, which shares L2 with the
-/// stream of `W` rows (measured: 64 Ki floats beat 192 Ki at 64×2048×2048; with more rows `Aᵀ`
-/// is packed again for every block, and `PK_C_BUDGET` wins).
-const PK_CT_BUDGET_FEW: usize = if cfg!(test) { 2048 } else { 64 * 1024 };
 
-/// Rows of `W` per `Cᵀ` block for `m` columns of `Cᵀ` (stride `ldt`).
-const fn ct_rows(m: usize, ldt: usize) -> usize {
-    let budget = if m <= 128 { PK_CT_BUDGET_FEW } else { PK_C_BUDGET };
+/// This machine's blocks for the engine ([`Blocking`]: `kc` from L1d for the 32-column panels,
+/// the `C` and `Cᵀ` budgets from L2).
+pub(super) fn blocking() -> Blocking {
+    Blocking::for_machine(PK_NR, PK_MR)
+}
+
+/// Rows of `W` per `Cᵀ` block for `m` columns of `Cᵀ` (stride `ldt`): the few-rows budget for at
+/// most 128 rows (measured: 64 Ki floats beat 192 Ki at 64×2048×2048 on a 1 MiB L2), else the `C`
+/// budget (`Aᵀ` is then packed again for every block, and the larger block wins).
+const fn ct_rows(bl: Blocking, m: usize, ldt: usize) -> usize {
+    let budget = if m <= 128 { bl.ct_budget_few } else { bl.c_budget };
     let rows = budget / ldt / PK_MR * PK_MR;
     if rows > PK_MR { rows } else { PK_MR }
 }
 
-/// Floats of scratch the packed paths need for `m` rows, `n` columns (any `k`).
-pub(super) const fn packed_scratch_len(m: usize, n: usize) -> usize {
+/// Floats of scratch the packed paths need for `m` rows, `n` columns (any `k`) with blocks `bl`.
+pub(super) const fn packed_scratch_len(bl: Blocking, m: usize, n: usize) -> usize {
+    let kc = bl.kc;
     // `C = A · R`: all rows of A for one k block, plus one R panel.
-    let direct = m * PK_KC + PK_KC * PK_NR;
+    let direct = m * kc + kc * PK_NR;
     // `Cᵀ = W · Aᵀ`: every R panel of Aᵀ, one panel of W rows, a block of Cᵀ.
     let ldt = m.div_ceil(16) * 16;
     // An upper bound of `ct_rows(m, ldt) * ldt` that grows with `m` (so the length is monotone).
-    let budget = if m <= 128 { PK_CT_BUDGET_FEW } else { PK_C_BUDGET };
+    let budget = if m <= 128 { bl.ct_budget_few } else { bl.c_budget };
     let ct_max = if budget > PK_MR * ldt { budget } else { PK_MR * ldt };
     let ct = if n * ldt < ct_max { n * ldt } else { ct_max };
-    let transposed = m.div_ceil(PK_NR) * PK_NR * PK_KT + PK_MR * PK_KT + ct;
+    let transposed = m.div_ceil(PK_NR) * PK_NR * kc + PK_MR * kc + ct;
     if direct > transposed { direct } else { transposed }
 }
 
@@ -329,16 +326,17 @@ impl Prefetch {
     }
 }
 
-/// `P[H × nr] (+)= L[H × kc] · R[kc × nr]` for one register tile: `lp` rows at stride `PK_KC`,
+/// `P[H × nr] (+)= L[H × kc] · R[kc × nr]` for one register tile: `lp` the tile's rows of `L`
+/// interleaved (`lp[q * H + i]`, [`pack_l`]),
 /// `rp` one packed `R` panel; the tile is added to `P` when `accumulate`, else stored.
 ///
 /// # Safety
-/// AVX-512 F; `lp` has `H` rows of `kc` readable floats at stride `PK_KC`, `rp` `kc * PK_NR`
+/// AVX-512 F; `lp` has `H * kc` readable floats, `rp` `kc * PK_NR`
 /// readable floats; `p` has `H` rows (stride `ldp`) of `nr <= PK_NR` writable floats.
 #[inline(never)] // its own function: LLVM keeps the 2H accumulators in registers
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn micro<const H: usize, const LK: usize>(
+unsafe fn micro<const H: usize>(
     kc: usize,
     lp: *const f32,
     rp: *const f32,
@@ -348,9 +346,24 @@ unsafe fn micro<const H: usize, const LK: usize>(
     accumulate: bool,
     pf: Prefetch,
 ) {
+    /// `k` steps per prefetch check (the check's branches cost front-end slots that the 24 FMAs of
+    /// a step leave almost none of).
+    const U: usize = 4;
     let mut acc = [[_mm512_setzero_ps(); 2]; H];
     let (mut pf_row, mut pf_line, mut pf_left, mut pf_wait) = (pf.base, pf.line, pf.count, 0);
-    for q in 0..kc {
+    let step = |acc: &mut [[__m512; 2]; H], q: usize| {
+        // SAFETY: q < kc: inside the panels (contract).
+        let (b0, b1) = unsafe { (_mm512_loadu_ps(rp.add(q * PK_NR)), _mm512_loadu_ps(rp.add(q * PK_NR + 16))) };
+        for (i, row) in acc.iter_mut().enumerate() {
+            // SAFETY: row i < H, column q < kc of L.
+            let x = _mm512_set1_ps(unsafe { *lp.add(q * H + i) });
+            row[0] = _mm512_fmadd_ps(x, b0, row[0]);
+            row[1] = _mm512_fmadd_ps(x, b1, row[1]);
+        }
+    };
+    let groups = kc / U;
+    let every = pf.every.div_ceil(U);
+    for g in 0..groups {
         if pf_left > 0 {
             if pf_wait == 0 {
                 // A hint only: never faults, whatever the address.
@@ -361,18 +374,26 @@ unsafe fn micro<const H: usize, const LK: usize>(
                     pf_row = pf_row.wrapping_add(pf.ld);
                 }
                 pf_left -= 1;
-                pf_wait = pf.every;
+                pf_wait = every;
             }
             pf_wait -= 1;
         }
-        // SAFETY: q < kc: inside the panels (contract).
-        let (b0, b1) = unsafe { (_mm512_loadu_ps(rp.add(q * PK_NR)), _mm512_loadu_ps(rp.add(q * PK_NR + 16))) };
-        for (i, row) in acc.iter_mut().enumerate() {
-            // SAFETY: row i < H, column q < kc of L.
-            let x = _mm512_set1_ps(unsafe { *lp.add(i * LK + q) });
-            row[0] = _mm512_fmadd_ps(x, b0, row[0]);
-            row[1] = _mm512_fmadd_ps(x, b1, row[1]);
+        for u in 0..U {
+            step(&mut acc, g * U + u);
         }
+    }
+    for q in groups * U..kc {
+        step(&mut acc, q);
+    }
+    // Lines the groups had no turn for (short panels).
+    while pf_left > 0 {
+        _mm_prefetch::<_MM_HINT_T1>(pf_row.wrapping_add(16 * pf_line).cast::<i8>());
+        pf_line += 1;
+        if pf_line == pf.lines {
+            pf_line = 0;
+            pf_row = pf_row.wrapping_add(pf.ld);
+        }
+        pf_left -= 1;
     }
     let (m0, m1) = (lane_mask(nr), lane_mask(nr.saturating_sub(16)));
     for (i, row) in acc.iter().enumerate() {
@@ -397,7 +418,7 @@ unsafe fn micro<const H: usize, const LK: usize>(
 #[inline]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn micro_h<const LK: usize>(
+unsafe fn micro_h(
     h: usize,
     kc: usize,
     lp: *const f32,
@@ -412,7 +433,7 @@ unsafe fn micro_h<const LK: usize>(
         ($($h:literal)*) => {
             match h {
                 // SAFETY: forwarded contract with H = h.
-                $($h => unsafe { micro::<$h, LK>(kc, lp, rp, p, ldp, nr, accumulate, pf) },)*
+                $($h => unsafe { micro::<$h>(kc, lp, rp, p, ldp, nr, accumulate, pf) },)*
                 _ => {}
             }
         };
@@ -420,27 +441,32 @@ unsafe fn micro_h<const LK: usize>(
     go!(1 2 3 4 5 6 7 8 9 10 11 12);
 }
 
-/// `dst[r * PK_KC + q] = src[r * ld + q]` for `r < rows`, `q < kc` (the `L` block).
+/// `dst[q * rows + r] = src[r * ld + q]` for `r < rows`, `q < kc`: one register tile's rows of `L`,
+/// interleaved so that the micro-kernel's broadcasts of a `k` step read consecutive floats (one
+/// stream, instead of one per row), by 16×16 in-register transposes.
 ///
 /// # Safety
-/// AVX-512 F; `src` has `rows` rows (stride `ld`) of `kc` readable floats; `dst` has
-/// `rows * PK_KC` writable floats; `kc <= PK_KC`.
+/// AVX-512 F; `src` has `rows <= 16` rows (stride `ld`) of `kc` readable floats; `dst` has
+/// `rows * kc` writable floats.
 #[inline]
 #[target_feature(enable = "avx512f")]
-unsafe fn pack_rows<const LK: usize>(rows: usize, kc: usize, src: *const f32, ld: usize, dst: *mut f32) {
-    let (full, tail) = (kc / 16, lane_mask(kc % 16));
-    for r in 0..rows {
-        // SAFETY: row r < rows of both; q + 16 <= kc for the full vectors, the masked tail
-        // touches only the kc % 16 floats left.
-        unsafe {
-            let (s, d) = (src.add(r * ld), dst.add(r * LK));
-            for v in 0..full {
-                _mm512_storeu_ps(d.add(16 * v), _mm512_loadu_ps(s.add(16 * v)));
-            }
-            if !kc.is_multiple_of(16) {
-                _mm512_mask_storeu_ps(d.add(16 * full), tail, _mm512_maskz_loadu_ps(tail, s.add(16 * full)));
-            }
+unsafe fn pack_l(rows: usize, kc: usize, src: *const f32, ld: usize, dst: *mut f32) {
+    let rm = lane_mask(rows);
+    let mut q0 = 0;
+    while q0 < kc {
+        let cols = (kc - q0).min(16);
+        let km = lane_mask(cols);
+        let mut v = [_mm512_setzero_ps(); 16];
+        for (r, vr) in v.iter_mut().enumerate().take(rows) {
+            // SAFETY: row r < rows of src, columns q0 .. q0 + cols <= kc (masked).
+            *vr = unsafe { _mm512_maskz_loadu_ps(km, src.add(r * ld + q0)) };
         }
+        let t = transpose16(&v);
+        for (c, tc) in t.iter().enumerate().take(cols) {
+            // SAFETY: step q0 + c < kc of dst, its `rows` floats (masked).
+            unsafe { _mm512_mask_storeu_ps(dst.add((q0 + c) * rows), rm, *tc) };
+        }
+        q0 += 16;
     }
 }
 
@@ -545,6 +571,7 @@ unsafe fn transpose_add(m: usize, nb: usize, t: *const f32, ldt: usize, c: *mut 
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
 unsafe fn packed_direct<const TRANS: bool>(
+    bl: Blocking,
     dims: GemmDims,
     a: &[f32],
     lda: usize,
@@ -555,19 +582,26 @@ unsafe fn packed_direct<const TRANS: bool>(
     scratch: &mut [f32],
 ) {
     let GemmDims { m, n, k } = dims;
-    let (lp, rest) = scratch.split_at_mut(m * PK_KC);
-    let rp = &mut rest[..PK_KC * PK_NR];
+    let kcb = bl.kc;
+    let (lp, rest) = scratch.split_at_mut(m * kcb);
+    let rp = &mut rest[..kcb * PK_NR];
     let (lp, rp) = (lp.as_mut_ptr(), rp.as_mut_ptr());
     let (pa, pb, pc) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
-    let nc = (PK_C_BUDGET / m / PK_NR * PK_NR).max(PK_NR);
+    let nc = (bl.c_budget / m / PK_NR * PK_NR).max(PK_NR);
     let mut jc = 0;
     while jc < n {
         let jn = (jc + nc).min(n);
         let mut kb = 0;
         while kb < k {
-            let kc = PK_KC.min(k - kb);
-            // SAFETY: rows 0..m, columns kb..kb+kc of A; m * PK_KC floats of lp.
-            unsafe { pack_rows::<PK_KC>(m, kc, pa.add(kb), lda, lp) };
+            let kc = kcb.min(k - kb);
+            let mut i = 0;
+            while i < m {
+                let h = panel_height(m, i);
+                // SAFETY: rows i..i+h < m, columns kb..kb+kc of A; h * kc <= h * kcb floats of
+                // lp from i * kcb (m * kcb in all).
+                unsafe { pack_l(h, kc, pa.add(i * lda + kb), lda, lp.add(i * kcb)) };
+                i += h;
+            }
             let mut jr = jc;
             while jr < jn {
                 let nr = PK_NR.min(jn - jr);
@@ -592,10 +626,10 @@ unsafe fn packed_direct<const TRANS: bool>(
                     if njr >= n {
                         Prefetch::NONE
                     } else if TRANS {
-                        let (rows, cols) = (PK_NR.min(n - njr), PK_KC.min(k - nkb));
+                        let (rows, cols) = (PK_NR.min(n - njr), kcb.min(k - nkb));
                         Prefetch::share(pb.wrapping_add(njr * ldb + nkb), ldb, rows, cols, t, tiles, kc)
                     } else {
-                        let (rows, cols) = (PK_KC.min(k - nkb), PK_NR.min(n - njr));
+                        let (rows, cols) = (kcb.min(k - nkb), PK_NR.min(n - njr));
                         Prefetch::share(pb.wrapping_add(nkb * ldb + njr), ldb, rows, cols, t, tiles, kc)
                     }
                 };
@@ -605,7 +639,7 @@ unsafe fn packed_direct<const TRANS: bool>(
                     // SAFETY: rows i..i+h of the L block, the R panel, rows i..i+h and columns
                     // jr..jr+nr of C.
                     unsafe {
-                        micro_h::<PK_KC>(h, kc, lp.add(i * PK_KC), rp, pc.add(i * ldc + jr), ldc, nr, true, next(t));
+                        micro_h(h, kc, lp.add(i * kcb), rp, pc.add(i * ldc + jr), ldc, nr, true, next(t));
                     }
                     i += h;
                     t += 1;
@@ -626,6 +660,7 @@ unsafe fn packed_direct<const TRANS: bool>(
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
 unsafe fn packed_transposed(
+    bl: Blocking,
     dims: GemmDims,
     a: &[f32],
     lda: usize,
@@ -636,10 +671,11 @@ unsafe fn packed_transposed(
     scratch: &mut [f32],
 ) {
     let GemmDims { m, n, k } = dims;
+    let kcb = bl.kc;
     let ldt = m.div_ceil(16) * 16;
-    let (rpk, rest) = scratch.split_at_mut(m.div_ceil(PK_NR) * PK_NR * PK_KT);
-    let (lbuf, rest) = rest.split_at_mut(PK_MR * PK_KT);
-    let nb = ct_rows(m, ldt).min(n);
+    let (rpk, rest) = scratch.split_at_mut(m.div_ceil(PK_NR) * PK_NR * kcb);
+    let (lbuf, rest) = rest.split_at_mut(PK_MR * kcb);
+    let nb = ct_rows(bl, m, ldt).min(n);
     let ct = &mut rest[..nb * ldt];
     let (rpk, lbuf, ct) = (rpk.as_mut_ptr(), lbuf.as_mut_ptr(), ct.as_mut_ptr());
     let (pa, pw, pc) = (a.as_ptr(), w.as_ptr(), c.as_mut_ptr());
@@ -648,19 +684,19 @@ unsafe fn packed_transposed(
         let nbl = nb.min(n - jb);
         let mut kb = 0;
         while kb < k {
-            let kc = PK_KT.min(k - kb);
+            let kc = kcb.min(k - kb);
             let mut ir = 0;
             while ir < m {
                 // SAFETY: rows ir..ir+32 (at most m) of A, columns kb..kb+kc; panel ir / 32 of
                 // the m.div_ceil(32) panels in rpk.
-                unsafe { pack_r_trans(kc, PK_NR.min(m - ir), pa.add(ir * lda + kb), lda, rpk.add(ir * PK_KT)) };
+                unsafe { pack_r_trans(kc, PK_NR.min(m - ir), pa.add(ir * lda + kb), lda, rpk.add(ir * kcb)) };
                 ir += PK_NR;
             }
             let mut i = 0;
             while i < nbl {
                 let h = panel_height(nbl, i);
                 // SAFETY: rows jb+i .. jb+i+h < n of W, columns kb..kb+kc; h <= PK_MR rows of lbuf.
-                unsafe { pack_rows::<PK_KT>(h, kc, pw.add((jb + i) * ldw + kb), ldw, lbuf) };
+                unsafe { pack_l(h, kc, pw.add((jb + i) * ldw + kb), ldw, lbuf) };
                 // Prefetch the next panel of W rows (in loop order) while this one is used.
                 let (ni, nkb) = if i + h < nbl {
                     (jb + i + h, kb)
@@ -679,7 +715,7 @@ unsafe fn packed_transposed(
                             pw.wrapping_add(ni * ldw + nkb),
                             ldw,
                             rows,
-                            PK_KT.min(k - nkb),
+                            kcb.min(k - nkb),
                             ir / PK_NR,
                             parts,
                             kc,
@@ -689,11 +725,11 @@ unsafe fn packed_transposed(
                     };
                     // SAFETY: rows i..i+h < nb of the Cᵀ block, columns ir..ir+nr <= m <= ldt.
                     unsafe {
-                        micro_h::<PK_KT>(
+                        micro_h(
                             h,
                             kc,
                             lbuf,
-                            rpk.add(ir * PK_KT),
+                            rpk.add(ir * kcb),
                             ct.add(i * ldt + ir),
                             ldt,
                             PK_NR.min(m - ir),
@@ -806,7 +842,7 @@ pub(super) fn gemm_nn(
         return;
     }
     // SAFETY: this path is only chosen when AVX-512 F is present; slices and scratch checked.
-    unsafe { packed_direct::<false>(dims, a, lda, b, ldb, c, ldc, scratch) }
+    unsafe { packed_direct::<false>(blocking(), dims, a, lda, b, ldb, c, ldc, scratch) }
 }
 
 /// How `gemm_nt` runs a product.
@@ -855,8 +891,8 @@ pub(super) fn gemm_nt_packed(
     match path {
         // SAFETY (all three): this path is only chosen when AVX-512 F is present; slices and
         // scratch checked by the caller.
-        NtPath::Transposed => unsafe { packed_transposed(dims, a, lda, w, ldw, c, ldc, scratch) },
-        NtPath::Direct => unsafe { packed_direct::<true>(dims, a, lda, w, ldw, c, ldc, scratch) },
+        NtPath::Transposed => unsafe { packed_transposed(blocking(), dims, a, lda, w, ldw, c, ldc, scratch) },
+        NtPath::Direct => unsafe { packed_direct::<true>(blocking(), dims, a, lda, w, ldw, c, ldc, scratch) },
         NtPath::Dot => gemm_nt(dims, a, lda, w, ldw, c, ldc),
     }
 }
@@ -896,7 +932,7 @@ mod tests {
             let w = rng_vec(n * ldw, &mut seed);
             let b = rng_vec(k * ldb, &mut seed);
             let c0 = rng_vec(m * ldc, &mut seed);
-            let mut scratch = vec![0.0f32; packed_scratch_len(m, n)];
+            let mut scratch = vec![0.0f32; packed_scratch_len(super::blocking(), m, n)];
             let dims = GemmDims::new(m, n, k);
             let check = |c: &[f32], f: &dyn Fn(usize, usize) -> f64, what: &str| {
                 for i in 0..m {

@@ -1,6 +1,7 @@
-//! Which SIMD path the CPU supports, found once with `cpuid` / `xgetbv` (no `std` needed).
+//! Which SIMD path the CPU supports and how large its data caches are, found once with `cpuid` /
+//! `xgetbv` (no `std` needed).
 
-use core::sync::atomic::{AtomicU8, Ordering};
+use core::sync::atomic::{AtomicU8, AtomicUsize, Ordering};
 
 /// The instruction sets the kernels can use.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -93,4 +94,83 @@ fn xcr0() -> u64 {
 #[cfg(not(target_arch = "x86_64"))]
 fn detect() -> SimdLevel {
     SimdLevel::Portable
+}
+
+/// The per-core data cache sizes the kernels block for, in bytes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CacheSizes {
+    /// Level-1 data cache.
+    pub l1d: usize,
+    /// Level-2 (data or unified) cache.
+    pub l2: usize,
+}
+
+impl CacheSizes {
+    /// What the kernels assume when `cpuid` does not tell (32 KiB L1d, 1 MiB L2: a Skylake-SP core,
+    /// the smallest of current x86 server cores).
+    pub const FALLBACK: Self = Self { l1d: 32 * 1024, l2: 1024 * 1024 };
+}
+
+static L1D: AtomicUsize = AtomicUsize::new(0);
+static L2: AtomicUsize = AtomicUsize::new(0);
+
+/// This CPU's [`CacheSizes`] (cached after the first call): `cpuid` leaf 4 (Intel) or `0x8000001D`
+/// (AMD), size = ways · partitions · line size · sets of the level-1 data and level-2 entries;
+/// [`CacheSizes::FALLBACK`] for what neither reports (and off `x86_64`).
+#[must_use]
+pub fn cache_sizes() -> CacheSizes {
+    let (l1d, l2) = (L1D.load(Ordering::Relaxed), L2.load(Ordering::Relaxed));
+    if l1d != 0 && l2 != 0 {
+        return CacheSizes { l1d, l2 };
+    }
+    let found = detect_caches();
+    L1D.store(found.l1d, Ordering::Relaxed);
+    L2.store(found.l2, Ordering::Relaxed);
+    found
+}
+
+#[cfg(target_arch = "x86_64")]
+fn detect_caches() -> CacheSizes {
+    use core::arch::x86_64::__cpuid_count;
+    /// Walks the deterministic cache parameters of `leaf` (4 or 0x8000001D, same format).
+    fn walk(leaf: u32) -> (usize, usize) {
+        let (mut l1d, mut l2) = (0, 0);
+        for sub in 0..16 {
+            let r = __cpuid_count(leaf, sub);
+            let kind = r.eax & 0x1F; // 0: no more caches, 1: data, 2: instruction, 3: unified
+            if kind == 0 {
+                break;
+            }
+            let level = (r.eax >> 5) & 0x7;
+            let ways = ((r.ebx >> 22) & 0x3FF) as usize + 1;
+            let parts = ((r.ebx >> 12) & 0x3FF) as usize + 1;
+            let line = (r.ebx & 0xFFF) as usize + 1;
+            let sets = r.ecx as usize + 1;
+            let size = ways * parts * line * sets;
+            match (level, kind) {
+                (1, 1 | 3) => l1d = size,
+                (2, 1 | 3) => l2 = size,
+                _ => {}
+            }
+        }
+        (l1d, l2)
+    }
+    let max_basic = core::arch::x86_64::__cpuid(0).eax;
+    let (mut l1d, mut l2) = if max_basic >= 4 { walk(4) } else { (0, 0) };
+    if l1d == 0 || l2 == 0 {
+        let max_ext = core::arch::x86_64::__cpuid(0x8000_0000).eax;
+        if max_ext >= 0x8000_001D {
+            let (a, b) = walk(0x8000_001D);
+            (l1d, l2) = (if l1d == 0 { a } else { l1d }, if l2 == 0 { b } else { l2 });
+        }
+    }
+    CacheSizes {
+        l1d: if l1d == 0 { CacheSizes::FALLBACK.l1d } else { l1d },
+        l2: if l2 == 0 { CacheSizes::FALLBACK.l2 } else { l2 },
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn detect_caches() -> CacheSizes {
+    CacheSizes::FALLBACK
 }

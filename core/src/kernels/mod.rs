@@ -19,13 +19,15 @@
 mod avx2;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
+mod blocking;
 mod detect;
 mod dims;
 #[cfg(feature = "faer")]
 mod faer_backend;
 mod portable;
 
-pub use detect::{SimdLevel, simd_level};
+pub use blocking::Blocking;
+pub use detect::{CacheSizes, SimdLevel, cache_sizes, simd_level};
 pub use dims::{GemmDims, MatmulError};
 #[cfg(feature = "faer")]
 pub use faer_backend::Faer;
@@ -116,14 +118,36 @@ pub enum KernelChoice {
     /// The fastest path the CPU supports ([`simd_level`]).
     #[default]
     Auto,
-    /// The portable code only (what runs on CPUs without AVX2; useful for testing).
+    /// The AVX-512 F micro-kernels (refused where the CPU or OS lacks them).
+    Avx512,
+    /// The AVX2 + FMA micro-kernels (refused where the CPU or OS lacks them).
+    Avx2,
+    /// The portable code only (what runs on CPUs without AVX2).
     Portable,
 }
+
+/// A [`KernelChoice`] this CPU cannot run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct KernelUnavailable {
+    /// What was asked for.
+    pub wanted: SimdLevel,
+    /// The best this CPU and OS support.
+    pub best: SimdLevel,
+}
+
+impl core::fmt::Display for KernelUnavailable {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "kernel {:?} is not available on this CPU (the best it runs is {:?})", self.wanted, self.best)
+    }
+}
+
+impl core::error::Error for KernelUnavailable {}
 
 /// The default, allocation-free kernel: cache-blocked, register-tiled, with explicit AVX-512 and
 /// AVX2 + FMA micro-kernels on `x86_64` (detected at run time with `cpuid`, or fixed at compile time
 /// when the crate is built with those target features) and a portable fallback written so that
-/// LLVM vectorizes it.
+/// LLVM vectorizes it. The SIMD paths take their block sizes from the data caches ([`Blocking`],
+/// [`cache_sizes`]).
 ///
 /// The portable `gemm_nt` is a dot-product kernel (both operands are contiguous along `k`, so
 /// nothing is packed: a tile of `A` rows times a tile of `W` rows, reduced across SIMD lanes at the
@@ -133,7 +157,10 @@ pub enum KernelChoice {
 /// used): `gemm_nn` directly, `gemm_nt` either as `C = A Wᵀ` with `W` transposed while packed or
 /// as `Cᵀ = W Aᵀ` (for fewer rows than columns: only `A` and `C` are transposed), chosen by a cost
 /// model; one or a few rows of `A` use a dot-product (`gemm_nt`) or a row-streaming (`gemm_nn`)
-/// kernel that reads the weights once.
+/// kernel that reads the weights once. The AVX2 path is the same kind of engine with 6×16 tiles
+/// (`gemm_nt` transposing `W` while packing), and the portable kernels for fewer than 6 rows.
+///
+/// Invariant: the path it holds is one the CPU supports (checked when it is made).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Blocked {
     choice: KernelChoice,
@@ -147,30 +174,43 @@ impl Blocked {
     }
 
     /// A kernel that runs the given path.
-    #[must_use]
-    pub const fn with_choice(choice: KernelChoice) -> Self {
-        Self { choice }
+    ///
+    /// # Errors
+    /// [`KernelUnavailable`] when the CPU (or the OS) does not support that path.
+    pub fn with_choice(choice: KernelChoice) -> Result<Self, KernelUnavailable> {
+        let wanted = match choice {
+            KernelChoice::Auto | KernelChoice::Portable => return Ok(Self { choice }),
+            KernelChoice::Avx512 => SimdLevel::Avx512,
+            KernelChoice::Avx2 => SimdLevel::Avx2,
+        };
+        let best = simd_level();
+        if wanted <= best { Ok(Self { choice }) } else { Err(KernelUnavailable { wanted, best }) }
     }
 
-    fn level(self) -> SimdLevel {
+    /// The path this kernel runs.
+    #[must_use]
+    pub fn path(self) -> SimdLevel {
         match self.choice {
             KernelChoice::Auto => simd_level(),
+            KernelChoice::Avx512 => SimdLevel::Avx512,
+            KernelChoice::Avx2 => SimdLevel::Avx2,
             KernelChoice::Portable => SimdLevel::Portable,
         }
     }
 }
 
 /// Floats of packing scratch for products of at most `m` rows and `n` columns (for every level:
-/// the largest need of any path), plus slack to align the panels to 64 bytes.
+/// the largest need of any path, with this machine's [`Blocking`]), plus slack to align the panels
+/// to 64 bytes.
 #[cfg_attr(not(target_arch = "x86_64"), allow(unused_variables))]
-const fn scratch_floats(m: usize, n: usize) -> usize {
+fn scratch_floats(m: usize, n: usize) -> usize {
     // The portable gemm_nn: 4-row panels of A, one 16-column panel of B.
     let portable = m.div_ceil(4) * 4 * dims::NN_KC + dims::NN_KC * 16;
     #[cfg(target_arch = "x86_64")]
-    let simd = avx512::packed_scratch_len(m, n);
+    let simd = avx512::packed_scratch_len(avx512::blocking(), m, n).max(avx2::scratch_len(avx2::blocking(), m));
     #[cfg(not(target_arch = "x86_64"))]
     let simd = 0;
-    (if portable > simd { portable } else { simd }) + 32
+    portable.max(simd) + 32
 }
 
 /// The 64-byte aligned part of `scratch` for a product of `dims`, after checking its length; `None`
@@ -200,10 +240,10 @@ impl Matmul for Blocked {
         scratch: &mut [f32],
     ) -> Result<(), MatmulError> {
         dims.check_product(a, lda, ("W", w, dims.n, dims.k, ldw), c, ldc)?;
-        // Checked on every target (the contract of `scratch_len`), packed into only by AVX-512.
-        #[cfg_attr(not(target_arch = "x86_64"), expect(unused_variables, reason = "only AVX-512 packs here"))]
+        // Checked on every target (the contract of `scratch_len`), packed into only by the SIMD paths.
+        #[cfg_attr(not(target_arch = "x86_64"), expect(unused_variables, reason = "only the SIMD paths pack here"))]
         let Some(scratch) = aligned_scratch(dims, scratch)? else { return Ok(()) };
-        match self.level() {
+        match self.path() {
             // The packed outer-product engine, or the dot-product kernel for few rows.
             #[cfg(target_arch = "x86_64")]
             SimdLevel::Avx512 => {
@@ -211,7 +251,7 @@ impl Matmul for Blocked {
                 avx512::gemm_nt_packed(path, dims, a, lda, w, ldw, c, ldc, scratch);
             }
             #[cfg(target_arch = "x86_64")]
-            SimdLevel::Avx2 => avx2::gemm_nt(dims, a, lda, w, ldw, c, ldc),
+            SimdLevel::Avx2 => avx2::gemm_nt(dims, a, lda, w, ldw, c, ldc, scratch),
             _ => portable::gemm_nt(dims, a, lda, w, ldw, c, ldc),
         }
         Ok(())
@@ -230,7 +270,7 @@ impl Matmul for Blocked {
     ) -> Result<(), MatmulError> {
         dims.check_product(a, lda, ("B", b, dims.k, dims.n, ldb), c, ldc)?;
         let Some(scratch) = aligned_scratch(dims, scratch)? else { return Ok(()) };
-        match self.level() {
+        match self.path() {
             #[cfg(target_arch = "x86_64")]
             SimdLevel::Avx512 => avx512::gemm_nn(dims, a, lda, b, ldb, c, ldc, scratch),
             #[cfg(target_arch = "x86_64")]

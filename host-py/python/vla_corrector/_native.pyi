@@ -1,7 +1,7 @@
 """Type stubs of the extension module ``vla_corrector._native`` (the Rust core through PyO3)."""
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal
 from os import PathLike
 
 import numpy as np
@@ -129,9 +129,17 @@ class Corrector:
     """
 
     @classmethod
-    def load(cls, path: str | PathLike[str], *, k_step: int | None = None, unsafe_full_load: bool = False) -> Corrector:
+    def load(
+        cls,
+        path: str | PathLike[str],
+        *,
+        k_step: int | None = None,
+        unsafe_full_load: bool = False,
+        kernel: Literal["auto", "avx512", "avx2", "portable"] = "auto",
+    ) -> Corrector:
         """Loads ``path/model.safetensors`` + ``path/config.json``, or an authors' ``best_*.pt`` (converted
-        in memory; needs torch; ``k_step`` supplies or overrides its ``k_step``)."""
+        in memory; needs torch; ``k_step`` supplies or overrides its ``k_step``). ``kernel`` forces a
+        matrix-product path (``ValueError`` if this CPU lacks it); every path is exact fp32."""
     @property
     def token_dim(self) -> int: ...
     @property
@@ -142,6 +150,9 @@ class Corrector:
     def widths(self) -> list[int]: ...
     @property
     def k_step(self) -> int: ...
+    @property
+    def kernel(self) -> Literal["avx512", "avx2", "portable"]:
+        """The matrix-product path this corrector runs."""
     def forward(self, z: F32, a: F32) -> F32:
         """``M(z, a)``, of the shape of ``z``."""
     def loss_and_grad(self, z: F32, a: F32, target: F32) -> tuple[float, F32]:

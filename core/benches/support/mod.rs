@@ -1,0 +1,131 @@
+//! Shared by the benchmarks: the benchmark shapes, a seeded random corrector and the FMA peak loops.
+#![allow(dead_code, clippy::cast_precision_loss)] // each bench target uses a part
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use vla_corrector_core::corrector::CorrectorConfig;
+
+/// Action dimension `A`.
+pub const A: usize = 4;
+/// Action embedding width `Ea`.
+pub const EA: usize = 256;
+/// `(L, D, widths)`: the paper's size, a SmolVLA-size one, and two small ones.
+pub const SHAPES: [(usize, usize, &[usize]); 4] =
+    [(256, 2048, &[2048; 4]), (64, 960, &[2048; 4]), (16, 256, &[256; 3]), (1, 512, &[1024; 3])];
+
+/// A seeded LCG (the same stream as the other benchmarks).
+pub struct Rng(pub u64);
+impl Rng {
+    /// Uniform in [-1, 1).
+    pub fn uniform(&mut self) -> f32 {
+        self.0 = self.0.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+        ((self.0 >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+    }
+    /// `n` values `offset + scale * U(-1, 1)`.
+    pub fn vec(&mut self, n: usize, scale: f32, offset: f32) -> Vec<f32> {
+        (0..n).map(|_| offset + scale * self.uniform()).collect()
+    }
+}
+
+/// Random weights for `config` (Linear `U(-sqrt(3/fan_in), ..)`, LayerNorm near identity).
+pub fn random_model(config: &CorrectorConfig, rng: &mut Rng) -> HashMap<String, (Vec<usize>, Vec<f32>)> {
+    let (d, ea) = (config.token_dim(), config.action_embed_dim());
+    let w = config.widths().to_vec();
+    let mut m = HashMap::new();
+    let lin = |m: &mut HashMap<_, _>, name: &str, out: usize, inp: usize, rng: &mut Rng| {
+        let s = (3.0 / inp as f32).sqrt();
+        m.insert(format!("{name}.weight"), (vec![out, inp], rng.vec(out * inp, s, 0.0)));
+        m.insert(format!("{name}.bias"), (vec![out], rng.vec(out, 0.1, 0.0)));
+    };
+    let ln = |m: &mut HashMap<_, _>, name: &str, width: usize, rng: &mut Rng| {
+        m.insert(format!("{name}.weight"), (vec![width], rng.vec(width, 0.1, 1.0)));
+        m.insert(format!("{name}.bias"), (vec![width], rng.vec(width, 0.1, 0.0)));
+    };
+    lin(&mut m, "action_proj", ea, config.action_dim(), rng);
+    lin(&mut m, "in_proj", w[0], d + ea, rng);
+    for (i, &wi) in w.iter().enumerate() {
+        ln(&mut m, &format!("blocks.{i}.norm"), wi, rng);
+        lin(&mut m, &format!("blocks.{i}.fc1"), wi, wi, rng);
+        lin(&mut m, &format!("blocks.{i}.fc2"), wi, wi, rng);
+        if config.has_transition(i) {
+            ln(&mut m, &format!("transitions.{i}.0"), wi, rng);
+            lin(&mut m, &format!("transitions.{i}.1"), w[i + 1], wi, rng);
+        }
+    }
+    let last = w[w.len() - 1];
+    ln(&mut m, "out_norm", last, rng);
+    lin(&mut m, "out_proj", d, last, rng);
+    m
+}
+
+/// Iterations of the FMA loop per benchmark call; 12 independent chains of 16 lanes.
+pub const FMA_ITERS: u64 = 1 << 20;
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+pub fn fma_avx512(n: u64) -> f32 {
+    use std::arch::x86_64::{_mm512_fmadd_ps, _mm512_reduce_add_ps, _mm512_set1_ps};
+    let mut acc = [_mm512_set1_ps(0.0); 12];
+    let (a, b) = (_mm512_set1_ps(0.999), _mm512_set1_ps(0.001));
+    for _ in 0..n {
+        for x in &mut acc {
+            *x = _mm512_fmadd_ps(*x, a, b);
+        }
+    }
+    acc.iter().map(|x| _mm512_reduce_add_ps(*x)).sum()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+pub fn fma_avx2(n: u64) -> f32 {
+    use std::arch::x86_64::{_mm256_fmadd_ps, _mm256_set1_ps, _mm256_storeu_ps};
+    let mut acc = [_mm256_set1_ps(0.0); 12];
+    let (a, b) = (_mm256_set1_ps(0.999), _mm256_set1_ps(0.001));
+    for _ in 0..n {
+        for x in &mut acc {
+            *x = _mm256_fmadd_ps(*x, a, b);
+        }
+    }
+    let mut out = [0.0f32; 8];
+    let mut s = 0.0;
+    for x in &acc {
+        // SAFETY: 8 floats.
+        unsafe { _mm256_storeu_ps(out.as_mut_ptr(), *x) };
+        s += out.iter().sum::<f32>();
+    }
+    s
+}
+
+/// The measured f32 FMA peak of one core in GFLOP/s for 16-lane (`wide`) or 8-lane FMAs: the best
+/// of a few runs of the 12-chain loop, or `None` without the instruction set.
+#[must_use]
+pub fn fma_peak_gflops(wide: bool) -> Option<f64> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let ok = if wide {
+            std::is_x86_feature_detected!("avx512f")
+        } else {
+            std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+        };
+        if !ok {
+            return None;
+        }
+        let lanes = if wide { 16.0 } else { 8.0 };
+        let best = (0..5)
+            .map(|_| {
+                let t = Instant::now();
+                // SAFETY: the instruction set was detected above.
+                let s = unsafe { if wide { fma_avx512(FMA_ITERS) } else { fma_avx2(FMA_ITERS) } };
+                std::hint::black_box(s);
+                t.elapsed().as_secs_f64()
+            })
+            .fold(f64::INFINITY, f64::min);
+        Some(FMA_ITERS as f64 * 12.0 * lanes * 2.0 / best / 1e9)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = wide;
+        None
+    }
+}
