@@ -14,7 +14,11 @@ cd "$(dirname "$0")/.."
 
 source scripts/venv.sh   # .venv (Python 3.12) and $py
 
-echo "== Python requirements into $venv (fixtures/, host-py/requirements-lerobot.txt, host-can/ and host-ros/requirements-test.txt)"
+# Each section header carries the time since the start, so a slow CI run shows where it went.
+suite_start=$SECONDS
+section() { echo "== [$((SECONDS - suite_start)) s] $*"; }
+
+section "Python requirements into $venv (fixtures/, host-py/requirements-lerobot.txt, host-can/ and host-ros/requirements-test.txt)"
 # One resolution for all of them: lerobot 0.6.1 caps numpy and torch, the references follow its pins.
 start=$SECONDS
 "$py" -m pip install --quiet --disable-pip-version-check \
@@ -22,31 +26,32 @@ start=$SECONDS
   -r host-can/requirements-test.txt -r host-ros/requirements-test.txt
 echo "   installed in $((SECONDS - start)) s"
 
-echo "== Python references"
+section "Python references"
 "$py" -m pytest -q fixtures
 
-echo "== Python package vla_corrector (host-py): pip install into $venv, pytest"
+section "Python package vla_corrector (host-py): pip install into $venv, pytest"
 host-py/test.sh "$py"
 
-echo "== Golden files are what the references generate"
+section "Golden files are what the references generate"
 "$py" fixtures/gen_golden.py --check
 "$py" fixtures/gen_corrector_golden.py --check
 
-echo "== Formatting (rustfmt.toml)"
+section "Formatting (rustfmt.toml)"
 cargo fmt --all -- --check
 
-echo "== Every feature builds; clippy with warnings as errors"
+section "Every feature builds; clippy with warnings as errors"
 cargo build --workspace --all-features --locked
 cargo clippy --workspace --all-targets --all-features --locked -- -D warnings
 
-echo "== Rust workspace"
+section "Rust workspace"
 cargo test --workspace --locked
-echo "== Rust core with std and faer: the safetensors loader, the end-to-end LVM, the faer backend, doctests"
+section "Rust core with std and faer: the safetensors loader, the end-to-end LVM, the faer backend, doctests"
 # The corrector properties again, now with the faer kernel among the choices: 1,000 cases each here
 # (10,000 ran above), which keeps the suite within its time budget.
 PROPTEST_CASES=1000 cargo test -p vla-corrector-core --features faer --locked \
   --test corrector_golden --test corrector_props --test corrector_loader --test lvm
 cargo test -p vla-corrector-core --features faer --locked --doc
 
-echo "== Bare metal (thumbv7em-none-eabihf)"
+section "Bare metal (thumbv7em-none-eabihf)"
 scripts/bare-metal.sh
+section "done"
