@@ -210,6 +210,11 @@ pub(super) const PK_NR: usize = 32;
 /// The tallest register tile.
 const PK_MR: usize = 12;
 
+/// Row stride of the `W` panel of `Cᵀ = W · Aᵀ` (plain row copies, [`pack_rows`]): fixed, so the
+/// micro-kernel's addresses are constants, at least the largest `kc` (1024), and 16 floats more so
+/// that the 12 rows do not fall into the same L1 sets (a 4 KiB stride would).
+const LBUF_LD: usize = 1024 + 16;
+
 /// This machine's blocks for the engine ([`Blocking`]: `kc` from L1d for the 32-column panels,
 /// the `C` and `Cᵀ` budgets from L2).
 pub(super) fn blocking() -> Blocking {
@@ -236,7 +241,7 @@ pub(super) const fn packed_scratch_len(bl: Blocking, m: usize, n: usize) -> usiz
     let budget = if m <= 128 { bl.ct_budget_few } else { bl.c_budget };
     let ct_max = if budget > PK_MR * ldt { budget } else { PK_MR * ldt };
     let ct = if n * ldt < ct_max { n * ldt } else { ct_max };
-    let transposed = m.div_ceil(PK_NR) * PK_NR * kc + PK_MR * kc + ct;
+    let transposed = m.div_ceil(PK_NR) * PK_NR * kc + PK_MR * LBUF_LD + ct;
     if direct > transposed { direct } else { transposed }
 }
 
@@ -326,17 +331,19 @@ impl Prefetch {
     }
 }
 
-/// `P[H × nr] (+)= L[H × kc] · R[kc × nr]` for one register tile: `lp` the tile's rows of `L`
-/// interleaved (`lp[q * H + i]`, [`pack_l`]),
+/// `P[H × nr] (+)= L[H × kc] · R[kc × nr]` for one register tile: `lp` the tile's rows of `L`,
+/// interleaved (`lp[q * H + i]`, [`pack_l`]) for `LK = 0`, else rows at stride `LK`
+/// ([`pack_rows`]),
 /// `rp` one packed `R` panel; the tile is added to `P` when `accumulate`, else stored.
 ///
 /// # Safety
-/// AVX-512 F; `lp` has `H * kc` readable floats, `rp` `kc * PK_NR`
+/// AVX-512 F; `lp` has `H * kc` readable floats (`LK = 0`) or `H` rows of `kc <= LK` at stride
+/// `LK`, `rp` `kc * PK_NR`
 /// readable floats; `p` has `H` rows (stride `ldp`) of `nr <= PK_NR` writable floats.
 #[inline(never)] // its own function: LLVM keeps the 2H accumulators in registers
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn micro<const H: usize>(
+unsafe fn micro<const H: usize, const LK: usize>(
     kc: usize,
     lp: *const f32,
     rp: *const f32,
@@ -356,7 +363,7 @@ unsafe fn micro<const H: usize>(
         let (b0, b1) = unsafe { (_mm512_loadu_ps(rp.add(q * PK_NR)), _mm512_loadu_ps(rp.add(q * PK_NR + 16))) };
         for (i, row) in acc.iter_mut().enumerate() {
             // SAFETY: row i < H, column q < kc of L.
-            let x = _mm512_set1_ps(unsafe { *lp.add(q * H + i) });
+            let x = _mm512_set1_ps(unsafe { *lp.add(if LK == 0 { q * H + i } else { i * LK + q }) });
             row[0] = _mm512_fmadd_ps(x, b0, row[0]);
             row[1] = _mm512_fmadd_ps(x, b1, row[1]);
         }
@@ -418,7 +425,7 @@ unsafe fn micro<const H: usize>(
 #[inline]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn micro_h(
+unsafe fn micro_h<const LK: usize>(
     h: usize,
     kc: usize,
     lp: *const f32,
@@ -433,7 +440,7 @@ unsafe fn micro_h(
         ($($h:literal)*) => {
             match h {
                 // SAFETY: forwarded contract with H = h.
-                $($h => unsafe { micro::<$h>(kc, lp, rp, p, ldp, nr, accumulate, pf) },)*
+                $($h => unsafe { micro::<$h, LK>(kc, lp, rp, p, ldp, nr, accumulate, pf) },)*
                 _ => {}
             }
         };
@@ -467,6 +474,32 @@ unsafe fn pack_l(rows: usize, kc: usize, src: *const f32, ld: usize, dst: *mut f
             unsafe { _mm512_mask_storeu_ps(dst.add((q0 + c) * rows), rm, *tc) };
         }
         q0 += 16;
+    }
+}
+
+/// `dst[r * LK + q] = src[r * ld + q]` for `r < rows`, `q < kc`: rows of `L` by plain copies (for
+/// an `L` panel that stays in L1, where one stream per row costs nothing and copies are cheaper
+/// than [`pack_l`]'s transposes).
+///
+/// # Safety
+/// AVX-512 F; `src` has `rows` rows (stride `ld`) of `kc` readable floats; `dst` has
+/// `rows * LK` writable floats; `kc <= LK`.
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn pack_rows<const LK: usize>(rows: usize, kc: usize, src: *const f32, ld: usize, dst: *mut f32) {
+    let (full, tail) = (kc / 16, lane_mask(kc % 16));
+    for r in 0..rows {
+        // SAFETY: row r < rows of both; q + 16 <= kc for the full vectors, the masked tail
+        // touches only the kc % 16 floats left.
+        unsafe {
+            let (s, d) = (src.add(r * ld), dst.add(r * LK));
+            for v in 0..full {
+                _mm512_storeu_ps(d.add(16 * v), _mm512_loadu_ps(s.add(16 * v)));
+            }
+            if !kc.is_multiple_of(16) {
+                _mm512_mask_storeu_ps(d.add(16 * full), tail, _mm512_maskz_loadu_ps(tail, s.add(16 * full)));
+            }
+        }
     }
 }
 
@@ -639,7 +672,7 @@ unsafe fn packed_direct<const TRANS: bool>(
                     // SAFETY: rows i..i+h of the L block, the R panel, rows i..i+h and columns
                     // jr..jr+nr of C.
                     unsafe {
-                        micro_h(h, kc, lp.add(i * kcb), rp, pc.add(i * ldc + jr), ldc, nr, true, next(t));
+                        micro_h::<0>(h, kc, lp.add(i * kcb), rp, pc.add(i * ldc + jr), ldc, nr, true, next(t));
                     }
                     i += h;
                     t += 1;
@@ -674,7 +707,7 @@ unsafe fn packed_transposed(
     let kcb = bl.kc;
     let ldt = m.div_ceil(16) * 16;
     let (rpk, rest) = scratch.split_at_mut(m.div_ceil(PK_NR) * PK_NR * kcb);
-    let (lbuf, rest) = rest.split_at_mut(PK_MR * kcb);
+    let (lbuf, rest) = rest.split_at_mut(PK_MR * LBUF_LD);
     let nb = ct_rows(bl, m, ldt).min(n);
     let ct = &mut rest[..nb * ldt];
     let (rpk, lbuf, ct) = (rpk.as_mut_ptr(), lbuf.as_mut_ptr(), ct.as_mut_ptr());
@@ -696,7 +729,7 @@ unsafe fn packed_transposed(
             while i < nbl {
                 let h = panel_height(nbl, i);
                 // SAFETY: rows jb+i .. jb+i+h < n of W, columns kb..kb+kc; h <= PK_MR rows of lbuf.
-                unsafe { pack_l(h, kc, pw.add((jb + i) * ldw + kb), ldw, lbuf) };
+                unsafe { pack_rows::<LBUF_LD>(h, kc, pw.add((jb + i) * ldw + kb), ldw, lbuf) };
                 // Prefetch the next panel of W rows (in loop order) while this one is used.
                 let (ni, nkb) = if i + h < nbl {
                     (jb + i + h, kb)
@@ -725,7 +758,7 @@ unsafe fn packed_transposed(
                     };
                     // SAFETY: rows i..i+h < nb of the Cᵀ block, columns ir..ir+nr <= m <= ldt.
                     unsafe {
-                        micro_h(
+                        micro_h::<LBUF_LD>(
                             h,
                             kc,
                             lbuf,
