@@ -892,11 +892,13 @@ pub(super) enum NtPath {
 /// The cheapest [`NtPath`] for a shape, by a cycle model of this engine: tiles run at one
 /// 16-lane FMA per cycle and port (`m'·n·k / 32`, `m'` the rows the tiles really compute), a
 /// transpose costs a shuffle per float (`/ 4` vector-wide, twice: loads and shuffles share the
-/// ports); the dot kernel runs at about half the tile rate.
+/// ports); the dot kernel runs at about half the tile rate. Transposing all of `W` for `Direct`
+/// measured about twice the model's cost (`n·k / 2`): with `/ 4`, 16×256×256 ran `Direct` at 24–33%
+/// of peak against 30–40% for `Dot`, in alternating runs.
 pub(super) fn nt_path(m: usize, n: usize, k: usize) -> NtPath {
     let tiles = |rows: usize| rows * n * k / 32;
     let dot = 2 * tiles(m);
-    let direct = tiles(m) + n * k / 4;
+    let direct = tiles(m) + n * k / 2;
     let transposed = tiles(m.div_ceil(PK_NR) * PK_NR) + m * (n + k) / 4;
     if dot <= direct && dot <= transposed {
         NtPath::Dot
