@@ -70,9 +70,10 @@ fn check(kern: Blocked, name: &str, m: usize, n: usize, k: usize) {
 
 #[test]
 fn every_forced_path_matches_the_naive_product_across_blocks() {
-    let l1 = cache_sizes().l1d;
-    // k past two of the largest k blocks; m past the AVX2 row block; every tile remainder.
-    let k_big = 2 * (l1 / 4 / 16).clamp(64, 1024) + 37;
+    // k past two of the largest k block any path uses (the AVX-512 dot kernel's: 6 rows in three
+    // quarters of L1d, at least the packed engines' 1024); m past the AVX2 row block; every tile
+    // remainder.
+    let k_big = 2 * (cache_sizes().l1d * 3 / 16 / 6 / 16 * 16).clamp(1024, 4096) + 37;
     let shapes = [
         (1, 300, k_big),
         (5, 40, 70),

@@ -13,14 +13,28 @@ use core::arch::x86_64::{
 };
 
 use super::blocking::Blocking;
+use super::detect::{CacheSizes, cache_sizes};
 use super::dims::GemmDims;
 
 const NT_MR: usize = 6;
 const NT_NR: usize = 4;
-/// `k` block of `gemm_nt`: a 6-row `A` tile of `NT_KC` floats (24 KiB) stays in L1.
-const NT_KC: usize = 1024;
-/// Rows of `W` per block (`NT_NB × NT_KC` floats, 512 KiB, stay in L2).
-const NT_NB: usize = 128;
+
+/// The dot-product kernel's blocks from the caches: the `k` block `kc` of a 6-row `A` tile fills
+/// three quarters of L1d (a multiple of 16 in `[64, 4096]`), and the rows of `W` per block, `kc`
+/// floats each, fill half of L2 (at least 8). On a 32 KiB / 1 MiB core: 1024 and 128, the values
+/// first tuned there by measurement.
+const fn dot_blocks(c: CacheSizes) -> (usize, usize) {
+    let kc = c.l1d / 4 * 3 / 4 / NT_MR / 16 * 16;
+    let kc = if kc < 64 {
+        64
+    } else if kc > 4096 {
+        4096
+    } else {
+        kc
+    };
+    let rows = c.l2 / 4 / 2 / kc;
+    (kc, if rows < 8 { 8 } else { rows })
+}
 
 /// `[s(v0), s(v1), s(v2), s(v3)]`, each `s` the sum of the 16 lanes.
 #[inline]
@@ -148,8 +162,9 @@ unsafe fn gemm_nt_impl(dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: us
     let GemmDims { m, n, k } = dims;
     // One row of A: a GEMV, 8 rows of W at a time to keep 8 FMA chains in flight.
     let (mr_full, nr_full) = if m == 1 { (1, 8) } else { (NT_MR, NT_NR) };
-    // Split k into equal blocks of at most NT_KC (multiples of 16 but the last).
-    let blocks = k.div_ceil(NT_KC);
+    let (nt_kc, nt_nb) = dot_blocks(cache_sizes());
+    // Split k into equal blocks of at most nt_kc (multiples of 16 but the last).
+    let blocks = k.div_ceil(nt_kc);
     let kc_step = k.div_ceil(blocks).div_ceil(16) * 16;
     let (pa, pw, pc) = (a.as_ptr(), w.as_ptr(), c.as_mut_ptr());
     let mut kb = 0;
@@ -157,7 +172,7 @@ unsafe fn gemm_nt_impl(dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: us
         let kc = kc_step.min(k - kb);
         let mut nb = 0;
         while nb < n {
-            let ne = (nb + NT_NB).min(n);
+            let ne = (nb + nt_nb).min(n);
             let mut i = 0;
             while i < m {
                 let mr = mr_full.min(m - i);
@@ -938,7 +953,14 @@ mod tests {
     use std::vec;
     use std::vec::Vec;
 
-    use super::{GemmDims, NtPath, gemm_nn, gemm_nt_packed, packed_scratch_len};
+    use super::{CacheSizes, GemmDims, NtPath, dot_blocks, gemm_nn, gemm_nt_packed, packed_scratch_len};
+
+    #[test]
+    fn dot_blocks_follow_the_caches() {
+        assert_eq!(dot_blocks(CacheSizes { l1d: 32 * 1024, l2: 1024 * 1024 }), (1024, 128));
+        assert_eq!(dot_blocks(CacheSizes { l1d: 48 * 1024, l2: 2 * 1024 * 1024 }), (1536, 170));
+        assert_eq!(dot_blocks(CacheSizes { l1d: 1024, l2: 4096 }), (64, 8));
+    }
 
     fn rng_vec(n: usize, seed: &mut u64) -> Vec<f32> {
         (0..n)
