@@ -13,7 +13,8 @@
 //! once, an outer-product `gemm_nn` over 4-row panels; LLVM vectorizes their lane loops).
 
 use core::arch::x86_64::{
-    __m256, _mm256_add_ps, _mm256_broadcast_ss, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_setzero_ps, _mm256_storeu_ps,
+    __m256, _mm256_add_ps, _mm256_broadcast_ss, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_permute2f128_ps,
+    _mm256_setzero_ps, _mm256_shuffle_ps, _mm256_storeu_ps, _mm256_unpackhi_ps, _mm256_unpacklo_ps,
 };
 
 use super::blocking::Blocking;
@@ -68,9 +69,21 @@ fn pack_b<const TRANS: bool>(src: &[f32], ld: usize, j: usize, nr: usize, kb: us
         if nr < NR {
             bp.fill(0.0);
         }
+        // Whole 8 × 8 blocks by in-register transposes, the ragged rest by scalar copies.
+        let (s8, q8) = (nr / 8 * 8, kc / 8 * 8);
+        for s0 in (0..s8).step_by(8) {
+            for q0 in (0..q8).step_by(8) {
+                // SAFETY: rows j + s0 .. j + s0 + 8 <= j + nr of the right operand, columns
+                // kb + q0 .. kb + q0 + 8 <= kb + kc, each inside `src` (the caller checked the
+                // operand for these rows and columns); 8 rows of `bp` from (q0, s0), inside its
+                // `16 kc` floats. AVX2 is present (this engine's precondition).
+                unsafe { transpose8(src.as_ptr().add((j + s0) * ld + kb + q0), ld, bp.as_mut_ptr().add(q0 * NR + s0)) };
+            }
+        }
         for s in 0..nr {
             let row = &src[(j + s) * ld + kb..][..kc];
-            for (q, v) in row.iter().enumerate() {
+            let from = if s < s8 { q8 } else { 0 };
+            for (q, v) in row.iter().enumerate().skip(from) {
                 bp[q * NR + s] = *v;
             }
         }
@@ -80,6 +93,49 @@ fn pack_b<const TRANS: bool>(src: &[f32], ld: usize, j: usize, nr: usize, kb: us
             dst[..nr].copy_from_slice(row);
             dst[nr..].fill(0.0);
         }
+    }
+}
+
+/// `dst[u * 16 + t] = src[t * ld + u]` for `t, u < 8`: one 8 × 8 block into a right-hand panel.
+///
+/// # Safety
+/// AVX2; `src` has 8 rows (stride `ld`) of 8 readable floats, `dst` 8 rows (stride 16) of 8
+/// writable floats.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn transpose8(src: *const f32, ld: usize, dst: *mut f32) {
+    // SAFETY: rows t < 8 of src, 8 floats each (contract).
+    let r: [__m256; 8] = core::array::from_fn(|t| unsafe { _mm256_loadu_ps(src.add(t * ld)) });
+    // Pairs of rows interleaved, then quadruples, then the 128-bit halves swapped into place.
+    let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+    let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+    let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+    let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+    let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+    let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+    let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+    let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+    let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+    let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+    let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+    let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+    let u4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+    let u5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+    let u6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+    let u7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+    let out = [
+        _mm256_permute2f128_ps::<0x20>(u0, u4),
+        _mm256_permute2f128_ps::<0x20>(u1, u5),
+        _mm256_permute2f128_ps::<0x20>(u2, u6),
+        _mm256_permute2f128_ps::<0x20>(u3, u7),
+        _mm256_permute2f128_ps::<0x31>(u0, u4),
+        _mm256_permute2f128_ps::<0x31>(u1, u5),
+        _mm256_permute2f128_ps::<0x31>(u2, u6),
+        _mm256_permute2f128_ps::<0x31>(u3, u7),
+    ];
+    for (u, v) in out.iter().enumerate() {
+        // SAFETY: row u < 8 of dst, 8 floats (contract).
+        unsafe { _mm256_storeu_ps(dst.add(u * NR), *v) };
     }
 }
 
