@@ -76,6 +76,7 @@ fn every_forced_path_matches_the_naive_product_across_blocks() {
     let k_big = 2 * (cache_sizes().l1d * 3 / 16 / 6 / 16 * 16).clamp(1024, 4096) + 37;
     let shapes = [
         (1, 300, k_big),
+        (3, 21, 50),
         (5, 40, 70),
         (6, 16, 1),
         (7, 33, k_big),

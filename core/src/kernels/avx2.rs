@@ -8,13 +8,14 @@
 //! from `W` for `gemm_nt`. Loop order: `k` blocks of `kc`, row blocks of `mc` (packed once, in L2),
 //! 16-column panels, 6-row tiles; `kc` and `mc` come from the caches ([`Blocking`]).
 //!
-//! Fewer than [`MIN_ROWS`] rows would leave most of a 6-row tile idle; those products run the
-//! portable kernels compiled with AVX2 enabled (a dot-product `gemm_nt` that reads each weight
-//! once, an outer-product `gemm_nn` over 4-row panels; LLVM vectorizes their lane loops).
+//! Fewer than [`MIN_ROWS`] rows would leave most of a 6-row tile idle; those products read the
+//! weights once instead: `gemm_nt` on the portable dot-product kernel compiled with AVX2 enabled
+//! (LLVM vectorizes its lane loops), `gemm_nn` by streaming four rows of `B` at a time into every
+//! row of `C`.
 
 use core::arch::x86_64::{
     __m256, _mm256_add_ps, _mm256_broadcast_ss, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_permute2f128_ps,
-    _mm256_setzero_ps, _mm256_shuffle_ps, _mm256_storeu_ps, _mm256_unpackhi_ps, _mm256_unpacklo_ps,
+    _mm256_set1_ps, _mm256_setzero_ps, _mm256_shuffle_ps, _mm256_storeu_ps, _mm256_unpackhi_ps, _mm256_unpacklo_ps,
 };
 
 use super::blocking::Blocking;
@@ -286,17 +287,94 @@ pub(super) fn gemm_nn(
     ldc: usize,
     scratch: &mut [f32],
 ) {
-    #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    fn small(dims: GemmDims, a: &[f32], lda: usize, b: &[f32], ldb: usize, c: &mut [f32], ldc: usize, s: &mut [f32]) {
-        portable::gemm_nn(dims, a, lda, b, ldb, c, ldc, s);
+    let GemmDims { m, n, k } = dims;
+    if m >= MIN_ROWS {
+        // SAFETY: this path is only chosen when AVX2 and FMA are present; slices and scratch
+        // checked by the caller.
+        unsafe { packed::<false>(dims, a, lda, b, ldb, c, ldc, scratch) };
+        return;
     }
-    // SAFETY (both): as in `gemm_nt`.
-    unsafe {
-        if dims.m < MIN_ROWS {
-            small(dims, a, lda, b, ldb, c, ldc, scratch);
-        } else {
-            packed::<false>(dims, a, lda, b, ldb, c, ldc, scratch);
+    let (pa, pb, pc) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+    let mut i = 0;
+    while i < m {
+        // SAFETY: AVX2 and FMA present (this path's precondition); rows i.. of A and C, all of B
+        // lie in the checked slices.
+        unsafe {
+            let (pa, pc) = (pa.add(i * lda), pc.add(i * ldc));
+            match m - i {
+                1 => nn_stream::<1>(n, k, pa, lda, pb, ldb, pc, ldc),
+                2 => nn_stream::<2>(n, k, pa, lda, pb, ldb, pc, ldc),
+                3 => nn_stream::<3>(n, k, pa, lda, pb, ldb, pc, ldc),
+                _ => nn_stream::<4>(n, k, pa, lda, pb, ldb, pc, ldc),
+            }
         }
+        i += 4;
+    }
+}
+
+/// `C[R×n] += A[R×k] B` for `R <= 4` rows: four rows of `B` at a time, each read once and
+/// multiplied into every row of `C` (which stays in L1); the last `n % 8` columns scalar.
+///
+/// # Safety
+/// AVX2 and FMA; `a` has `R` rows (stride `lda`) of `k` floats, `b` `k` rows (stride `ldb`) of `n`,
+/// `c` `R` rows (stride `ldc`) of `n` writable floats.
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn nn_stream<const R: usize>(
+    n: usize,
+    k: usize,
+    a: *const f32,
+    lda: usize,
+    b: *const f32,
+    ldb: usize,
+    c: *mut f32,
+    ldc: usize,
+) {
+    const U: usize = 4;
+    let n8 = n / 8 * 8;
+    let mut q = 0;
+    while q < k {
+        let u = U.min(k - q);
+        // x[i][t] = A[i][q + t] broadcast (zero past u, so the rows of B past k are never read).
+        let mut x = [[_mm256_setzero_ps(); U]; R];
+        for (i, xi) in x.iter_mut().enumerate() {
+            for (t, xt) in xi.iter_mut().enumerate().take(u) {
+                // SAFETY: row i < R of A, column q + t < k.
+                *xt = _mm256_set1_ps(unsafe { *a.add(i * lda + q + t) });
+            }
+        }
+        let mut j = 0;
+        while j < n8 {
+            let mut bv = [_mm256_setzero_ps(); U];
+            for (t, bt) in bv.iter_mut().enumerate().take(u) {
+                // SAFETY: row q + t < k of B, columns j .. j + 8 <= n.
+                *bt = unsafe { _mm256_loadu_ps(b.add((q + t) * ldb + j)) };
+            }
+            for (i, xi) in x.iter().enumerate() {
+                // SAFETY: row i < R of C, columns j .. j + 8 <= n.
+                unsafe {
+                    let p = c.add(i * ldc + j);
+                    let mut v = _mm256_loadu_ps(p);
+                    for (xt, bt) in xi.iter().zip(&bv) {
+                        v = _mm256_fmadd_ps(*xt, *bt, v);
+                    }
+                    _mm256_storeu_ps(p, v);
+                }
+            }
+            j += 8;
+        }
+        for jj in n8..n {
+            for i in 0..R {
+                // SAFETY: row i < R, column jj < n of C; rows q + t < k of B and columns of A.
+                unsafe {
+                    let mut acc = *c.add(i * ldc + jj);
+                    for t in 0..u {
+                        acc += *a.add(i * lda + q + t) * *b.add((q + t) * ldb + jj);
+                    }
+                    *c.add(i * ldc + jj) = acc;
+                }
+            }
+        }
+        q += u;
     }
 }
