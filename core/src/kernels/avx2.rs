@@ -41,58 +41,30 @@ pub(super) const fn scratch_len(bl: Blocking, m: usize) -> usize {
     rows.div_ceil(MR) * MR * bl.kc + bl.kc * NR
 }
 
-/// Packs rows `i0 .. i0 + rows` (`rows <= mc`), columns `kb .. kb + kc` of `A` into 6-row
-/// micro-panels: `ap[(p kc + q) 6 + r] = A[i0 + 6 p + r][kb + q]`, zero past the last row.
-fn pack_a(a: &[f32], lda: usize, i0: usize, rows: usize, kb: usize, kc: usize, ap: &mut [f32]) {
-    for (p, panel) in ap.chunks_exact_mut(kc * MR).take(rows.div_ceil(MR)).enumerate() {
-        for r in 0..MR {
-            let row = 6 * p + r;
-            if row < rows {
-                let src = &a[(i0 + row) * lda + kb..][..kc];
-                for (q, v) in src.iter().enumerate() {
-                    panel[q * MR + r] = *v;
-                }
-            } else {
-                for q in 0..kc {
-                    panel[q * MR + r] = 0.0;
-                }
-            }
+/// One right-hand panel of `Wᵀ` (`W` is `[n×k]`, stride `ld`): columns `j .. j + nr` (`nr <= 16`),
+/// `k` range `kb .. kb + kc`, `bp[q 16 + s] = W[j + s][kb + q]`, zero for `s >= nr`. (Panels of a
+/// row-major `B` are [`portable::pack_b`]'s, the same layout.)
+fn pack_bt(src: &[f32], ld: usize, j: usize, nr: usize, kb: usize, kc: usize, bp: &mut [f32]) {
+    let bp = &mut bp[..kc * NR];
+    if nr < NR {
+        bp.fill(0.0);
+    }
+    // Whole 8 × 8 blocks by in-register transposes, the ragged rest by scalar copies.
+    let (s8, q8) = (nr / 8 * 8, kc / 8 * 8);
+    for s0 in (0..s8).step_by(8) {
+        for q0 in (0..q8).step_by(8) {
+            // SAFETY: rows j + s0 .. j + s0 + 8 <= j + nr of the right operand, columns
+            // kb + q0 .. kb + q0 + 8 <= kb + kc, each inside `src` (the caller checked the
+            // operand for these rows and columns); 8 rows of `bp` from (q0, s0), inside its
+            // `16 kc` floats. AVX2 is present (this engine's precondition).
+            unsafe { transpose8(src.as_ptr().add((j + s0) * ld + kb + q0), ld, bp.as_mut_ptr().add(q0 * NR + s0)) };
         }
     }
-}
-
-/// One right-hand panel of columns `j .. j + nr` (`nr <= 16`), `k` range `kb .. kb + kc`:
-/// `bp[q 16 + s] = R[kb + q][j + s]`, zero for `s >= nr`; `R = B` (`[k×n]`, stride `ld`) or, with
-/// `TRANS`, `R = Wᵀ` (`W` is `[n×k]`).
-fn pack_b<const TRANS: bool>(src: &[f32], ld: usize, j: usize, nr: usize, kb: usize, kc: usize, bp: &mut [f32]) {
-    let bp = &mut bp[..kc * NR];
-    if TRANS {
-        if nr < NR {
-            bp.fill(0.0);
-        }
-        // Whole 8 × 8 blocks by in-register transposes, the ragged rest by scalar copies.
-        let (s8, q8) = (nr / 8 * 8, kc / 8 * 8);
-        for s0 in (0..s8).step_by(8) {
-            for q0 in (0..q8).step_by(8) {
-                // SAFETY: rows j + s0 .. j + s0 + 8 <= j + nr of the right operand, columns
-                // kb + q0 .. kb + q0 + 8 <= kb + kc, each inside `src` (the caller checked the
-                // operand for these rows and columns); 8 rows of `bp` from (q0, s0), inside its
-                // `16 kc` floats. AVX2 is present (this engine's precondition).
-                unsafe { transpose8(src.as_ptr().add((j + s0) * ld + kb + q0), ld, bp.as_mut_ptr().add(q0 * NR + s0)) };
-            }
-        }
-        for s in 0..nr {
-            let row = &src[(j + s) * ld + kb..][..kc];
-            let from = if s < s8 { q8 } else { 0 };
-            for (q, v) in row.iter().enumerate().skip(from) {
-                bp[q * NR + s] = *v;
-            }
-        }
-    } else {
-        for (q, dst) in bp.chunks_exact_mut(NR).enumerate() {
-            let row = &src[(kb + q) * ld + j..][..nr];
-            dst[..nr].copy_from_slice(row);
-            dst[nr..].fill(0.0);
+    for s in 0..nr {
+        let row = &src[(j + s) * ld + kb..][..kc];
+        let from = if s < s8 { q8 } else { 0 };
+        for (q, v) in row.iter().enumerate().skip(from) {
+            bp[q * NR + s] = *v;
         }
     }
 }
@@ -225,11 +197,15 @@ unsafe fn packed<const TRANS: bool>(
         let mut ic = 0;
         while ic < m {
             let rows = bl.mc.min(m - ic);
-            pack_a(a, lda, ic, rows, kb, kc, ap);
+            portable::pack_a::<MR>(rows, kb, kc, &a[ic * lda..], lda, ap);
             let mut j = 0;
             while j < n {
                 let nr = NR.min(n - j);
-                pack_b::<TRANS>(r, ldr, j, nr, kb, kc, bp);
+                if TRANS {
+                    pack_bt(r, ldr, j, nr, kb, kc, bp);
+                } else {
+                    portable::pack_b::<NR>(kb, kc, j, nr, r, ldr, bp);
+                }
                 let mut i = 0;
                 while i < rows {
                     let mr = MR.min(rows - i);
