@@ -72,11 +72,14 @@ fn check(kern: Blocked, name: &str, m: usize, n: usize, k: usize) {
 fn every_forced_path_matches_the_naive_product_across_blocks() {
     // k past two of the largest k block any path uses (the AVX-512 dot kernel's: 6 rows in three
     // quarters of L1d, at least the packed engines' 1024); m past the AVX2 row block; every tile
-    // remainder.
+    // remainder (for the few-row dot kernels: fewer columns than one tile, k below one vector).
     let k_big = 2 * (cache_sizes().l1d * 3 / 16 / 6 / 16 * 16).clamp(1024, 4096) + 37;
     let shapes = [
         (1, 300, k_big),
+        (1, 7, 5),
+        (2, 3, 7),
         (3, 21, 50),
+        (4, 8, 16),
         (5, 40, 70),
         (6, 16, 1),
         (7, 33, k_big),

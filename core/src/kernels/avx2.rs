@@ -9,13 +9,14 @@
 //! 16-column panels, 6-row tiles; `kc` and `mc` come from the caches ([`Blocking`]).
 //!
 //! Fewer than [`MIN_ROWS`] rows would leave most of a 6-row tile idle; those products read the
-//! weights once instead: `gemm_nt` on the portable dot-product kernel compiled with AVX2 enabled
-//! (LLVM vectorizes its lane loops), `gemm_nn` by streaming four rows of `B` at a time into every
-//! row of `C`.
+//! weights once instead: `gemm_nt` as dot products (one row of `A` against eight rows of `W`, or two
+//! against four: eight accumulator chains either way, enough for 2 FMA ports × 4 cycles of latency),
+//! `gemm_nn` by streaming four rows of `B` at a time into every row of `C`.
 
 use core::arch::x86_64::{
-    __m256, _mm256_add_ps, _mm256_broadcast_ss, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_permute2f128_ps,
-    _mm256_set1_ps, _mm256_setzero_ps, _mm256_shuffle_ps, _mm256_storeu_ps, _mm256_unpackhi_ps, _mm256_unpacklo_ps,
+    __m128, __m256, _mm_add_ps, _mm_storeu_ps, _mm256_add_ps, _mm256_broadcast_ss, _mm256_castps256_ps128,
+    _mm256_extractf128_ps, _mm256_fmadd_ps, _mm256_hadd_ps, _mm256_loadu_ps, _mm256_permute2f128_ps, _mm256_set1_ps,
+    _mm256_setzero_ps, _mm256_shuffle_ps, _mm256_storeu_ps, _mm256_unpackhi_ps, _mm256_unpacklo_ps,
 };
 
 use super::blocking::Blocking;
@@ -235,20 +236,7 @@ pub(super) fn gemm_nt(
     ldc: usize,
     scratch: &mut [f32],
 ) {
-    #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    fn small(dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: usize, c: &mut [f32], ldc: usize) {
-        portable::gemm_nt(dims, a, lda, w, ldw, c, ldc);
-    }
-    // SAFETY (both): this path is only chosen when AVX2 and FMA are present; slices and scratch
-    // checked by the caller.
-    unsafe {
-        if dims.m < MIN_ROWS {
-            small(dims, a, lda, w, ldw, c, ldc);
-        } else {
-            packed::<true>(dims, a, lda, w, ldw, c, ldc, scratch);
-        }
-    }
+    gemm::<true>(dims, a, lda, w, ldw, c, ldc, scratch);
 }
 
 /// `C[m×n] += A[m×k] B` (bounds and scratch checked by the caller; AVX2 and FMA present).
@@ -263,28 +251,152 @@ pub(super) fn gemm_nn(
     ldc: usize,
     scratch: &mut [f32],
 ) {
+    gemm::<false>(dims, a, lda, b, ldb, c, ldc, scratch);
+}
+
+/// `C += A Rᵀ` (`TRANS`, `R = W` is `[n×k]`) or `C += A R` (`R = B` is `[k×n]`): on the packed
+/// engine from [`MIN_ROWS`] rows, else a few rows at a time reading `R` once per group
+/// ([`dot_rows`] for two rows, [`nn_stream`] for four).
+#[allow(clippy::too_many_arguments)]
+fn gemm<const TRANS: bool>(
+    dims: GemmDims,
+    a: &[f32],
+    lda: usize,
+    r: &[f32],
+    ldr: usize,
+    c: &mut [f32],
+    ldc: usize,
+    scratch: &mut [f32],
+) {
     let GemmDims { m, n, k } = dims;
     if m >= MIN_ROWS {
         // SAFETY: this path is only chosen when AVX2 and FMA are present; slices and scratch
         // checked by the caller.
-        unsafe { packed::<false>(dims, a, lda, b, ldb, c, ldc, scratch) };
+        unsafe { packed::<TRANS>(dims, a, lda, r, ldr, c, ldc, scratch) };
         return;
     }
-    let (pa, pb, pc) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+    let (pa, pr, pc) = (a.as_ptr(), r.as_ptr(), c.as_mut_ptr());
+    let group = if TRANS { 2 } else { 4 };
     let mut i = 0;
     while i < m {
-        // SAFETY: AVX2 and FMA present (this path's precondition); rows i.. of A and C, all of B
-        // lie in the checked slices.
+        // SAFETY: AVX2 and FMA present (this path's precondition); rows i .. min(i + group, m) of
+        // A and C and all of R lie in the checked slices.
         unsafe {
             let (pa, pc) = (pa.add(i * lda), pc.add(i * ldc));
-            match m - i {
-                1 => nn_stream::<1>(n, k, pa, lda, pb, ldb, pc, ldc),
-                2 => nn_stream::<2>(n, k, pa, lda, pb, ldb, pc, ldc),
-                3 => nn_stream::<3>(n, k, pa, lda, pb, ldb, pc, ldc),
-                _ => nn_stream::<4>(n, k, pa, lda, pb, ldb, pc, ldc),
+            match (TRANS, m - i) {
+                (true, 1) => dot_rows::<1, 8>(n, k, pa, lda, pr, ldr, pc, ldc),
+                (true, _) => dot_rows::<2, 4>(n, k, pa, lda, pr, ldr, pc, ldc),
+                (false, 1) => nn_stream::<1>(n, k, pa, lda, pr, ldr, pc, ldc),
+                (false, 2) => nn_stream::<2>(n, k, pa, lda, pr, ldr, pc, ldc),
+                (false, 3) => nn_stream::<3>(n, k, pa, lda, pr, ldr, pc, ldc),
+                (false, _) => nn_stream::<4>(n, k, pa, lda, pr, ldr, pc, ldc),
             }
         }
-        i += 4;
+        i += group;
+    }
+}
+
+/// `[Σ v[0], Σ v[1], Σ v[2], Σ v[3]]`, each `Σ` the sum of the 8 lanes.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn hsum4(v: &[__m256]) -> __m128 {
+    // Per 128-bit half: [Σ v0, Σ v1, Σ v2, Σ v3] over that half's four lanes.
+    let t = _mm256_hadd_ps(_mm256_hadd_ps(v[0], v[1]), _mm256_hadd_ps(v[2], v[3]));
+    _mm_add_ps(_mm256_castps256_ps128(t), _mm256_extractf128_ps::<1>(t))
+}
+
+/// `C[R×n] += A[R×k] Wᵀ` for `R <= 2` rows: `NW` rows of `W` at a time (`NW` a multiple of 4), each
+/// read once for all `R` rows, and the last `n % NW` rows of `W` one by one.
+///
+/// # Safety
+/// AVX2 and FMA; `a` has `R` rows (stride `lda`) and `w` `n` rows (stride `ldw`) of `k` readable
+/// floats; `c` has `R` rows (stride `ldc`) of `n` writable floats.
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn dot_rows<const R: usize, const NW: usize>(
+    n: usize,
+    k: usize,
+    a: *const f32,
+    lda: usize,
+    w: *const f32,
+    ldw: usize,
+    c: *mut f32,
+    ldc: usize,
+) {
+    let mut j = 0;
+    while j + NW <= n {
+        // SAFETY: rows j .. j + NW <= n of W and columns j .. j + NW of C (the caller's bounds).
+        unsafe { dot_tile::<R, NW>(k, a, lda, w.add(j * ldw), ldw, c.add(j), ldc) };
+        j += NW;
+    }
+    while j < n {
+        // SAFETY: row j < n of W, column j of C.
+        unsafe { dot_tile::<R, 1>(k, a, lda, w.add(j * ldw), ldw, c.add(j), ldc) };
+        j += 1;
+    }
+}
+
+/// `C[R×NW] += A[R×k] W[NW×k]ᵀ`: `R·NW` dot products, 8 lanes at a time, the last `k % 8` terms
+/// scalar. `NW` is 1 or a multiple of 4.
+///
+/// # Safety
+/// AVX2 and FMA; rows `0..R` of `a` (stride `lda`) and `0..NW` of `w` (stride `ldw`) have `k`
+/// readable floats; `c` has `R` rows (stride `ldc`) of `NW` writable floats.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dot_tile<const R: usize, const NW: usize>(
+    k: usize,
+    a: *const f32,
+    lda: usize,
+    w: *const f32,
+    ldw: usize,
+    c: *mut f32,
+    ldc: usize,
+) {
+    let mut acc = [[_mm256_setzero_ps(); NW]; R];
+    let k8 = k / 8 * 8;
+    let mut q = 0;
+    while q < k8 {
+        let mut x = [_mm256_setzero_ps(); R];
+        for (i, xi) in x.iter_mut().enumerate() {
+            // SAFETY: row i < R of A, columns q .. q + 8 <= k.
+            *xi = unsafe { _mm256_loadu_ps(a.add(i * lda + q)) };
+        }
+        for jj in 0..NW {
+            // SAFETY: row jj < NW of W, columns q .. q + 8 <= k.
+            let wv = unsafe { _mm256_loadu_ps(w.add(jj * ldw + q)) };
+            for (acc_i, xi) in acc.iter_mut().zip(&x) {
+                acc_i[jj] = _mm256_fmadd_ps(*xi, wv, acc_i[jj]);
+            }
+        }
+        q += 8;
+    }
+    for (i, acc_i) in acc.iter().enumerate() {
+        let mut sums = [0.0f32; NW];
+        if NW == 1 {
+            let mut lanes = [0.0f32; 4];
+            // SAFETY: `lanes` holds 4 floats. (The other three accumulators are zero vectors.)
+            unsafe {
+                _mm_storeu_ps(
+                    lanes.as_mut_ptr(),
+                    hsum4(&[acc_i[0], _mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps()]),
+                );
+            }
+            sums[0] = lanes[0];
+        } else {
+            for (group, out) in acc_i.chunks_exact(4).zip(sums.chunks_exact_mut(4)) {
+                // SAFETY: `out` holds 4 floats.
+                unsafe { _mm_storeu_ps(out.as_mut_ptr(), hsum4(group)) };
+            }
+        }
+        for (jj, s) in sums.iter_mut().enumerate() {
+            for q in k8..k {
+                // SAFETY: row i < R of A, row jj < NW of W, column q < k.
+                *s += unsafe { *a.add(i * lda + q) * *w.add(jj * ldw + q) };
+            }
+            // SAFETY: row i < R, column jj < NW of C.
+            unsafe { *c.add(i * ldc + jj) += *s };
+        }
     }
 }
 
