@@ -97,7 +97,12 @@ def test_the_report_has_its_tables_and_plots(smoke, tmp_path):
     text = (report.path / "results.md").read_text()
     assert "Produced by `smoke`" in text and "| 10 | open_loop |" in text and "| 50 | 48.72 |" in text
     assert "## Disturbance suite" in text and all(f"### {kind}" in text for kind in cfg.eval.disturbances)
-    rows = json.loads((report.path / "summary.json").read_text())["rows"]
+    assert "## What changes the outcome here" in text and "**Paired outcomes.**" in text and "**The policy.**" in text
+    assert "**Its training data.**" in text and (workdir / "fit" / "latest.json").is_file()
+    summary = json.loads((report.path / "summary.json").read_text())
+    rows = summary["rows"]
+    monitored = sum(r["episodes"] for r in rows if r["variant"] != "open_loop")
+    assert summary["diagnosis"]["pairs"] == monitored  # every monitored episode has its open-loop twin
     variants = ("open_loop", "truncation", "truncation_ogg")
     assert {(r["disturbance"], r["horizon"], r["variant"]) for r in rows} == {
         (None, h, v) for h in cfg.eval.horizons for v in variants} | {

@@ -2,7 +2,8 @@
 
 Stages: ``collect`` (scripted experts into a LeRobotDataset), ``train-policy``, ``extract``,
 ``train-corrector``, ``eval``, ``report`` (each runs the ones before it, cached), plus ``expert-check``
-(expert success per task, the measurement behind ``tasks.DEFAULT_TASKS``), ``bench``, ``tune`` (a
+(expert success per task, the measurement behind ``tasks.DEFAULT_TASKS``), ``bench``, ``fit`` (the
+policy from its own demonstrations' initial states; ``report`` runs it too), ``tune`` (a
 detector preset from the tuning seeds), ``ship`` (a run's models into the package) and ``demo`` (the
 shipped models against open loop on one task).  Each finished stage is cached in
 ``<workdir>/<stage>/<key>/``: rerunning it with the same inputs prints ``cached`` and does nothing.
@@ -289,6 +290,24 @@ def _run_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fit_args(p: argparse.ArgumentParser) -> None:
+    from vla_corrector.experiments.metaworld.fit import FitParams
+
+    _pipeline_args(p, eval_args=True)
+    g = p.add_argument_group("fit")
+    g.add_argument("--fit-episodes", type=int, default=FitParams().episodes,
+                   help=f"demonstration initial states per task [{FitParams().episodes}]")
+
+
+def _run_fit(args: argparse.Namespace) -> int:
+    from vla_corrector.experiments.metaworld.fit import FitParams, run_fit
+
+    res = run_fit(args.workdir, _pipeline_config(args), FitParams(episodes=args.fit_episodes), workers=args.workers,
+                  ray_address=args.ray, progress=not args.no_progress, force=args.force)
+    _print_done(res)
+    return 0
+
+
 def _demo_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", default=None, help="task (default: the shipped models' task)")
     p.add_argument("--episodes", type=int, default=4, help="paired episodes per variant [4]")
@@ -346,6 +365,8 @@ _STAGES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callabl
              lambda p: _pipeline_args(p, eval_args=True), _run_pipeline_stage("eval")),
     "report": ("tables, plots and docs/results.md from the sweep (runs everything before it)",
                lambda p: _pipeline_args(p, eval_args=True), _run_pipeline_stage("report")),
+    "fit": ("the trained policy, open loop, from its own demonstrations' initial states: under-fitted or not",
+            _fit_args, _run_fit),
     "tune": ("a detector preset for this setting: the floor from an alarm budget on tuning-seed episodes",
              _tune_args, _run_tune),
     "demo": ("VLA-Corrector vs open loop on one task with the shipped policy and corrector (prints the table)",

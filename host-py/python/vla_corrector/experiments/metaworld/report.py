@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from vla_corrector.experiments.metaworld.evaluate import VARIANTS
-from vla_corrector.experiments.metaworld.stages import StageResult, cpu_model, load_done, run_stage
+from vla_corrector.experiments.metaworld.stages import StageResult, cpu_model, run_stage
 
 __all__ = ["aggregate", "markdown_table", "run_report", "PAPER"]
 
@@ -279,6 +279,99 @@ def _disturbance_plot(rows: Sequence[Mapping[str, Any]], out: Path) -> None:
     fig.savefig(out / "disturbances.png", dpi=110)
 
 
+def diagnose(episodes: Sequence[Mapping[str, Any]], traces: Mapping[str, Any],
+             policy_loss: Sequence[float] | None = None, fit: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Why monitoring changes the outcome or not, from the paired episodes.
+
+    * ``pairs``: monitored episodes whose open-loop twin (same disturbance, task, horizon and seed)
+      exists; ``gained`` / ``lost``: those that succeed where the twin fails / fail where it succeeds;
+      ``same_success_step``: both succeed at the same step (the runs agree up to the success).
+    * ``open_loop_by_horizon``: the open loop's success rate per horizon, undisturbed: the fixed-horizon
+      trade-off that truncation draws on (fresher chunks must succeed more often for a truncation to help).
+    * ``interrupts_after_success``: of the monitored successful episodes' interrupts, the share that
+      fall after the success step (they cannot change the outcome).
+    * ``policy_loss_tail``: the mean training loss over the last and the previous tenth of training;
+      a loss still falling says the policy is under-trained.
+    * ``fit``: ``fit.json`` of the ``fit`` stage (the policy, open loop, from its own demonstrations'
+      initial states), passed through.
+    """
+    twins = {(e.get("disturbance"), e["task"], e["horizon"], e["seed"]): e
+             for e in episodes if e["variant"] == "open_loop"}
+    pairs = gained = lost = same_step = 0
+    for e in episodes:
+        twin = twins.get((e.get("disturbance"), e["task"], e["horizon"], e["seed"]))
+        if e["variant"] == "open_loop" or twin is None:
+            continue
+        pairs += 1
+        gained += bool(e["success"]) and not twin["success"]
+        lost += bool(twin["success"]) and not e["success"]
+        same_step += bool(e["success"]) and e["success_step"] == twin["success_step"]
+    by_horizon: dict[int, list[bool]] = defaultdict(list)
+    for e in episodes:
+        if e["variant"] == "open_loop" and e.get("disturbance") is None:
+            by_horizon[e["horizon"]].append(bool(e["success"]))
+    after = total = 0
+    for e in episodes:
+        key = f"{e['cell']}/{e['seed']}:interrupt"
+        if e["variant"] == "open_loop" or not e["success"] or key not in traces:
+            continue
+        steps = np.flatnonzero(traces[key])
+        total += len(steps)
+        after += int(np.count_nonzero(steps >= e["success_step"]))
+    tail = None
+    if policy_loss is not None and len(policy_loss) >= 20:
+        tenth = len(policy_loss) // 10
+        tail = (float(np.mean(policy_loss[-tenth:])), float(np.mean(policy_loss[-2 * tenth:-tenth])))
+    return {
+        "pairs": pairs, "gained": gained, "lost": lost, "same_success_step": same_step,
+        "open_loop_by_horizon": {h: sum(v) / len(v) for h, v in sorted(by_horizon.items())},
+        "interrupts_in_successes": total,
+        "interrupts_after_success": after / total if total else None,
+        "policy_loss_tail": tail,
+        "fit": dict(fit) if fit is not None else None,
+    }
+
+
+def _diagnosis_text(d: Mapping[str, Any]) -> str:
+    """The findings of :func:`diagnose` as sentences with their numbers."""
+    lines = [f"- **Paired outcomes.** Of {d['pairs']} monitored episodes (truncation or truncation + OGG) with an "
+             f"open-loop twin (same task, horizon, disturbance and initial state), {d['gained']} succeed where the twin "
+             f"fails and {d['lost']} fail where it succeeds; {d['same_success_step']} succeed at the very step the "
+             "twin does, so the two runs agree up to the success."]
+    ol = d["open_loop_by_horizon"]
+    if ol:
+        shares = ", ".join(f"H{h} {100 * v:.1f}%" for h, v in ol.items())
+        lines.append(f"- **The fixed-horizon trade-off.** Open-loop success by horizon (undisturbed): {shares}. "
+                     "Truncation can only make the executed chunks fresher; it helps where fresher chunks succeed "
+                     "more often (the paper's pi0.5: H10 64.5% against H50 48.7%). "
+                     + ("Here the shortest horizon is not 5 points above the longest, so this policy's failures "
+                        "are not stale chunks." if ol[min(ol)] - ol[max(ol)] < 0.05 else
+                        "Here the shortest horizon does better, so there is staleness to remove."))
+    if d["interrupts_after_success"] is not None:
+        lines.append(f"- **When interrupts fire.** {100 * d['interrupts_after_success']:.0f}% of the "
+                     f"{d['interrupts_in_successes']} interrupts in successful monitored episodes come after the "
+                     "success step (the episodes run their full length), where they cannot change the outcome.")
+    if d["policy_loss_tail"] is not None:
+        last, prev = d["policy_loss_tail"]
+        lines.append(f"- **The policy.** Its flow-matching loss over the last tenth of training is {last:.3f}, "
+                     f"against {prev:.3f} over the tenth before ({100 * (prev - last) / prev:.1f}% lower): "
+                     + ("still falling, so more training steps would make a stronger policy."
+                        if prev - last > 0.01 * prev else "flat, so more steps alone would not help."))
+    if d["fit"] is not None:
+        tasks = d["fit"]["tasks"]
+        n = sum(len(t["seeds"]) for t in tasks.values())
+        wins = sum(t["successes"] for t in tasks.values())
+        each = ", ".join(f"{task} {t['successes']}/{len(t['seeds'])}" for task, t in sorted(tasks.items()))
+        lines.append(f"- **Its training data.** From the initial states of its own demonstrations (where the scripted "
+                     f"expert succeeded), the policy, open loop at H{d['fit']['horizon']}, succeeds in {wins} of {n} "
+                     f"episodes ({100 * wins / n:.0f}%: {each}; the `fit` stage). "
+                     + ("Below half: it has not learned its training data (under-fitted), so the fix is the "
+                        "policy, not the monitor." if wins < n / 2 else
+                        "It reproduces most of its training data; where it fails on the evaluation seeds, it does "
+                        "not generalize."))
+    return "\n".join(lines)
+
+
 def _write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
     with open(path, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -287,8 +380,11 @@ def _write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
 
 
 def build_report(eval_dir: Path, out: Path, stage_times: Mapping[str, Any], command: str, eta_horizon: int,
-                 episode_length: int) -> dict[str, Any]:
-    """Writes ``summary.csv``, ``per_task.csv``, ``summary.json``, the plots and ``results.md`` to ``out``."""
+                 episode_length: int, policy_loss: Sequence[float] | None = None,
+                 fit: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Writes ``summary.csv``, ``per_task.csv``, ``summary.json``, the plots and ``results.md`` to ``out``
+    (``policy_loss``: the policy's training loss per step, ``fit``: the ``fit`` stage's ``fit.json``;
+    both for the diagnosis)."""
     episodes = [json.loads(line) for line in (eval_dir / "episodes.jsonl").read_text().splitlines() if line.strip()]
     if not episodes:
         raise ValueError(f"{eval_dir}: no episodes")
@@ -296,10 +392,11 @@ def build_report(eval_dir: Path, out: Path, stage_times: Mapping[str, Any], comm
         traces = {k: npz[k] for k in npz.files}
     all_rows = aggregate(episodes)
     per_task = aggregate(episodes, by_task=True)
+    diagnosis = diagnose(episodes, traces, policy_loss, fit)
     _write_csv(out / "summary.csv", all_rows)
     _write_csv(out / "per_task.csv", per_task)
-    (out / "summary.json").write_text(json.dumps({"rows": all_rows, "per_task": per_task, "stages": stage_times},
-                                                 indent=1, default=str))
+    (out / "summary.json").write_text(json.dumps({"rows": all_rows, "per_task": per_task, "stages": stage_times,
+                                                  "diagnosis": diagnosis}, indent=1, default=str))
     rows = [r for r in all_rows if r["disturbance"] is None]
     disturbed = [r for r in all_rows if r["disturbance"] is not None]
     plain = [e for e in episodes if e.get("disturbance") is None]
@@ -323,6 +420,10 @@ preset: {_preset_line(episodes)}.
 `success/call` is success rate / mean calls; the efficiency gain is against open loop at the same
 horizon, `(succ/calls) / (succ_base/calls_base) - 1` (`-` when the baseline never succeeds); recovery is
 the share of interrupts followed within 10 steps by `e < T_off`.
+
+## What changes the outcome here
+
+{_diagnosis_text(diagnosis)}
 
 ## The paper's numbers (SPEC section 6: pi0.5 on MetaWorld, chunk 50)
 
@@ -378,22 +479,32 @@ def run_report(workdir: str | Path, cfg: Any, *, workers: int = 2, ray_address: 
                command: str = "vlac metaworld report") -> StageResult:
     """The cached ``report`` stage (runs ``eval`` and everything before it first); with ``docs``, the
     results are also copied there (``docs/results.md`` and its plots)."""
-    from vla_corrector.experiments.metaworld.pipeline import run_eval
+    from vla_corrector.experiments.metaworld.collect import run_collect
+    from vla_corrector.experiments.metaworld.fit import run_fit
+    from vla_corrector.experiments.metaworld.pipeline import run_eval, run_extract, run_train_corrector, run_train_policy
 
     workdir = Path(workdir)
     evaluated = run_eval(workdir, cfg, workers=workers, ray_address=ray_address, progress=progress)
-    stage_times: dict[str, Any] = {}
-    for stage in ("collect", "train-policy", "extract", "train-corrector", "eval"):
-        latest = workdir / stage / "latest.json"
-        if latest.is_file():
-            done = load_done(Path(json.loads(latest.read_text())["path"]))
-            if done is not None:
-                stage_times[stage] = {"wall_time_s": done["wall_time_s"], "machine": done["machine"]}
+    # The runs this report reads (cached: lookups), not the stages' latest runs, which may be another
+    # configuration's in a shared work directory.
+    runs = {"collect": run_collect(workdir, cfg.collect, progress=progress),
+            "train-policy": run_train_policy(workdir, cfg, progress=progress),
+            "extract": run_extract(workdir, cfg, progress=progress),
+            "train-corrector": run_train_corrector(workdir, cfg, progress=progress), "eval": evaluated}
+    runs["fit"] = run_fit(workdir, cfg, workers=workers, ray_address=ray_address, progress=progress)
+    fit = json.loads((runs["fit"].path / "fit.json").read_text())
+    history = runs["train-policy"].path / "history.json"
+    policy_loss = [float(v) for v in json.loads(history.read_text())["loss"]] if history.is_file() else None
+    stage_times = {stage: {"wall_time_s": run.done["wall_time_s"], "machine": run.done["machine"]}
+                   for stage, run in runs.items()}
 
     def work(out: Path) -> dict[str, Any]:
-        return build_report(evaluated.path, out, stage_times, command, cfg.eval.eta_horizon, cfg.eval.episode_length)
+        return build_report(evaluated.path, out, stage_times, command, cfg.eval.eta_horizon, cfg.eval.episode_length,
+                            policy_loss, fit)
 
-    result = run_stage(workdir, "report", {"command": command}, work, upstream={"eval": evaluated}, force=force)
+    # version 2: the diagnosis section and the `fit` stage.
+    result = run_stage(workdir, "report", {"command": command}, work, upstream={"eval": evaluated, "fit": runs["fit"]},
+                       version="2", force=force)
     if docs is not None:
         target = Path(docs)
         target.mkdir(parents=True, exist_ok=True)

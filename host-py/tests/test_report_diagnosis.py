@@ -1,0 +1,71 @@
+"""The report's diagnosis (`report.diagnose`) on hand-made paired episodes: twins, gains and losses,
+the open loop's success per horizon, interrupts after the success step, the policy loss's tail, the
+`fit` stage's result; `fit.demo_seeds` on a hand-made `episodes.jsonl`."""
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("matplotlib")
+from vla_corrector.experiments.metaworld.fit import FitParams, demo_seeds  # noqa: E402
+from vla_corrector.experiments.metaworld.report import _diagnosis_text, diagnose  # noqa: E402
+
+
+def episode(cell, variant, seed, success, step=None, horizon=50, disturbance=None):
+    return {"cell": cell, "task": "push-v3", "horizon": horizon, "variant": variant, "seed": seed,
+            "success": success, "success_step": step, "disturbance": disturbance}
+
+
+def test_paired_outcomes_horizons_and_interrupt_timing():
+    episodes = [
+        episode("ol", "open_loop", 1, True, 40), episode("t", "truncation", 1, True, 40),  # same step
+        episode("ol", "open_loop", 2, False), episode("t", "truncation", 2, True, 90),  # gained
+        episode("ol", "open_loop", 3, True, 60), episode("t", "truncation", 3, False),  # lost
+        episode("t", "truncation", 4, True, 10),  # no twin: not a pair
+        episode("ol10", "open_loop", 1, True, 30, horizon=10), episode("ol10", "open_loop", 2, True, 30, horizon=10),
+        episode("old", "open_loop", 1, False, disturbance="goal-after-grasp"),  # not in the trade-off
+    ]
+    interrupts = np.zeros(100)
+    interrupts[[20, 50, 70]] = 1  # in seed 1's run (success at 40): two of three after the success
+    traces = {"t/1:interrupt": interrupts, "t/2:interrupt": np.eye(1, 100, 95)[0]}  # seed 2: 95 >= 90
+    d = diagnose(episodes, traces, policy_loss=[1.0] * 80 + [0.5] * 10 + [0.25] * 10)
+    assert (d["pairs"], d["gained"], d["lost"], d["same_success_step"]) == (3, 1, 1, 1)
+    assert d["open_loop_by_horizon"] == {10: 1.0, 50: 2 / 3}
+    assert d["interrupts_in_successes"] == 4 and d["interrupts_after_success"] == pytest.approx(3 / 4)
+    assert d["policy_loss_tail"] == (0.25, 0.5)
+    text = _diagnosis_text(d)
+    assert "Of 3 monitored episodes" in text and "1 succeed where the twin fails and 1 fail" in text
+    assert "H10 100.0%, H50 66.7%" in text and "there is staleness to remove" in text
+    assert "75% of the 4 interrupts" in text and "still falling" in text
+
+
+def test_a_flat_trade_off_and_a_flat_loss_are_said_so():
+    episodes = [episode("a", "open_loop", s, s % 2 == 0, 10, horizon=h) for h in (10, 50) for s in range(4)]
+    d = diagnose(episodes, {}, policy_loss=[0.3] * 100)
+    assert d["pairs"] == 0 and d["interrupts_after_success"] is None
+    text = _diagnosis_text(d)
+    assert "not stale chunks" in text and "flat, so more steps alone would not help" in text
+    assert "When interrupts fire" not in text
+    assert diagnose(episodes, {}, policy_loss=None)["policy_loss_tail"] is None
+
+
+def test_the_fit_is_reported_and_judged():
+    fit = {"horizon": 50, "tasks": {"push-v3": {"seeds": [0, 1, 2, 3], "successes": 1, "success_steps": [9, None]},
+                                    "basketball-v3": {"seeds": [0, 2], "successes": 0, "success_steps": []}}}
+    text = _diagnosis_text(diagnose([], {}, None, fit))
+    assert "succeeds in 1 of 6 episodes (17%: basketball-v3 0/2, push-v3 1/4" in text and "under-fitted" in text
+    fit["tasks"]["basketball-v3"]["successes"] = 2
+    assert "reproduces most of its training data" in _diagnosis_text(diagnose([], {}, None, fit))
+
+
+def test_demo_seeds_are_the_kept_ones_in_order(tmp_path):
+    records = [{"task": "push-v3", "seed": 0, "kept": False}, {"task": "push-v3", "seed": 1, "kept": True},
+               {"task": "pick-place-v3", "seed": 0, "kept": True}, {"task": "push-v3", "seed": 2, "kept": True},
+               {"task": "push-v3", "seed": 3, "kept": True}]
+    (tmp_path / "episodes.jsonl").write_text("\n".join(json.dumps(r) for r in records) + "\n")
+    assert demo_seeds(tmp_path, ("push-v3", "pick-place-v3"), 2) == {"push-v3": (1, 2), "pick-place-v3": (0,)}
+    with pytest.raises(ValueError, match="no kept demonstration for shelf-place-v3"):
+        demo_seeds(tmp_path, ("push-v3", "shelf-place-v3"), 2)
+    with pytest.raises(ValueError, match="episodes"):
+        FitParams(episodes=0)
