@@ -69,3 +69,22 @@ def test_demo_seeds_are_the_kept_ones_in_order(tmp_path):
         demo_seeds(tmp_path, ("push-v3", "shelf-place-v3"), 2)
     with pytest.raises(ValueError, match="episodes"):
         FitParams(episodes=0)
+
+
+def test_calls_are_counted_up_to_the_success_step():
+    from vla_corrector.experiments.metaworld.report import aggregate, calls_until_success
+
+    calls = np.zeros(100)
+    calls[[0, 10, 20, 30, 40]] = 1  # a call every 10 steps
+    traces = {"c/1:calls": calls, "c/2:calls": calls}
+    won = episode("c", "open_loop", 1, True, 21) | {"calls": 5}  # 21 steps: 0 .. 20, three calls
+    lost = episode("c", "open_loop", 2, False) | {"calls": 5}
+    assert calls_until_success(won, traces) == 3 and calls_until_success(lost, traces) == 5
+    with pytest.raises(KeyError, match="no calls trace for c/3"):
+        calls_until_success(episode("c", "open_loop", 3, True, 5), traces)
+    base = {"guided_calls": 0, "interrupts": 0, "recoveries": 0, "realized_horizons": [10], "ms_per_call": 1.0,
+            "ms_per_guided_call": None, "wall_s": 1.0, "eta": None}
+    eps = [e | base | {"calls_to_success": calls_until_success(e, traces)} for e in (won, lost)]
+    (row,) = aggregate(eps)
+    assert row["mean_calls"] == 5 and row["mean_calls_to_success"] == 4
+    assert row["success_per_call_to_success"] == pytest.approx(0.5 / 4) and row["efficiency_gain_to_success"] == 0

@@ -5,7 +5,10 @@ success rate, mean policy calls, guided calls, interrupts, success per call ``su
 efficiency gain against open loop at the same horizon ``(succ / calls) / (succ_base / calls_base) - 1``
 (undefined when the baseline never succeeds), the recovery rate (SPEC section 5: the share of interrupts
 followed within 10 steps by ``e < T_off``), the mean realized horizon, and the median time of a plain
-and of a guided policy call.
+and of a guided policy call. Since every episode runs its full length, the same metrics are also given
+with each episode's calls counted up to its success (:func:`calls_until_success`), as the paper counts.
+A diagnosis (:func:`diagnose`) says what changes the outcome: paired outcome flips, the open loop's
+success per horizon, interrupts after the success, the policy's loss and its fit to its training data.
 
 Plots: ``pareto.png`` (success against calls per horizon, the paper's figure), ``efficiency_gain.png``,
 ``scores.png`` (the smoothed score ``e_t`` over the episode, successful against failed episodes),
@@ -46,7 +49,7 @@ PAPER: dict[str, Any] = {
 Group = tuple[int, str, float | None]
 
 
-def _mean(values: Iterable[float]) -> float | None:
+def _mean(values: Iterable[float | None]) -> float | None:
     xs = [float(v) for v in values if v is not None]
     return sum(xs) / len(xs) if xs else None
 
@@ -56,14 +59,28 @@ def _median(values: Iterable[float | None]) -> float | None:
     return float(np.median(xs)) if xs else None
 
 
+def calls_until_success(episode: Mapping[str, Any], traces: Mapping[str, Any]) -> int:
+    """The policy calls an episode made before its success (``success_step`` counts steps from 1, so the
+    calls of steps ``0 .. success_step - 1``), all of them when it never succeeds: the count of an
+    episode that ends at its success, as the paper's tables count. ``KeyError`` without its trace."""
+    if not episode["success"]:
+        return int(episode["calls"])
+    key = f"{episode['cell']}/{episode['seed']}:calls"
+    if key not in traces:
+        raise KeyError(f"no calls trace for {key}")
+    return int(np.sum(traces[key][: episode["success_step"]]))
+
+
 def summarize(episodes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """The metrics of one group of episodes (see the module doc)."""
+    """The metrics of one group of episodes (see the module doc; ``calls_to_success`` when the episodes
+    carry :func:`calls_until_success`)."""
     n = len(episodes)
     succ = sum(bool(e["success"]) for e in episodes) / n
     calls = sum(e["calls"] for e in episodes) / n
     interrupts = sum(e["interrupts"] for e in episodes)
     recovered = sum(e["recoveries"] for e in episodes)
     horizons = [h for e in episodes for h in e["realized_horizons"]]
+    to_success = _mean(e.get("calls_to_success") for e in episodes)
     return {
         "episodes": n,
         "success_rate": succ,
@@ -76,6 +93,8 @@ def summarize(episodes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "ms_per_call": _median(e["ms_per_call"] for e in episodes),
         "ms_per_guided_call": _median(e["ms_per_guided_call"] for e in episodes),
         "wall_s": sum(e["wall_s"] for e in episodes),
+        "mean_calls_to_success": to_success,
+        "success_per_call_to_success": succ / to_success if to_success else None,
     }
 
 
@@ -95,8 +114,10 @@ def aggregate(episodes: Sequence[Mapping[str, Any]], by_task: bool = False) -> l
     for row in rows:
         base = next((r for r in rows if r["task"] == row["task"] and r["horizon"] == row["horizon"]
                      and r["disturbance"] == row["disturbance"] and r["variant"] == "open_loop"), None)
-        spc, base_spc = row["success_per_call"], base["success_per_call"] if base else None
-        row["efficiency_gain"] = spc / base_spc - 1 if spc is not None and base_spc else None
+        for spc_key, gain_key in (("success_per_call", "efficiency_gain"),
+                                  ("success_per_call_to_success", "efficiency_gain_to_success")):
+            spc, base_spc = row[spc_key], base[spc_key] if base else None
+            row[gain_key] = spc / base_spc - 1 if spc is not None and base_spc else None
     return rows
 
 
@@ -120,6 +141,17 @@ def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
             f"{_fmt(r['success_per_call'])} | {_fmt(r['efficiency_gain'])} | {_fmt(r['recovery_rate'], True)} | "
             f"{_fmt(r['mean_realized_horizon'])} | {_fmt(r['ms_per_call'])} | {_fmt(r['ms_per_guided_call'])} |"
         )
+    return "\n".join(lines)
+
+
+def to_success_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The rows of :func:`aggregate` with calls counted to each episode's success (one line per row)."""
+    lines = ["| H | variant | eta | episodes | success % | calls to success | success/call | efficiency gain |",
+             "|" + "---|" * 8]
+    for r in rows:
+        lines.append(f"| {r['horizon']} | {r['variant']} | {_fmt(r['eta'])} | {r['episodes']} | "
+                     f"{_fmt(r['success_rate'], True)} | {_fmt(r['mean_calls_to_success'])} | "
+                     f"{_fmt(r['success_per_call_to_success'])} | {_fmt(r['efficiency_gain_to_success'])} |")
     return "\n".join(lines)
 
 
@@ -390,6 +422,8 @@ def build_report(eval_dir: Path, out: Path, stage_times: Mapping[str, Any], comm
         raise ValueError(f"{eval_dir}: no episodes")
     with np.load(eval_dir / "traces.npz") as npz:
         traces = {k: npz[k] for k in npz.files}
+    for e in episodes:
+        e["calls_to_success"] = calls_until_success(e, traces)
     all_rows = aggregate(episodes)
     per_task = aggregate(episodes, by_task=True)
     diagnosis = diagnose(episodes, traces, policy_loss, fit)
@@ -420,6 +454,12 @@ preset: {_preset_line(episodes)}.
 `success/call` is success rate / mean calls; the efficiency gain is against open loop at the same
 horizon, `(succ/calls) / (succ_base/calls_base) - 1` (`-` when the baseline never succeeds); recovery is
 the share of interrupts followed within 10 steps by `e < T_off`.
+
+Every episode runs its full length, so the calls above include those made after a success. The paper's
+episodes end earlier: its open-loop calls (20.41, 7.97 and 5.15 at H = 10, 30 and 50) are no one
+episode length divided by H. The same episodes with each one's calls counted up to its success:
+
+{to_success_table(rows)}
 
 ## What changes the outcome here
 
