@@ -88,3 +88,26 @@ def test_calls_are_counted_up_to_the_success_step():
     (row,) = aggregate(eps)
     assert row["mean_calls"] == 5 and row["mean_calls_to_success"] == 4
     assert row["success_per_call_to_success"] == pytest.approx(0.5 / 4) and row["efficiency_gain_to_success"] == 0
+
+
+def test_disturbance_detection_delay_and_score_response():
+    def disturbed(seed, jump):
+        return episode("d", "truncation", seed, False, disturbance="object-at-grasp") | {"disturbed_at": jump}
+
+    smoothed = np.full(100, 0.1)
+    smoothed[40:] = 0.4  # the score responds to the jump at 40
+    smoothed[:10] = np.nan  # undefined before the first k steps
+    hit, late, missed = np.zeros(100), np.zeros(100), np.zeros(100)
+    hit[[5, 50]] = 1  # an early alarm before the jump, then 10 steps after it
+    late[[95]] = 1  # 55 steps after the jump
+    traces = {"d/1:interrupt": hit, "d/2:interrupt": late, "d/3:interrupt": missed,
+              "d/1:smoothed": smoothed, "d/2:smoothed": smoothed, "d/3:smoothed": smoothed}
+    eps = [disturbed(1, 40), disturbed(2, 40), disturbed(3, 40),
+           episode("d", "open_loop", 1, False, disturbance="object-at-grasp") | {"disturbed_at": 40}]
+    det = diagnose(eps, traces)["detection"]
+    assert det == {"episodes": 3, "within": 1, "median_delay": 32.5, "never": 1,
+                   "score_before": pytest.approx(0.1), "score_after": pytest.approx(0.4)}
+    text = _diagnosis_text(diagnose(eps, traces))
+    assert "Of 3 disturbed monitored episodes, 1 get an Interrupt within 25 steps" in text
+    assert "median 32 steps later, and 1 get none" in text and "0.100 over the 25 steps before" in text
+    assert diagnose([episode("a", "open_loop", 1, True, 3)], {})["detection"] is None

@@ -48,6 +48,9 @@ PAPER: dict[str, Any] = {
 
 Group = tuple[int, str, float | None]
 
+#: Steps after a disturbance's jump within which an Interrupt counts as detecting it (half a chunk of 50).
+DETECTION_STEPS = 25
+
 
 def _mean(values: Iterable[float | None]) -> float | None:
     xs = [float(v) for v in values if v is not None]
@@ -326,6 +329,10 @@ def diagnose(episodes: Sequence[Mapping[str, Any]], traces: Mapping[str, Any],
       a loss still falling says the policy is under-trained.
     * ``fit``: ``fit.json`` of the ``fit`` stage (the policy, open loop, from its own demonstrations'
       initial states), passed through.
+    * ``detection``: over the disturbed monitored episodes, how many get an Interrupt within
+      :data:`DETECTION_STEPS` steps of the jump, the median delay of the first Interrupt after it, how
+      many get none after it, and the median smoothed score ``e_t`` over the ``DETECTION_STEPS`` steps
+      before and after the jump (does the score respond at all?).
     """
     twins = {(e.get("disturbance"), e["task"], e["horizon"], e["seed"]): e
              for e in episodes if e["variant"] == "open_loop"}
@@ -350,6 +357,33 @@ def diagnose(episodes: Sequence[Mapping[str, Any]], traces: Mapping[str, Any],
         steps = np.flatnonzero(traces[key])
         total += len(steps)
         after += int(np.count_nonzero(steps >= e["success_step"]))
+    delays: list[int] = []
+    never = 0
+    before: list[float] = []
+    after_jump: list[float] = []
+    for e in episodes:
+        key = f"{e['cell']}/{e['seed']}:interrupt"
+        jump = e.get("disturbed_at")
+        if e["variant"] == "open_loop" or jump is None or key not in traces:
+            continue
+        steps = np.flatnonzero(traces[key])
+        later = steps[steps >= jump]
+        if later.size:
+            delays.append(int(later[0] - jump))
+        else:
+            never += 1
+        smoothed = np.asarray(traces.get(f"{e['cell']}/{e['seed']}:smoothed", []), dtype=np.float64)
+        before.extend(smoothed[max(0, jump - DETECTION_STEPS):jump].tolist())
+        after_jump.extend(smoothed[jump:jump + DETECTION_STEPS].tolist())
+    detection = None
+    if delays or never:
+        def nan_median(xs: list[float]) -> float | None:
+            finite = [x for x in xs if math.isfinite(x)]
+            return float(np.median(finite)) if finite else None
+
+        detection = {"episodes": len(delays) + never, "within": sum(d <= DETECTION_STEPS for d in delays),
+                     "median_delay": float(np.median(delays)) if delays else None, "never": never,
+                     "score_before": nan_median(before), "score_after": nan_median(after_jump)}
     tail = None
     if policy_loss is not None and len(policy_loss) >= 20:
         tenth = len(policy_loss) // 10
@@ -361,6 +395,7 @@ def diagnose(episodes: Sequence[Mapping[str, Any]], traces: Mapping[str, Any],
         "interrupts_after_success": after / total if total else None,
         "policy_loss_tail": tail,
         "fit": dict(fit) if fit is not None else None,
+        "detection": detection,
     }
 
 
@@ -379,6 +414,16 @@ def _diagnosis_text(d: Mapping[str, Any]) -> str:
                      + ("Here the shortest horizon is not 5 points above the longest, so this policy's failures "
                         "are not stale chunks." if ol[min(ol)] - ol[max(ol)] < 0.05 else
                         "Here the shortest horizon does better, so there is staleness to remove."))
+    det = d["detection"]
+    if det is not None:
+        delay = "-" if det["median_delay"] is None else f"{det['median_delay']:.0f}"
+        level = ("" if det["score_before"] is None or det["score_after"] is None else
+                 f" The smoothed score does move: its median is {det['score_before']:.3f} over the "
+                 f"{DETECTION_STEPS} steps before the jump and {det['score_after']:.3f} over the {DETECTION_STEPS} "
+                 "after; an Interrupt needs it above the threshold, whose floor is the preset's.")
+        lines.append(f"- **Detecting the disturbances.** Of {det['episodes']} disturbed monitored episodes, "
+                     f"{det['within']} get an Interrupt within {DETECTION_STEPS} steps of the jump; the first "
+                     f"Interrupt after it comes a median {delay} steps later, and {det['never']} get none." + level)
     if d["interrupts_after_success"] is not None:
         lines.append(f"- **When interrupts fire.** {100 * d['interrupts_after_success']:.0f}% of the "
                      f"{d['interrupts_in_successes']} interrupts in successful monitored episodes come after the "
