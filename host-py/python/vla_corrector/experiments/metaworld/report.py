@@ -484,7 +484,8 @@ def build_report(eval_dir: Path, out: Path, stage_times: Mapping[str, Any], comm
         _disturbance_plot(disturbed, out)
     tasks = sorted({e["task"] for e in episodes})
     paper = "\n".join(f"| {h} | {b:.2f} | {bc:.2f} | {c:.2f} | {cc:.2f} |" for h, (b, bc, c, cc) in PAPER["sweep"].items())
-    times = "\n".join(f"| {name} | {t.get('wall_time_s', '-')} | {t.get('machine', '-')} |" for name, t in stage_times.items())
+    times = "\n".join(f"| {name} | {t.get('wall_time_s', '-')} | {str(t.get('machine', '-')).replace(' | ', ', ')} |"
+                      for name, t in stage_times.items())
     text = f"""# MetaWorld results
 
 Produced by `{command}` (the `report` stage of `vla_corrector.experiments.metaworld`); every number
