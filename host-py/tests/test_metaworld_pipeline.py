@@ -4,6 +4,7 @@ run the cells, a failing cell is reported (never silently missing), and the repo
 plots."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -15,6 +16,7 @@ from vla_corrector.experiments.metaworld.evaluate import EvalCell, run_cells  # 
 from vla_corrector.experiments.metaworld.pipeline import (  # noqa: E402
     eval_cells,
     run_eval,
+    run_extract,
     run_train_corrector,
     run_train_policy,
     smoke_config,
@@ -78,6 +80,33 @@ def test_ray_runs_the_same_cells_to_the_same_results(smoke):
     local = [json.loads(line) for line in (first.path / "episodes.jsonl").read_text().splitlines()]
     local = sorted((outcome(e) for e in local), key=lambda e: (e["disturbance"] or "", e["horizon"], e["variant"], e["seed"]))
     assert by_ray == local
+
+
+def test_rollouts_add_the_policys_own_episodes_to_the_corrector(smoke):
+    from dataclasses import replace
+
+    import numpy as np
+
+    from vla_corrector.experiments.metaworld.collect import ROLLOUT_SEEDS
+    from vla_corrector.experiments.metaworld.rollouts import FIRST_INDEX
+    from vla_corrector.train import load_episodes_npz
+
+    workdir, cfg, _ = smoke
+    plain = run_train_corrector(workdir, cfg, progress=False)
+    assert plain.cached  # without rollouts the key is the one it always was
+    with_rollouts = replace(cfg, corrector=replace(cfg.corrector, rollouts=2))
+    mixed = run_train_corrector(workdir, with_rollouts, progress=False)
+    assert not mixed.cached and mixed.key != plain.key
+    rollouts = json.loads((workdir / "rollouts" / "latest.json").read_text())
+    z, a, index = load_episodes_npz(Path(rollouts["path"]) / "episodes.npz")
+    length = cfg.eval.episode_length
+    assert z.shape[0] == a.shape[0] == 2 * length * len(cfg.collect.tasks)  # full-length episodes
+    assert sorted(set(index.tolist())) == [FIRST_INDEX, FIRST_INDEX + 1] and np.isfinite(z).all()
+    demo_z, _, _ = load_episodes_npz(run_extract(workdir, cfg, progress=False).path / "episodes.npz")
+    assert z.shape[1:] == demo_z.shape[1:]
+    k = cfg.corrector.k
+    assert mixed.summary["train"] + mixed.summary["val"] == plain.summary["train"] + plain.summary["val"] + 2 * (length - k)
+    assert ROLLOUT_SEEDS.start == 3_000_000  # apart from the evaluation and tuning seeds
 
 
 def test_a_failing_cell_is_retried_then_reported(tmp_path):

@@ -168,6 +168,9 @@ def _pipeline_args(p: argparse.ArgumentParser, *, eval_args: bool) -> None:
     g.add_argument("--corrector-widths", type=_ints, default=cp.widths,
                    help=f"block widths [{','.join(map(str, cp.widths))}]")
     g.add_argument("--corrector-epochs", type=int, default=cp.epochs, help=f"epochs [{cp.epochs}]")
+    g.add_argument("--corrector-rollouts", type=int, default=cp.rollouts,
+                   help="the policy's own open-loop episodes per task (rollout seeds) added to the demonstrations "
+                   f"as training data (the rollouts stage; 0: none) [{cp.rollouts}]")
     if eval_args:
         g = p.add_argument_group("sweep (eval)")
         g.add_argument("--horizons", type=_ints, default=ep.horizons,
@@ -217,7 +220,10 @@ def _pipeline_config(args: argparse.Namespace) -> Any:
                               keep_failures=args.keep_failures, msaa_samples=args.msaa)
     policy = PolicyParams(chunk_size=args.chunk_size, num_steps=args.denoise_steps, vision_width=args.width,
                           text_width=args.width, steps=args.policy_steps, batch_size=args.policy_batch, lr=args.policy_lr)
-    corrector = CorrectorParams(k=args.k, widths=tuple(args.corrector_widths), epochs=args.corrector_epochs)
+    if args.corrector_rollouts < 0:
+        raise SystemExit(f"--corrector-rollouts: expected >= 0, got {args.corrector_rollouts}")
+    corrector = CorrectorParams(k=args.k, widths=tuple(args.corrector_widths), epochs=args.corrector_epochs,
+                                rollouts=args.corrector_rollouts)
     cfg = PipelineConfig(collect=collect, policy=policy, corrector=corrector)
     if hasattr(args, "horizons"):
         cfg = replace(cfg, eval=EvalParams(horizons=tuple(args.horizons), episodes=args.eval_episodes, block=args.block,

@@ -109,6 +109,8 @@ COLLECT_SEEDS: Final = SeedRange("collect", 0, 1_000_000)
 EVAL_SEEDS: Final = SeedRange("eval", 1_000_000, 2_000_000)
 #: Detector / guidance tuning.
 TUNE_SEEDS: Final = SeedRange("tune", 2_000_000, 3_000_000)
+#: The policy's own rollouts, for the corrector's training data (``rollouts`` stage).
+ROLLOUT_SEEDS: Final = SeedRange("rollout", 3_000_000, 4_000_000)
 
 
 @dataclass(frozen=True)

@@ -79,6 +79,15 @@ class CorrectorParams:
     patience: int = 5
     val_fraction: float = 0.1
     seed: int = 0
+    #: The policy's own rollouts per task added to the demonstrations (the ``rollouts`` stage); 0: none.
+    rollouts: int = 0
+
+    def params(self) -> dict[str, Any]:
+        """The stage key's parameters (``rollouts`` only when used, so runs without keep their keys)."""
+        out = asdict(self)
+        if not self.rollouts:
+            del out["rollouts"]
+        return out
 
 
 @dataclass(frozen=True)
@@ -184,12 +193,20 @@ def run_train_corrector(workdir: str | Path, cfg: PipelineConfig, *, progress: b
     workdir = Path(workdir)
     extracted = run_extract(workdir, cfg, progress=progress)
     c = cfg.corrector
+    upstream: dict[str, StageResult] = {"extract": extracted}
+    if c.rollouts:
+        from vla_corrector.experiments.metaworld.rollouts import run_rollouts
+
+        upstream["rollouts"] = run_rollouts(workdir, cfg, progress=progress)
 
     def work(out: Path) -> dict[str, Any]:
+        import numpy as np
         import torch
 
         torch.set_num_threads(1)
-        transitions = Transitions.from_arrays(*load_episodes_npz(extracted.path / "episodes.npz"), k=c.k)
+        parts = [load_episodes_npz(run.path / "episodes.npz") for run in upstream.values()]
+        latents, actions, episode_index = (np.concatenate(arrays) for arrays in zip(*parts, strict=True))
+        transitions = Transitions.from_arrays(latents, actions, episode_index, k=c.k)
         train, val = transitions.split(c.val_fraction, seed=c.seed)
         model, history = train_corrector(train, val, widths=c.widths, action_embed_dim=c.action_embed_dim, k_step=c.k,
                                          epochs=c.epochs, batch_size=c.batch_size, lr=c.lr, patience=c.patience,
@@ -202,7 +219,7 @@ def run_train_corrector(workdir: str | Path, cfg: PipelineConfig, *, progress: b
                 "best_val_cos": history.val_cos[history.best_epoch - 1] if history.best_epoch else None,
                 "best_epoch": history.best_epoch, "seconds": history.total_seconds}
 
-    return run_stage(workdir, "train-corrector", asdict(c), work, upstream={"extract": extracted}, force=force)
+    return run_stage(workdir, "train-corrector", c.params(), work, upstream=upstream, force=force)
 
 
 def eval_cells(cfg: PipelineConfig, policy_dir: Path, corrector_dir: Path, tasks: tuple[str, ...] | None = None) -> list[EvalCell]:
