@@ -577,6 +577,10 @@ def run_report(workdir: str | Path, cfg: Any, *, workers: int = 2, ray_address: 
             "train-policy": run_train_policy(workdir, cfg, progress=progress),
             "extract": run_extract(workdir, cfg, progress=progress),
             "train-corrector": run_train_corrector(workdir, cfg, progress=progress), "eval": evaluated}
+    if cfg.corrector.rollouts:
+        from vla_corrector.experiments.metaworld.rollouts import run_rollouts
+
+        runs["rollouts"] = run_rollouts(workdir, cfg, progress=progress)
     runs["fit"] = run_fit(workdir, cfg, workers=workers, ray_address=ray_address, progress=progress)
     fit = json.loads((runs["fit"].path / "fit.json").read_text())
     history = runs["train-policy"].path / "history.json"
