@@ -158,7 +158,8 @@ impl core::error::Error for KernelUnavailable {}
 /// as `Cᵀ = W Aᵀ` (for fewer rows than columns: only `A` and `C` are transposed), chosen by a cost
 /// model; one or a few rows of `A` use a dot-product (`gemm_nt`) or a row-streaming (`gemm_nn`)
 /// kernel that reads the weights once. The AVX2 path is the same kind of engine with 6×16 tiles
-/// (`gemm_nt` transposing `W` while packing), and the portable kernels for fewer than 6 rows.
+/// (`gemm_nt` transposing `W` while packing) and, for fewer than 6 rows, its own 8-lane dot-product
+/// (`gemm_nt`) and row-streaming (`gemm_nn`) kernels.
 ///
 /// Invariant: the path it holds is one the CPU supports (checked when it is made).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
