@@ -224,41 +224,12 @@ unsafe fn packed<const TRANS: bool>(
     }
 }
 
-/// `C[m×n] += A[m×k] Wᵀ` (bounds and scratch checked by the caller; AVX2 and FMA present).
+/// `C[m×n] += A[m×k] Rᵀ` (`TRANS`: `gemm_nt`, `R = W` is `[n×k]`) or `C += A R` (`gemm_nn`, `R = B`
+/// is `[k×n]`), bounds and scratch checked by the caller, AVX2 and FMA present: on the packed engine
+/// from [`MIN_ROWS`] rows, else a few rows at a time reading `R` once per group ([`dot_rows`] for
+/// two rows, [`nn_stream`] for four).
 #[allow(clippy::too_many_arguments)]
-pub(super) fn gemm_nt(
-    dims: GemmDims,
-    a: &[f32],
-    lda: usize,
-    w: &[f32],
-    ldw: usize,
-    c: &mut [f32],
-    ldc: usize,
-    scratch: &mut [f32],
-) {
-    gemm::<true>(dims, a, lda, w, ldw, c, ldc, scratch);
-}
-
-/// `C[m×n] += A[m×k] B` (bounds and scratch checked by the caller; AVX2 and FMA present).
-#[allow(clippy::too_many_arguments)]
-pub(super) fn gemm_nn(
-    dims: GemmDims,
-    a: &[f32],
-    lda: usize,
-    b: &[f32],
-    ldb: usize,
-    c: &mut [f32],
-    ldc: usize,
-    scratch: &mut [f32],
-) {
-    gemm::<false>(dims, a, lda, b, ldb, c, ldc, scratch);
-}
-
-/// `C += A Rᵀ` (`TRANS`, `R = W` is `[n×k]`) or `C += A R` (`R = B` is `[k×n]`): on the packed
-/// engine from [`MIN_ROWS`] rows, else a few rows at a time reading `R` once per group
-/// ([`dot_rows`] for two rows, [`nn_stream`] for four).
-#[allow(clippy::too_many_arguments)]
-fn gemm<const TRANS: bool>(
+pub(super) fn gemm<const TRANS: bool>(
     dims: GemmDims,
     a: &[f32],
     lda: usize,

@@ -252,7 +252,7 @@ impl Matmul for Blocked {
                 avx512::gemm_nt_packed(path, dims, a, lda, w, ldw, c, ldc, scratch);
             }
             #[cfg(target_arch = "x86_64")]
-            SimdLevel::Avx2 => avx2::gemm_nt(dims, a, lda, w, ldw, c, ldc, scratch),
+            SimdLevel::Avx2 => avx2::gemm::<true>(dims, a, lda, w, ldw, c, ldc, scratch),
             _ => portable::gemm_nt(dims, a, lda, w, ldw, c, ldc),
         }
         Ok(())
@@ -275,7 +275,7 @@ impl Matmul for Blocked {
             #[cfg(target_arch = "x86_64")]
             SimdLevel::Avx512 => avx512::gemm_nn(dims, a, lda, b, ldb, c, ldc, scratch),
             #[cfg(target_arch = "x86_64")]
-            SimdLevel::Avx2 => avx2::gemm_nn(dims, a, lda, b, ldb, c, ldc, scratch),
+            SimdLevel::Avx2 => avx2::gemm::<false>(dims, a, lda, b, ldb, c, ldc, scratch),
             _ => portable::gemm_nn(dims, a, lda, b, ldb, c, ldc, scratch),
         }
         Ok(())

@@ -220,8 +220,6 @@ def _pipeline_config(args: argparse.Namespace) -> Any:
                               keep_failures=args.keep_failures, msaa_samples=args.msaa)
     policy = PolicyParams(chunk_size=args.chunk_size, num_steps=args.denoise_steps, vision_width=args.width,
                           text_width=args.width, steps=args.policy_steps, batch_size=args.policy_batch, lr=args.policy_lr)
-    if args.corrector_rollouts < 0:
-        raise SystemExit(f"--corrector-rollouts: expected >= 0, got {args.corrector_rollouts}")
     corrector = CorrectorParams(k=args.k, widths=tuple(args.corrector_widths), epochs=args.corrector_epochs,
                                 rollouts=args.corrector_rollouts)
     cfg = PipelineConfig(collect=collect, policy=policy, corrector=corrector)

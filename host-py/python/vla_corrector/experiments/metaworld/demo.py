@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from vla_corrector.experiments.metaworld.collect import EVAL_SEEDS
-from vla_corrector.experiments.metaworld.evaluate import VARIANTS, EvalCell, run_cells
+from vla_corrector.experiments.metaworld.evaluate import VARIANTS, EvalCell, raise_on_failures, run_cells
 from vla_corrector.experiments.metaworld.report import aggregate, markdown_table
 from vla_corrector.experiments.metaworld.tasks import resolve_tasks
 
@@ -104,9 +104,7 @@ def run_demo(
                       image_size=int(prov["image_size"]), episode_length=int(prov["episode_length"]))
              for v in VARIANTS for s in seeds]
     results = run_cells(cells, workers=workers, progress=progress)
-    failed = [r for r in results if r.error is not None]
-    if failed:
-        raise RuntimeError(f"demo: {len(failed)} episode(s) failed; first:\n{failed[0].error}")
+    raise_on_failures(results, "demo", "episode")
     return aggregate([e for r in results for e in r.episodes])
 
 

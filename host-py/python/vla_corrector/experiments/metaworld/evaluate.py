@@ -22,18 +22,20 @@ silently missing.
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Final
+from typing import Any, Final, TypeVar
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["VARIANTS", "EvalCell", "CellResult", "config_from_dict", "detector_config", "preset_identity", "run_cell", "run_episode", "run_cells"]
+__all__ = ["VARIANTS", "EvalCell", "CellResult", "config_from_dict", "detector_config", "preset_identity", "run_cell",
+           "run_episode", "run_cells", "process_map", "raise_on_failures", "trace_key"]
 
 #: The variants of the ablation, in report order.
 VARIANTS: Final = ("open_loop", "truncation", "truncation_ogg")
@@ -305,20 +307,46 @@ def run_cells(
     if ray_address is not None:
         for i, r in _ray_map(cells, ray_address, retries):
             done(i, r)
-    elif workers <= 1:
-        for i, cell in enumerate(cells):
-            done(i, _run_with_retry(cell, retries))
     else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        # spawn: a fresh interpreter per worker (no forked torch threads or GL contexts).
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(_run_with_retry, cell, retries): i for i, cell in enumerate(cells)}
-            for future in as_completed(futures):
-                done(futures[future], future.result())
+        for i, r in process_map(functools.partial(_run_with_retry, retries=retries), cells, workers):
+            done(i, r)
     bar.close()
     return [results[i] for i in range(len(cells))]
+
+
+_Item = TypeVar("_Item")
+_Out = TypeVar("_Out")
+
+
+def process_map(fn: Callable[[_Item], _Out], items: Sequence[_Item], workers: int) -> Iterable[tuple[int, _Out]]:
+    """``(index, fn(item))`` for every item, as each finishes: in this process when ``workers <= 1``,
+    else in ``workers`` spawned processes (fresh interpreters: no forked torch threads or GL contexts;
+    ``fn`` and the items must pickle)."""
+    if workers <= 1:
+        for i, item in enumerate(items):
+            yield i, fn(item)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
+        for future in as_completed(futures):
+            yield futures[future], future.result()
+
+
+def trace_key(episode: Mapping[str, Any], column: str) -> str:
+    """The ``traces.npz`` key of one trace column (``score``, ``smoothed``, ``interrupt``, ``calls``,
+    ...) of an ``eval`` episode (its record with the ``cell`` key): ``<cell>/<seed>:<column>``."""
+    return f"{episode['cell']}/{episode['seed']}:{column}"
+
+
+def raise_on_failures(results: Sequence[CellResult], stage: str, unit: str = "cell") -> None:
+    """``RuntimeError`` naming how many of ``results`` failed and the first one's error, for a stage
+    that needs them all."""
+    failed = [r for r in results if r.error is not None]
+    if failed:
+        raise RuntimeError(f"{stage}: {len(failed)} {unit}(s) failed; first:\n{failed[0].error}")
 
 
 def _ray_map(cells: Sequence[EvalCell], address: str, retries: int) -> Iterable[tuple[int, CellResult]]:

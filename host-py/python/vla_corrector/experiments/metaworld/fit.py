@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from vla_corrector.experiments.metaworld.evaluate import EvalCell, run_cells
+from vla_corrector.experiments.metaworld.evaluate import EvalCell, raise_on_failures, run_cells
 from vla_corrector.experiments.metaworld.stages import StageResult, run_stage
 
 __all__ = ["FitParams", "demo_seeds", "run_fit"]
@@ -71,9 +71,7 @@ def run_fit(workdir: str | Path, cfg: Any, params: FitParams = FitParams(), *, w
                  for task, task_seeds in seeds.items()]
         began = time.perf_counter()
         results = run_cells(cells, workers=workers, ray_address=ray_address, progress=progress)
-        failed = [r for r in results if r.error is not None]
-        if failed:
-            raise RuntimeError(f"fit: {len(failed)} cell(s) failed; first:\n{failed[0].error}")
+        raise_on_failures(results, "fit")
         per_task = {r.cell.task: {"seeds": [e["seed"] for e in r.episodes],
                                   "successes": sum(bool(e["success"]) for e in r.episodes),
                                   "success_steps": [e["success_step"] for e in r.episodes]} for r in results}

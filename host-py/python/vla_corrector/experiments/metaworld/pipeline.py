@@ -34,6 +34,7 @@ from vla_corrector.experiments.metaworld.evaluate import (
     cell_to_dict,
     preset_identity,
     run_cells,
+    trace_key,
 )
 from vla_corrector.experiments.metaworld.stages import StageResult, fingerprint, run_stage
 
@@ -81,6 +82,10 @@ class CorrectorParams:
     seed: int = 0
     #: The policy's own rollouts per task added to the demonstrations (the ``rollouts`` stage); 0: none.
     rollouts: int = 0
+
+    def __post_init__(self) -> None:
+        if self.rollouts < 0:
+            raise ValueError(f"rollouts: expected >= 0 episodes per task, got {self.rollouts}")
 
     def params(self) -> dict[str, Any]:
         """The stage key's parameters (``rollouts`` only when used, so runs without keep their keys)."""
@@ -297,10 +302,10 @@ def run_eval(
             statuses.append({"cell": cell.key, "status": "done", "seconds": payload["seconds"],
                              "attempts": payload["attempts"], "reused": result is None})
             for ep, tr in zip(payload["episodes"], payload["traces"], strict=True):
-                name = f"{cell.key}/{ep['seed']}"
-                episodes.append(ep | {"cell": cell.key})
+                record = ep | {"cell": cell.key}
+                episodes.append(record)
                 for col, values in tr.items():
-                    traces[f"{name}:{col}"] = np.asarray(values)
+                    traces[trace_key(record, col)] = np.asarray(values)
         with open(out / "episodes.jsonl", "w") as f:
             for ep in episodes:
                 f.write(json.dumps(ep) + "\n")

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from vla_corrector.experiments.metaworld.evaluate import VARIANTS
+from vla_corrector.experiments.metaworld.evaluate import VARIANTS, trace_key
 from vla_corrector.experiments.metaworld.stages import StageResult, cpu_model, run_stage
 
 __all__ = ["aggregate", "markdown_table", "run_report", "PAPER"]
@@ -68,7 +68,7 @@ def calls_until_success(episode: Mapping[str, Any], traces: Mapping[str, Any]) -
     episode that ends at its success, as the paper's tables count. ``KeyError`` without its trace."""
     if not episode["success"]:
         return int(episode["calls"])
-    key = f"{episode['cell']}/{episode['seed']}:calls"
+    key = trace_key(episode, "calls")
     if key not in traces:
         raise KeyError(f"no calls trace for {key}")
     return int(np.sum(traces[key][: episode["success_step"]]))
@@ -205,7 +205,7 @@ def _plots(rows: Sequence[Mapping[str, Any]], episodes: Sequence[Mapping[str, An
         for e in episodes:
             if e["variant"] == "open_loop" or bool(e["success"]) != success:
                 continue
-            key = f"{e['cell']}/{e['seed']}:smoothed"
+            key = trace_key(e, "smoothed")
             if key in traces:
                 curves.append(traces[key][:episode_length])
         if curves:
@@ -224,7 +224,7 @@ def _plots(rows: Sequence[Mapping[str, Any]], episodes: Sequence[Mapping[str, An
     ax = fig.add_subplot()
     steps = []
     for e in episodes:
-        key = f"{e['cell']}/{e['seed']}:interrupt"
+        key = trace_key(e, "interrupt")
         if e["variant"] != "open_loop" and key in traces:
             steps.extend(np.flatnonzero(traces[key]).tolist())
     ax.hist(np.asarray(steps, dtype=float) / episode_length, bins=20, range=(0, 1))
@@ -351,7 +351,7 @@ def diagnose(episodes: Sequence[Mapping[str, Any]], traces: Mapping[str, Any],
             by_horizon[e["horizon"]].append(bool(e["success"]))
     after = total = 0
     for e in episodes:
-        key = f"{e['cell']}/{e['seed']}:interrupt"
+        key = trace_key(e, "interrupt")
         if e["variant"] == "open_loop" or not e["success"] or key not in traces:
             continue
         steps = np.flatnonzero(traces[key])
@@ -362,7 +362,7 @@ def diagnose(episodes: Sequence[Mapping[str, Any]], traces: Mapping[str, Any],
     before: list[float] = []
     after_jump: list[float] = []
     for e in episodes:
-        key = f"{e['cell']}/{e['seed']}:interrupt"
+        key = trace_key(e, "interrupt")
         jump = e.get("disturbed_at")
         if e["variant"] == "open_loop" or jump is None or key not in traces:
             continue
@@ -372,18 +372,15 @@ def diagnose(episodes: Sequence[Mapping[str, Any]], traces: Mapping[str, Any],
             delays.append(int(later[0] - jump))
         else:
             never += 1
-        smoothed = np.asarray(traces.get(f"{e['cell']}/{e['seed']}:smoothed", []), dtype=np.float64)
+        smoothed = np.asarray(traces.get(trace_key(e, "smoothed"), []), dtype=np.float64)
         before.extend(smoothed[max(0, jump - DETECTION_STEPS):jump].tolist())
         after_jump.extend(smoothed[jump:jump + DETECTION_STEPS].tolist())
     detection = None
     if delays or never:
-        def nan_median(xs: list[float]) -> float | None:
-            finite = [x for x in xs if math.isfinite(x)]
-            return float(np.median(finite)) if finite else None
-
         detection = {"episodes": len(delays) + never, "within": sum(d <= DETECTION_STEPS for d in delays),
-                     "median_delay": float(np.median(delays)) if delays else None, "never": never,
-                     "score_before": nan_median(before), "score_after": nan_median(after_jump)}
+                     "median_delay": _median(delays), "never": never,
+                     "score_before": _median(x for x in before if math.isfinite(x)),
+                     "score_after": _median(x for x in after_jump if math.isfinite(x))}
     tail = None
     if policy_loss is not None and len(policy_loss) >= 20:
         tenth = len(policy_loss) // 10

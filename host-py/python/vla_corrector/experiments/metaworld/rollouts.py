@@ -25,6 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from vla_corrector.experiments.metaworld.collect import ROLLOUT_SEEDS
+from vla_corrector.experiments.metaworld.evaluate import process_map
 from vla_corrector.experiments.metaworld.stages import StageResult, run_stage
 
 __all__ = ["FIRST_INDEX", "RolloutJob", "rollout", "run_rollouts"]
@@ -46,18 +47,15 @@ class RolloutJob:
 
 
 def rollout(job: RolloutJob) -> list[tuple[int, bool, npt.NDArray[np.float32], npt.NDArray[np.float32]]]:
-    """Runs ``job`` in this process: per seed ``(seed, success, latents (T, L, D), actions (T, A))``."""
-    import os
-
+    """Runs ``job`` in this process (the policy loaded once per process, as the sweep's cells load
+    it): per seed ``(seed, success, latents (T, L, D), actions (T, A))``."""
     import torch
 
     from vla_corrector.experiments.metaworld.env import EnvConfig, MetaWorldEnv
-    from vla_corrector.lerobot import adapt
-    from vla_corrector.lerobot.train_policy import load_policy
+    from vla_corrector.experiments.metaworld.evaluate import _Loaded
 
     torch.set_num_threads(1)
-    tiny = load_policy(job.policy_dir, workdir=Path(os.environ.get("TMPDIR", "/tmp")) / f"vlac-rollout-{os.getpid()}")
-    adapter = adapt(tiny.policy, tiny.preprocessor, tiny.postprocessor)
+    _, adapter, _ = _Loaded.get(job.policy_dir, "")
     env = MetaWorldEnv(EnvConfig(job.task, image_size=job.image_size, episode_length=job.episode_length))
     out = []
     try:
@@ -65,12 +63,12 @@ def rollout(job: RolloutJob) -> list[tuple[int, bool, npt.NDArray[np.float32], n
             torch.manual_seed(seed)  # the policy noise of this seed, as in the sweep
             obs, _ = env.reset(seed)
             latents, actions = [], []
-            chunk = adapter.predict_chunk(obs)
             for t in range(job.episode_length):
-                if t and t % job.horizon == 0:
-                    chunk = adapter.predict_chunk(obs)
+                batch = adapter.preprocess(obs)  # once per step, for the latents and any policy call
+                latents.append(adapter.latents_of_batch(batch))
+                if t % job.horizon == 0:
+                    chunk = adapter.predict_chunk_of_batch(batch)
                 action = chunk[t % job.horizon]
-                latents.append(adapter.latents(obs))
                 actions.append(np.asarray(action, dtype=np.float32))
                 obs, _, _, _, _ = env.step(adapter.to_env(action))
             out.append((seed, env.ever_succeeded, np.stack(latents), np.stack(actions)))
@@ -82,7 +80,7 @@ def rollout(job: RolloutJob) -> list[tuple[int, bool, npt.NDArray[np.float32], n
 def run_rollouts(workdir: str | Path, cfg: Any, *, workers: int = 2, progress: bool = True,
                  force: bool = False) -> StageResult:
     """The cached ``rollouts`` stage (after ``train-policy``): ``episodes.npz``; one task per worker
-    process at a time."""
+    process at a time (:func:`~.evaluate.process_map`)."""
     from tqdm.auto import tqdm  # type: ignore[import-untyped]
 
     from vla_corrector.experiments.metaworld.pipeline import run_train_policy
@@ -99,23 +97,12 @@ def run_rollouts(workdir: str | Path, cfg: Any, *, workers: int = 2, progress: b
 
     def work(out: Path) -> dict[str, Any]:
         began = time.perf_counter()
-        results: list[list[tuple[int, bool, npt.NDArray[np.float32], npt.NDArray[np.float32]]]]
+        by_job = {}
         with tqdm(total=len(jobs), desc="rollouts", unit="task", disable=not progress) as bar:
-            if workers <= 1:
-                results = []
-                for job in jobs:
-                    results.append(rollout(job))
-                    bar.update(1)
-            else:
-                import multiprocessing as mp
-                from concurrent.futures import ProcessPoolExecutor
-
-                # spawn: a fresh interpreter per worker (no forked torch threads or GL contexts).
-                with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-                    results = []
-                    for r in pool.map(rollout, jobs):
-                        results.append(r)
-                        bar.update(1)
+            for i, r in process_map(rollout, jobs, workers):
+                by_job[i] = r
+                bar.update(1)
+        results = [by_job[i] for i in range(len(jobs))]
         episodes = [Episode(z, a, FIRST_INDEX + i)
                     for i, (_, _, z, a) in enumerate(item for task in results for item in task)]
         save_episodes_npz(out / "episodes.npz", episodes)

@@ -29,7 +29,13 @@ import numpy as np
 import numpy.typing as npt
 
 from vla_corrector.experiments.metaworld.collect import TUNE_SEEDS
-from vla_corrector.experiments.metaworld.evaluate import EvalCell, config_from_dict, detector_config, run_cells
+from vla_corrector.experiments.metaworld.evaluate import (
+    EvalCell,
+    config_from_dict,
+    detector_config,
+    raise_on_failures,
+    run_cells,
+)
 from vla_corrector.experiments.metaworld.stages import StageResult, run_stage
 
 __all__ = ["OPTIONS", "TuneParams", "config_to_dict", "replay_interrupts", "choose_floor", "run_tune"]
@@ -109,9 +115,7 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
                  for task in cfg.collect.tasks]
         began = time.perf_counter()
         results = run_cells(cells, workers=workers, progress=progress)
-        failed = [r for r in results if r.error is not None]
-        if failed:
-            raise RuntimeError(f"tune: {len(failed)} cell(s) failed; first:\n{failed[0].error}")
+        raise_on_failures(results, "tune")
         episodes = [(e, t) for r in results for e, t in zip(r.episodes, r.traces, strict=True)]
         smoothed = np.concatenate([t["smoothed"] for _, t in episodes]).astype(np.float64)
         smoothed = smoothed[np.isfinite(smoothed)]
