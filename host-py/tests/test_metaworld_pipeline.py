@@ -162,33 +162,36 @@ def test_a_shipped_run_drives_the_demo(smoke, tmp_path):
         Shipped.load(root)
 
 
-def test_tune_sets_the_floor_from_the_tuning_seeds(smoke):
+def test_tune_calibrates_the_detector_on_observe_only_tuning_episodes(smoke):
     import numpy as np
 
-    import vla_corrector as vc
     from vla_corrector.experiments.metaworld.collect import TUNE_SEEDS
-    from vla_corrector.experiments.metaworld.evaluate import detector_config
-    from vla_corrector.experiments.metaworld.tune import TuneParams, config_to_dict, replay_interrupts, run_tune
+    from vla_corrector.experiments.metaworld.disturb import KINDS
+    from vla_corrector.experiments.metaworld.evaluate import config_from_dict, detector_config
+    from vla_corrector.experiments.metaworld.tune import Stream, TuneParams, assess, config_to_dict, run_tune
 
     workdir, cfg, _ = smoke
-    params = TuneParams(horizon=10, episodes=1, budget=1.0)
+    params = TuneParams(horizon=10, episodes=1, disturbed_episodes=1, budget=1.0)
     tuned = run_tune(workdir, cfg, params, workers=1, progress=False)
     data = np.load(tuned.path / "tune_data.npz")
-    assert all(TUNE_SEEDS.start <= s < TUNE_SEEDS.stop for s in data["seed"])  # never an evaluation seed
-    streams = [np.asarray(s, np.float64) for s in data["score"]]
-    assert len(streams) == len(cfg.collect.tasks) * params.episodes
-    base = vc.DetectorConfig.reference_eval()
-    # the offline replay through the base detector finds the interrupts the episodes had online
-    assert replay_interrupts(base, streams) == data["interrupt"].sum(axis=1).tolist()
-    # the floor: the lowest smoothed-score quantile within the alarm budget
-    smoothed = data["smoothed"][np.isfinite(data["smoothed"])]
+    assert all(s in TUNE_SEEDS for s in data["seed"].tolist())  # never an evaluation seed
+    plain, shaken = data["disturbance"] == "", data["disturbance"] != ""
+    assert plain.sum() == len(cfg.collect.tasks) * params.episodes
+    assert shaken.sum() == len(cfg.collect.tasks) * len(KINDS) * params.disturbed_episodes  # push-v3 has both
+    assert not set(data["seed"][plain].tolist()) & set(data["seed"][shaken].tolist())  # seeds of their own
+    # the choice is the best candidate within the budget, and replays to what the stage reported
+    streams = [Stream(s, e, None if j < 0 else int(j)) for s, e, j in zip(data["score"], data["smoothed"], data["jump"],
+                                                                          strict=True)]
+    candidates = json.loads((tuned.path / "candidates.json").read_text())
     preset = detector_config(str(tuned.path / "preset.json"))
-    q = tuned.summary["quantile"]
-    assert preset.floor == tuned.summary["floor"] == float(np.quantile(smoothed, q))
-    assert (preset.window, preset.ewma_alpha, preset.hard_retrigger) == (base.window, base.ewma_alpha, base.hard_retrigger)
-    assert np.mean(replay_interrupts(preset, streams)) <= params.budget or q == 0.99
-    if q > 0.5:  # and the next lower quantile is over it
-        options = config_to_dict(base) | {"floor": float(np.quantile(smoothed, round(q - 0.01, 2)))}
-        options["hard_retrigger"] = tuple(options["hard_retrigger"])
-        assert np.mean(replay_interrupts(vc.DetectorConfig(**options), streams)) > params.budget
+    mine = assess(config_to_dict(preset), streams)
+    assert mine.options in [config_to_dict(config_from_dict(c["options"])) for c in candidates]
+    assert (mine.rate, mine.detected) == (tuned.summary["chosen"]["rate"], tuned.summary["chosen"]["detected"])
+    within = [c for c in candidates if c["rate"] <= params.budget]
+    if within:
+        assert mine.rate <= params.budget
+        assert mine.detected == max(c["detected"] for c in within)
+    expected = "disturbances" if (data["jump"] >= 0).any() else "floor within the alarm budget"
+    assert tuned.summary["calibration"] == expected
+    assert (tuned.path / "tune.png").stat().st_size > 0
     assert run_tune(workdir, cfg, params, workers=1, progress=False).cached

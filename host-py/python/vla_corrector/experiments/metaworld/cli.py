@@ -277,17 +277,20 @@ def _tune_args(p: argparse.ArgumentParser) -> None:
     t = TuneParams()
     g = p.add_argument_group("tune")
     g.add_argument("--tune-horizon", type=int, default=t.horizon, help=f"horizon of the tuning episodes [{t.horizon}]")
-    g.add_argument("--tune-episodes", type=int, default=t.episodes, help=f"tuning episodes per task [{t.episodes}]")
+    g.add_argument("--tune-episodes", type=int, default=t.episodes,
+                   help=f"undisturbed tuning episodes per task [{t.episodes}]")
+    g.add_argument("--tune-disturbed-episodes", type=int, default=t.disturbed_episodes,
+                   help=f"disturbed tuning episodes per task and disturbance it has [{t.disturbed_episodes}]")
     g.add_argument("--tune-budget", type=float, default=t.budget,
-                   help=f"Interrupts per episode the tuned detector may give on the tuning episodes [{t.budget}]")
+                   help=f"Interrupts per 300 undisturbed steps the tuned detector may give [{t.budget}]")
 
 
 def _run_tune(args: argparse.Namespace) -> int:
     from vla_corrector.experiments.metaworld.tune import TuneParams, run_tune
 
     cfg = _pipeline_config(args)
-    params = TuneParams(horizon=args.tune_horizon, episodes=args.tune_episodes, budget=args.tune_budget,
-                        base=cfg.eval.preset)
+    params = TuneParams(horizon=args.tune_horizon, episodes=args.tune_episodes,
+                        disturbed_episodes=args.tune_disturbed_episodes, budget=args.tune_budget, base=cfg.eval.preset)
     res = run_tune(args.workdir, cfg, params, workers=args.workers, progress=not args.no_progress, force=args.force)
     _print_done(res)
     print(f"preset: {res.path / 'preset.json'}  (use it with --preset)")
@@ -371,7 +374,8 @@ _STAGES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callabl
                lambda p: _pipeline_args(p, eval_args=True), _run_pipeline_stage("report")),
     "fit": ("the trained policy, open loop, from its own demonstrations' initial states: under-fitted or not",
             _fit_args, _run_fit),
-    "tune": ("a detector preset for this setting: the floor from an alarm budget on tuning-seed episodes",
+    "tune": ("a detector preset for this setting: the options that detect the most disturbances within an "
+             "alarm budget, on tuning-seed episodes",
              _tune_args, _run_tune),
     "demo": ("VLA-Corrector vs open loop on one task with the shipped policy and corrector (prints the table)",
              _demo_args, _run_demo),

@@ -31,7 +31,7 @@ import numpy.typing as npt
 
 from vla_corrector.experiments.metaworld.env import MetaWorldEnv
 
-__all__ = ["KINDS", "DISTURBABLE_TASKS", "TASKS_OF", "GOAL_BODIES", "Disturbance"]
+__all__ = ["KINDS", "DISTURBABLE_TASKS", "TASKS_OF", "GOAL_BODIES", "DETECTION_STEPS", "Disturbance"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -47,6 +47,10 @@ TASKS_OF: Final = {"object-at-grasp": _FREE_OBJECT, "goal-after-grasp": ("plate-
 
 #: Every task with at least one disturbance.
 DISTURBABLE_TASKS: Final = ("plate-slide-v3", *_FREE_OBJECT)
+
+#: Steps after a disturbance's jump within which an Interrupt counts as detecting it (half a chunk of 50):
+#: the ``tune`` stage calibrates the detector on it and the report measures it.
+DETECTION_STEPS: Final = 25
 
 #: Bodies that carry a task's visible goal and move with it.
 GOAL_BODIES: Final = {"plate-slide-v3": "puck_goal"}

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from vla_corrector.experiments.metaworld.disturb import DETECTION_STEPS
 from vla_corrector.experiments.metaworld.evaluate import VARIANTS, trace_key
 from vla_corrector.experiments.metaworld.stages import StageResult, cpu_model, run_stage
 
@@ -48,8 +49,6 @@ PAPER: dict[str, Any] = {
 
 Group = tuple[int, str, float | None]
 
-#: Steps after a disturbance's jump within which an Interrupt counts as detecting it (half a chunk of 50).
-DETECTION_STEPS = 25
 
 
 def _mean(values: Iterable[float | None]) -> float | None:

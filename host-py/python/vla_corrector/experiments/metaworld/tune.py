@@ -1,26 +1,45 @@
-"""The ``tune`` stage: a detector preset for this setting, from episodes on the tuning seeds.
+"""The ``tune`` stage: a detector preset for this setting, calibrated on tuning-seed episodes.
 
-A preset's threshold floor is a score level: ``reference_eval``'s 0.25 fits the scores of the authors'
-setting, not necessarily those of another policy and corrector. This stage measures the scores here and
-sets the floor from them; every other option stays the base preset's.
+A preset's options are score levels and reaction times: ``reference_eval``'s floor of 0.25 fits the
+scores of the authors' setting, not necessarily those of another policy and corrector, and a floor alone
+cannot tell a score that creeps up while the arm stalls from one that jumps at a disturbance. This stage
+records what the detector has to tell apart here, then picks the options that tell it apart best:
 
-1. ``truncation`` episodes at :attr:`TuneParams.horizon` on :data:`~.collect.TUNE_SEEDS` (never the
-   evaluation seeds), ``episodes`` per task, with the base preset; their per-step scores ``E_t`` and
-   smoothed scores ``e_t`` are kept (``tune_data.npz``).
-2. The floor is the lowest quantile ``q`` of those ``e_t`` (``q`` = 0.50, 0.51, ..., 0.99, over every
-   defined step) at which the recorded score streams, replayed offline through the detector with
-   ``floor = quantile(e_t, q)``, give at most :attr:`TuneParams.budget` Interrupts per episode on
-   average: an alarm budget. A detector that fires a dozen times an episode turns every chunk into a
-   short one and gives up what long chunks save; one that never fires is open loop.
-3. ``preset.json``: the base preset's options with that floor (``DetectorConfig`` keywords, the file
-   ``--preset`` takes). The summary has the interrupts per episode of the base and the tuned detector
-   on the recorded streams, for successful and failed episodes, and the quantile chosen.
+1. **Observe-only episodes** on :data:`~.collect.TUNE_SEEDS` (never the evaluation seeds): the
+   ``truncation`` variant at :attr:`TuneParams.horizon` with the base preset's floor raised to
+   :data:`OBSERVE_FLOOR`, above every smoothed score, so that the detector never fires and every chunk
+   runs to its end. ``episodes`` per task undisturbed, and ``disturbed_episodes`` per task and
+   disturbance of the eval stage's suite (its ``disturbances`` on its ``disturbance_tasks`` in the task
+   set), on seeds of their own. Their
+   per-step scores ``E_t`` and smoothed scores ``e_t`` are kept (``tune_data.npz``).
+2. **Every candidate** of a grid, the floor at the quantiles :data:`FLOOR_QUANTILES` of the undisturbed
+   ``e_t`` times the :data:`WINDOWS`, :data:`LAMBDAS_ON` and :data:`PATIENCES` (every other option the
+   base preset's), is replayed offline on those streams up to its first Interrupt. Up to there the replay
+   is exact: the episode would have run the same; an Interrupt replans, so nothing after it is known.
+   Per candidate (:class:`Candidate`):
+
+   - its **alarm rate**: first Interrupts on undisturbed steps (the undisturbed episodes, and the disturbed
+     ones before their jump) per 300 such steps at risk (a stream is at risk until its first Interrupt);
+   - its **detections**: disturbed episodes with no Interrupt before the jump and one within
+     :data:`~.disturb.DETECTION_STEPS` steps after it.
+3. **The choice**: the most detections among the candidates whose alarm rate is within
+   :attr:`TuneParams.budget`, then the lowest rate, then the earlier candidate in grid order. Where no
+   episode was disturbed (no task of the set has a disturbance, or no episode reached its phase), only
+   the floor is tuned: the lowest floor quantile within the budget, the other options the base's.
+   A detector that fires every few dozen steps turns every chunk into a short one and gives up what long
+   chunks save; one that never fires is open loop: the budget is the price of the detections.
+4. ``preset.json`` (``DetectorConfig`` keywords, the file ``--preset`` takes), ``candidates.json``
+   (every candidate's options, rate and detections), ``tune.png`` (the trade-off, the choice marked) and
+   ``tune_data.npz``. The summary has the chosen options, their rate and detections, and the base
+   preset's on the same streams.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -29,6 +48,7 @@ import numpy as np
 import numpy.typing as npt
 
 from vla_corrector.experiments.metaworld.collect import TUNE_SEEDS
+from vla_corrector.experiments.metaworld.disturb import DETECTION_STEPS, TASKS_OF
 from vla_corrector.experiments.metaworld.evaluate import (
     EvalCell,
     config_from_dict,
@@ -38,7 +58,9 @@ from vla_corrector.experiments.metaworld.evaluate import (
 )
 from vla_corrector.experiments.metaworld.stages import StageResult, run_stage
 
-__all__ = ["OPTIONS", "TuneParams", "config_to_dict", "replay_interrupts", "choose_floor", "run_tune"]
+__all__ = ["OPTIONS", "OBSERVE_FLOOR", "FLOOR_QUANTILES", "WINDOWS", "LAMBDAS_ON", "PATIENCES", "TuneParams",
+           "Stream", "Candidate", "config_to_dict", "first_interrupt", "replay_interrupts", "assess", "choose",
+           "run_tune"]
 
 #: The ``DetectorConfig`` keywords, in SPEC section 3's order.
 OPTIONS: Final = ("window", "lambda_on", "lambda_off", "mad_scale", "mad_min", "floor", "min_scores",
@@ -46,22 +68,70 @@ OPTIONS: Final = ("window", "lambda_on", "lambda_off", "mad_scale", "mad_min", "
                   "counter_rule", "trigger_margin", "patience", "jump_trigger", "reset_steps", "cooldown",
                   "hard_retrigger")
 
+#: The observe-only floor: ``E_t = 1 - cos`` lies in ``[0, 2]``, so ``e_t`` (a running mean of them)
+#: never exceeds ``T_on >= 2``, and neither the counter, the jump rule nor the hard rule can fire.
+OBSERVE_FLOOR: Final = 2.0
+
+#: The grid: floors as quantiles of the undisturbed smoothed scores, and the reaction options.
+FLOOR_QUANTILES: Final = (0.1, 0.25, 0.5, 0.75, 0.9, 0.95)
+WINDOWS: Final = (15, 30, 60)
+LAMBDAS_ON: Final = (3.0, 5.0, 8.0)
+PATIENCES: Final = (3, 5, 10)
+
+#: The alarm rate's unit: Interrupts per this many undisturbed steps (one episode of MetaWorld's 300).
+RATE_STEPS: Final = 300
+
 
 @dataclass(frozen=True)
 class TuneParams:
-    """``tune``: ``episodes`` per task at ``horizon`` on the tuning seeds, the floor from the alarm
-    ``budget`` (Interrupts per episode), the other options from ``base`` (a preset name or JSON file)."""
+    """``tune``: observe-only episodes at ``horizon`` on the tuning seeds (``episodes`` per task
+    undisturbed, ``disturbed_episodes`` per task and disturbance), the options of ``base`` (a preset
+    name or JSON file) calibrated within the alarm ``budget`` (Interrupts per 300 undisturbed steps)."""
 
     horizon: int = 50
     episodes: int = 3
+    disturbed_episodes: int = 5
     budget: float = 2.0
     base: str = "reference_eval"
 
     def __post_init__(self) -> None:
         if not self.budget >= 0.0:
             raise ValueError(f"budget: expected a number >= 0, got {self.budget}")
-        if self.episodes < 1 or self.horizon < 1:
-            raise ValueError("episodes and horizon must be >= 1")
+        if self.episodes < 1 or self.horizon < 1 or self.disturbed_episodes < 0:
+            raise ValueError("episodes and horizon must be >= 1, disturbed_episodes >= 0")
+
+
+@dataclass(frozen=True)
+class Stream:
+    """One observe-only episode: its raw and smoothed scores (``NaN``: undefined step) and the step of
+    its disturbance's jump (``None``: undisturbed, or its phase never came)."""
+
+    scores: npt.NDArray[np.float64]
+    smoothed: npt.NDArray[np.float64]
+    jump: int | None
+
+    @property
+    def quiet(self) -> int:
+        """Its undisturbed steps: all, or those before the jump."""
+        return len(self.scores) if self.jump is None else self.jump
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A detector configuration replayed on the streams: its options (``DetectorConfig`` keywords),
+    alarm rate (first Interrupts per :data:`RATE_STEPS` undisturbed steps at risk) and detections
+    (of ``disturbed`` streams with a jump)."""
+
+    options: dict[str, Any]
+    rate: float
+    alarms: int
+    steps_at_risk: int
+    detected: int
+    disturbed: int
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able."""
+        return asdict(self)
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:
@@ -72,7 +142,19 @@ def config_to_dict(config: Any) -> dict[str, Any]:
     return out
 
 
-def replay_interrupts(config: Any, streams: list[npt.NDArray[np.float64]]) -> list[int]:
+def first_interrupt(config: Any, scores: npt.NDArray[np.float64]) -> int | None:
+    """The step of the first Interrupt of a fresh detector of ``config`` on ``scores`` (``NaN``:
+    undefined step), or ``None``."""
+    import vla_corrector as vc
+
+    detector = vc.Detector(config)
+    for t, s in enumerate(scores):
+        if detector.step(None if np.isnan(s) else float(s)).interrupt:
+            return t
+    return None
+
+
+def replay_interrupts(config: Any, streams: Sequence[npt.NDArray[np.float64]]) -> list[int]:
     """Interrupts per score stream (``NaN``: undefined step) through a fresh detector of ``config``."""
     import vla_corrector as vc
 
@@ -83,24 +165,83 @@ def replay_interrupts(config: Any, streams: list[npt.NDArray[np.float64]]) -> li
     return counts
 
 
-def choose_floor(base: Any, streams: list[npt.NDArray[np.float64]], smoothed: npt.NDArray[np.float64],
-                 budget: float) -> tuple[float, Any, list[int]]:
-    """``(q, config, interrupts)``: the lowest ``q`` in 0.50, 0.51, ..., 0.99 whose
-    ``floor = quantile(smoothed, q)`` keeps the mean Interrupts per stream within ``budget`` (else 0.99),
-    ``base`` with that floor, and its Interrupts per stream."""
-    options = config_to_dict(base)
+def assess(options: dict[str, Any], streams: Sequence[Stream]) -> Candidate:
+    """``options`` replayed on ``streams`` up to each stream's first Interrupt (see the module doc)."""
+    config = config_from_dict(options)
+    alarms = at_risk = detected = disturbed = 0
+    for stream in streams:
+        first = first_interrupt(config, stream.scores)
+        if first is not None and first < stream.quiet:
+            alarms += 1
+            at_risk += first + 1
+        else:
+            at_risk += stream.quiet
+        if stream.jump is not None:
+            disturbed += 1
+            detected += first is not None and stream.jump <= first <= stream.jump + DETECTION_STEPS
+    rate = alarms / at_risk * RATE_STEPS if at_risk else 0.0
+    return Candidate(options, rate, alarms, at_risk, detected, disturbed)
 
-    def attempt(q: float) -> tuple[float, Any, list[int]]:
-        config = config_from_dict(options | {"floor": float(np.quantile(smoothed, q))})
-        return q, config, replay_interrupts(config, streams)
 
-    tried = (attempt(float(q)) for q in np.round(np.arange(0.50, 1.0, 0.01), 2))
-    return next((t for t in tried if np.mean(t[2]) <= budget), None) or attempt(0.99)
+def _grid(base: dict[str, Any], floors: Sequence[float], *, floor_only: bool) -> list[dict[str, Any]]:
+    if floor_only:
+        return [base | {"floor": f} for f in floors]
+    out = []
+    for floor, window, lambda_on, patience in itertools.product(floors, WINDOWS, LAMBDAS_ON, PATIENCES):
+        out.append(base | {"floor": floor, "window": window, "lambda_on": lambda_on,
+                           "lambda_off": min(base["lambda_off"], lambda_on), "patience": patience})
+    return out
+
+
+def choose(base: Any, streams: Sequence[Stream], budget: float,
+           progress: bool = False) -> tuple[Candidate, list[Candidate], str]:
+    """``(chosen, candidates, calibration)``: every candidate of the grid around ``base`` on ``streams``
+    and the choice of step 3 of the module doc; ``calibration`` is ``"disturbances"`` or, with no
+    disturbed stream, ``"floor within the alarm budget"``."""
+    from tqdm.auto import tqdm  # type: ignore[import-untyped]
+
+    smoothed = np.concatenate([s.smoothed[: s.quiet] for s in streams])
+    smoothed = smoothed[np.isfinite(smoothed)]
+    if smoothed.size == 0:
+        raise RuntimeError("tune: no defined score on any undisturbed step")
+    floors = [float(np.quantile(smoothed, q)) for q in FLOOR_QUANTILES]
+    floor_only = not any(s.jump is not None for s in streams)
+    grid = _grid(config_to_dict(base), floors, floor_only=floor_only)
+    candidates = [assess(o, streams) for o in tqdm(grid, desc="tune candidates", disable=not progress)]
+    within = [c for c in candidates if c.rate <= budget]
+    if floor_only:
+        chosen = within[0] if within else candidates[-1]  # the lowest floor within the budget
+        return chosen, candidates, "floor within the alarm budget"
+    pool = within or [min(candidates, key=lambda c: c.rate)]
+    chosen = max(pool, key=lambda c: (c.detected, -c.rate))  # max keeps the first of equals
+    return chosen, candidates, "disturbances"
+
+
+def _plot(candidates: Sequence[Candidate], chosen: Candidate, base: Candidate, budget: float, path: Path) -> None:
+    """Detections against alarm rate, one dot per candidate; the choice, the base and the budget marked."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 4.2))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    share = (lambda c: 100.0 * c.detected / c.disturbed) if chosen.disturbed else (lambda c: 0.0)
+    ax.scatter([c.rate for c in candidates], [share(c) for c in candidates], s=12, color="0.6", label="candidates")
+    ax.scatter([base.rate], [share(base)], marker="s", s=50, color="tab:blue", label="base preset")
+    ax.scatter([chosen.rate], [share(chosen)], marker="*", s=160, color="tab:red", label="chosen")
+    ax.axvline(budget, color="tab:red", linestyle="--", linewidth=1, label="alarm budget")
+    ax.set_xlabel(f"Interrupts per {RATE_STEPS} undisturbed steps")
+    ax.set_ylabel(f"disturbances detected within {DETECTION_STEPS} steps (%)")
+    ax.set_title("Detector calibration on the tuning seeds")
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
 
 
 def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int = 2, progress: bool = True,
              force: bool = False) -> StageResult:
-    """The cached ``tune`` stage (after ``train-corrector``): ``preset.json``, ``tune_data.npz``."""
+    """The cached ``tune`` stage (after ``train-corrector``): ``preset.json``, ``candidates.json``,
+    ``tune.png``, ``tune_data.npz``."""
     from vla_corrector.experiments.metaworld.pipeline import run_train_corrector, run_train_policy
 
     workdir = Path(workdir)
@@ -108,41 +249,52 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
     corrector = run_train_corrector(workdir, cfg, progress=progress)
 
     def work(out: Path) -> dict[str, Any]:
-        seeds = tuple(TUNE_SEEDS.seeds(params.episodes, 0))
+        base = detector_config(params.base)
+        observe = out / "observe.json"
+        observe.write_text(json.dumps(config_to_dict(base) | {"floor": OBSERVE_FLOOR}, indent=1) + "\n")
+        plain = tuple(TUNE_SEEDS.seeds(params.episodes, 0))
+        shaken = tuple(TUNE_SEEDS.seeds(params.disturbed_episodes, params.episodes))
+        runs = [(task, None, plain) for task in cfg.collect.tasks]
+        if shaken:
+            runs += [(task, kind, shaken) for kind in cfg.eval.disturbances for task in cfg.collect.tasks
+                     if task in cfg.eval.disturbance_tasks and task in TASKS_OF[kind]]
         cells = [EvalCell(task=task, horizon=params.horizon, variant="truncation", seeds=seeds,
-                          policy_dir=str(policy.path), corrector_dir=str(corrector.path), preset=params.base,
-                          image_size=cfg.collect.image_size, episode_length=cfg.eval.episode_length)
-                 for task in cfg.collect.tasks]
+                          policy_dir=str(policy.path), corrector_dir=str(corrector.path), preset=str(observe),
+                          image_size=cfg.collect.image_size, episode_length=cfg.eval.episode_length,
+                          disturbance=kind)
+                 for task, kind, seeds in runs]
         began = time.perf_counter()
         results = run_cells(cells, workers=workers, progress=progress)
         raise_on_failures(results, "tune")
         episodes = [(e, t) for r in results for e, t in zip(r.episodes, r.traces, strict=True)]
-        smoothed = np.concatenate([t["smoothed"] for _, t in episodes]).astype(np.float64)
-        smoothed = smoothed[np.isfinite(smoothed)]
-        if smoothed.size == 0:
-            raise RuntimeError("tune: no defined score in any tuning episode")
-        base = detector_config(params.base)
-        streams = [np.asarray(t["score"], dtype=np.float64) for _, t in episodes]
-        quantile, tuned_config, tuned_counts = choose_floor(base, streams, smoothed, params.budget)
-        (out / "preset.json").write_text(json.dumps(config_to_dict(tuned_config), indent=1) + "\n")
+        if any(np.any(t["interrupt"]) for _, t in episodes):
+            raise RuntimeError("tune: an observe-only episode had an Interrupt")
+        streams = [Stream(np.asarray(t["score"], np.float64), np.asarray(t["smoothed"], np.float64), e["disturbed_at"])
+                   for e, t in episodes]
+        chosen, candidates, calibration = choose(base, streams, params.budget, progress=progress)
+        base_result = assess(config_to_dict(base), streams)
+        tuned = config_from_dict(chosen.options)
+        (out / "preset.json").write_text(json.dumps(config_to_dict(tuned), indent=1) + "\n")
+        (out / "candidates.json").write_text(json.dumps([c.to_dict() for c in candidates], indent=1) + "\n")
+        _plot(candidates, chosen, base_result, params.budget, out / "tune.png")
         success = np.array([bool(e["success"]) for e, _ in episodes])
-        np.savez_compressed(out / "tune_data.npz", score=np.stack(streams),
-                            smoothed=np.stack([np.asarray(t["smoothed"], np.float64) for _, t in episodes]),
-                            interrupt=np.stack([np.asarray(t["interrupt"], bool) for _, t in episodes]),
+        np.savez_compressed(out / "tune_data.npz", score=np.stack([s.scores for s in streams]),
+                            smoothed=np.stack([s.smoothed for s in streams]),
+                            jump=np.array([-1 if s.jump is None else s.jump for s in streams]),
+                            disturbance=np.array([e["disturbance"] or "" for e, _ in episodes]),
                             success=success, task=np.array([e["task"] for e, _ in episodes]),
                             seed=np.array([e["seed"] for e, _ in episodes]))
-        replayed = {name: np.asarray(counts, dtype=np.float64)
-                    for name, counts in (("base", replay_interrupts(base, streams)), ("tuned", tuned_counts))}
 
-        def mean(x: npt.NDArray[np.float64]) -> float | None:
-            return float(x.mean()) if x.size else None
+        def outcome(c: Candidate) -> dict[str, Any]:
+            return {"rate": c.rate, "alarms": c.alarms, "steps_at_risk": c.steps_at_risk, "detected": c.detected,
+                    "disturbed": c.disturbed}
 
-        return {"floor": tuned_config.floor, "base_floor": base.floor, "quantile": quantile, "budget": params.budget,
-                "episodes": len(episodes), "successes": int(success.sum()), "steps": int(smoothed.size),
-                "smoothed_quantiles": {str(q): float(np.quantile(smoothed, q)) for q in (0.5, 0.9, 0.95, 0.99)},
-                "interrupts_per_episode": {name: {"successful": mean(x[success]), "failed": mean(x[~success])}
-                                           for name, x in replayed.items()},
-                "seconds": time.perf_counter() - began}
+        changed = {k: v for k, v in chosen.options.items() if v != config_to_dict(base)[k]}
+        return {"calibration": calibration, "options": changed, "floor": tuned.floor, "base_floor": base.floor,
+                "budget": params.budget, "chosen": outcome(chosen), "base": outcome(base_result),
+                "candidates": len(candidates), "within_budget": sum(c.rate <= params.budget for c in candidates),
+                "episodes": len(episodes), "disturbed_episodes": sum(s.jump is not None for s in streams),
+                "successes": int(success.sum()), "seconds": time.perf_counter() - began}
 
     return run_stage(workdir, "tune", asdict(params), work,
                      upstream={"train-policy": policy, "train-corrector": corrector}, force=force)

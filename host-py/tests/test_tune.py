@@ -1,0 +1,111 @@
+"""The ``tune`` stage's calibration on hand-made score streams (no episodes run here; the smoke pipeline
+in ``test_metaworld_pipeline.py`` runs the stage itself)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import vla_corrector as vc
+from vla_corrector.experiments.metaworld.disturb import DETECTION_STEPS
+from vla_corrector.experiments.metaworld.evaluate import config_from_dict
+from vla_corrector.experiments.metaworld.tune import (
+    FLOOR_QUANTILES,
+    LAMBDAS_ON,
+    OBSERVE_FLOOR,
+    PATIENCES,
+    RATE_STEPS,
+    WINDOWS,
+    Stream,
+    assess,
+    choose,
+    config_to_dict,
+    first_interrupt,
+    replay_interrupts,
+)
+
+LAG = 10  # undefined scores before the first lagged latent (t < k)
+
+
+def smoothed_stream(scores: np.ndarray, jump: int | None) -> Stream:
+    """``scores`` with ``LAG`` undefined steps first, smoothed as the base preset does (SPEC section 3)."""
+    scores = scores.copy()
+    scores[:LAG] = np.nan
+    alpha = vc.DetectorConfig.reference_eval().ewma_alpha
+    smoothed, e = np.full(len(scores), np.nan), None
+    for t in range(LAG, len(scores)):
+        e = scores[t] if e is None else alpha * scores[t] + (1 - alpha) * e
+        smoothed[t] = e
+    return Stream(scores, smoothed, jump)
+
+
+def stream(levels: list[tuple[int, float]], jump: int | None, length: int = 300) -> Stream:
+    """``levels``: (from step, score) pieces."""
+    scores = np.full(length, np.nan)
+    for start, value in levels:
+        scores[start:] = value
+    return smoothed_stream(scores, jump)
+
+
+def base_options(**changes: object) -> dict[str, object]:
+    return config_to_dict(vc.DetectorConfig.reference_eval()) | {"floor": 0.5} | changes
+
+
+def test_assess_counts_alarms_on_undisturbed_steps_and_detections_after_the_jump():
+    streams = [
+        stream([(0, 0.3)], None),  # quiet all along: 300 steps at risk, no alarm
+        stream([(0, 0.3), (100, 1.5)], 100),  # detected at the jump (the jump rule): 100 steps at risk
+        stream([(0, 0.3), (50, 1.5)], 200),  # an alarm at 50, before its jump: 51 steps, not detected
+        stream([(0, 0.3)], 100),  # the score never responds: 100 steps, not detected
+        stream([(0, 0.3), (100 + DETECTION_STEPS + 5, 1.5)], 100),  # too late: 100 steps, not detected
+    ]
+    c = assess(base_options(), streams)
+    assert (c.alarms, c.steps_at_risk, c.detected, c.disturbed) == (1, 300 + 100 + 51 + 100 + 100, 1, 4)
+    assert c.rate == pytest.approx(RATE_STEPS / 651)
+    # the first Interrupts that the counts come from
+    config = config_from_dict(base_options())
+    assert [first_interrupt(config, s.scores) for s in streams] == [None, 100, 50, None, 100 + DETECTION_STEPS + 5]
+    # the observe-only floor: no Interrupt, whatever the scores
+    observe = config_from_dict(base_options(floor=OBSERVE_FLOOR))
+    assert replay_interrupts(observe, [s.scores for s in streams]) == [0] * 5
+    assert replay_interrupts(observe, [np.tile([0.0, 2.0], 150)]) == [0]
+
+
+def test_choose_takes_the_most_detections_within_the_budget():
+    rng = np.random.default_rng(7)
+    streams = []
+    for i in range(6):
+        noise = 0.25 + 0.1 * rng.standard_normal(300)
+        jump = None if i < 3 else 120 + 10 * i
+        if jump is not None:
+            noise[jump:] += rng.uniform(0.1, 0.6)  # disturbances of several strengths
+        streams.append(smoothed_stream(noise, jump))
+    base = vc.DetectorConfig.reference_eval()
+    budget = 1.0
+    chosen, candidates, calibration = choose(base, streams, budget)
+    assert calibration == "disturbances"
+    assert len(candidates) == len(FLOOR_QUANTILES) * len(WINDOWS) * len(LAMBDAS_ON) * len(PATIENCES)
+    within = [c for c in candidates if c.rate <= budget]
+    assert within, "the grid has a candidate within the budget"
+    best = max(c.detected for c in within)
+    assert chosen.rate <= budget and chosen.detected == best
+    assert chosen.rate == min(c.rate for c in within if c.detected == best)
+    assert chosen == assess(chosen.options, streams)  # what it reports is what it replays
+    # without a disturbed stream only the floor is tuned: the lowest within the budget
+    quiet = [Stream(s.scores, s.smoothed, None) for s in streams[:3]]
+    chosen, candidates, calibration = choose(base, quiet, budget)
+    assert calibration == "floor within the alarm budget"
+    assert len(candidates) == len(FLOOR_QUANTILES)
+    assert all(set(c.options) == set(config_to_dict(base)) for c in candidates)
+    assert {k: v for k, v in chosen.options.items() if k != "floor"} == \
+        {k: v for k, v in config_to_dict(base).items() if k != "floor"}
+    floors = [c.options["floor"] for c in candidates]
+    assert floors == sorted(floors)
+    first_within = next((c for c in candidates if c.rate <= budget), candidates[-1])
+    assert chosen == first_within
+
+
+def test_choose_needs_a_defined_undisturbed_score():
+    empty = Stream(np.full(50, np.nan), np.full(50, np.nan), None)
+    with pytest.raises(RuntimeError, match="no defined score"):
+        choose(vc.DetectorConfig.reference_eval(), [empty], 1.0)
