@@ -111,3 +111,33 @@ def test_disturbance_detection_delay_and_score_response():
     assert "Of 3 disturbed monitored episodes, 1 get an Interrupt within 25 steps" in text
     assert "median 32 steps later, and 1 get none" in text and "0.100 over the 25 steps before" in text
     assert diagnose([episode("a", "open_loop", 1, True, 3)], {})["detection"] is None
+
+
+def test_the_preset_line_names_what_the_tune_run_measured(tmp_path):
+    from vla_corrector.experiments.metaworld.report import _copy_tune_run, _preset_line, tune_run
+
+    run = tmp_path / "tune" / "abc"
+    run.mkdir(parents=True)
+    (run / "preset.json").write_text(json.dumps({"floor": 0.2, "window": 30}))
+    (run / "tune.png").write_bytes(b"png")
+    summary = {"calibration": "disturbances", "options": {"floor": 0.2, "window": 30, "lambda_on": 8.0},
+               "episodes": 69, "budget": 2.0, "chosen": {"detected": 12, "disturbed": 19, "rate": 1.91},
+               "base": {"detected": 16, "disturbed": 19, "rate": 6.5}}
+    (run / "done.json").write_text(json.dumps({"stage": "tune", "argv": ["vlac", "metaworld", "tune"], "summary": summary,
+                                               "wall_time_s": 5.0, "machine": "m", "finished": "t", "key": "abc"}))
+    line = _preset_line([{"preset": str(run / "preset.json")}])
+    assert line.startswith("`preset.json` (floor 0.200; other options changed: window 30, lambda_on 8.")
+    assert "detects 12 of 19 disturbances within 25 steps, at 1.91 Interrupts per 300 undisturbed steps" in line
+    assert "the base preset 16 at 6.50" in line
+    docs = tmp_path / "docs" / "tune"
+    docs.mkdir(parents=True)
+    (docs / "stale.json").write_text("{}")
+    _copy_tune_run(run, tune_run(str(run / "preset.json")), docs)
+    assert sorted(p.name for p in docs.iterdir()) == ["preset.json", "summary.json", "tune.png"]
+    assert json.loads((docs / "summary.json").read_text())["summary"] == summary
+    # a preset file of another origin, and a name
+    other = tmp_path / "mine.json"
+    other.write_text(json.dumps({"floor": 0.3}))
+    assert tune_run(str(other)) is None
+    assert _preset_line([{"preset": str(other)}, {"preset": "paper"}]).startswith("`mine.json` (floor 0.300; ")
+    assert _preset_line([{"preset": None}]) == "none (open loop only)"

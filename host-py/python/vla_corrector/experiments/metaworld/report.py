@@ -38,7 +38,7 @@ from vla_corrector.experiments.metaworld.disturb import DETECTION_STEPS
 from vla_corrector.experiments.metaworld.evaluate import VARIANTS, trace_key
 from vla_corrector.experiments.metaworld.stages import StageResult, cpu_model, run_stage
 
-__all__ = ["aggregate", "markdown_table", "run_report", "PAPER"]
+__all__ = ["aggregate", "markdown_table", "run_report", "tune_run", "PAPER"]
 
 #: SPEC section 6: the paper's MetaWorld numbers (pi0.5, chunk 50): H -> (base succ %, base calls,
 #: corrected succ %, corrected calls); and the H = 50 ablation.
@@ -256,17 +256,42 @@ def _per_task_table(per_task: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def tune_run(preset: str) -> dict[str, Any] | None:
+    """The ``done.json`` record of the ``tune`` run that wrote the preset file ``preset``, or ``None``
+    (a preset name, or a file of another origin)."""
+    done = Path(preset).parent / "done.json"
+    if Path(preset).name != "preset.json" or not done.is_file():
+        return None
+    record: dict[str, Any] = json.loads(done.read_text())
+    return record if record.get("stage") == "tune" else None
+
+
 def _preset_line(episodes: Sequence[Mapping[str, Any]]) -> str:
-    """The monitored episodes' preset(s): a name, or a file with its floor."""
+    """The monitored episodes' preset(s): a name, or a file with its floor and, when a ``tune`` run
+    wrote it, what the calibration measured."""
     presets = sorted({str(e["preset"]) for e in episodes if e.get("preset")})
     parts = []
     for preset in presets:
         path = Path(preset)
-        if path.is_file():
-            floor = json.loads(path.read_text()).get("floor")
-            parts.append(f"`{path.name}` (floor {floor:.3f}; `vlac metaworld tune`, its data in `docs/tune/`)")
-        else:
+        if not path.is_file():
             parts.append(f"`{preset}`")
+            continue
+        floor = json.loads(path.read_text()).get("floor")
+        text = f"`{path.name}` (floor {floor:.3f}"
+        record = tune_run(preset)
+        summary = record["summary"] if record else {}
+        if "chosen" in summary:
+            chosen, base = summary["chosen"], summary["base"]
+            changed = ", ".join(f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}"
+                                for k, v in summary["options"].items() if k != "floor") or "the base's"
+            text += (f"; other options changed: {changed}. `vlac metaworld tune` chose it ({summary['calibration']}) "
+                     f"on {summary['episodes']} observe-only tuning episodes: on them it detects "
+                     f"{chosen['detected']} of {chosen['disturbed']} disturbances within {DETECTION_STEPS} steps, "
+                     f"at {chosen['rate']:.2f} Interrupts per 300 undisturbed steps (budget {summary['budget']:g}); "
+                     f"the base preset {base['detected']} at {base['rate']:.2f}. Its data is in `docs/tune/`)")
+        else:
+            text += "; `vlac metaworld tune`, its data in `docs/tune/`)"
+        parts.append(text)
     return ", ".join(parts) or "none (open loop only)"
 
 
@@ -583,6 +608,9 @@ def run_report(workdir: str | Path, cfg: Any, *, workers: int = 2, ray_address: 
     policy_loss = [float(v) for v in json.loads(history.read_text())["loss"]] if history.is_file() else None
     stage_times = {stage: {"wall_time_s": run.done["wall_time_s"], "machine": run.done["machine"]}
                    for stage, run in runs.items()}
+    tuned = tune_run(cfg.eval.preset)
+    if tuned is not None:
+        stage_times["tune"] = {"wall_time_s": tuned["wall_time_s"], "machine": tuned["machine"]}
 
     def work(out: Path) -> dict[str, Any]:
         return build_report(evaluated.path, out, stage_times, command, cfg.eval.eta_horizon, cfg.eval.episode_length,
@@ -597,4 +625,22 @@ def run_report(workdir: str | Path, cfg: Any, *, workers: int = 2, ray_address: 
         for path in result.path.iterdir():
             if path.suffix in (".md", ".png", ".csv", ".json") and path.name != "done.json":
                 shutil.copy2(path, target / path.name)
+        tuned = tune_run(cfg.eval.preset)
+        if tuned is not None:
+            _copy_tune_run(Path(cfg.eval.preset).parent, tuned, target / "tune")
     return result
+
+
+def _copy_tune_run(run: Path, record: Mapping[str, Any], target: Path) -> None:
+    """The ``tune`` run the preset came from into ``target`` (``docs/tune``): its preset, candidates,
+    plot and data, and ``summary.json`` (its command, time, machine and summary); replaces what is there."""
+    if target.exists():
+        shutil.rmtree(target)
+    target.mkdir(parents=True)
+    for name in ("preset.json", "candidates.json", "tune.png", "tune_data.npz"):
+        if (run / name).is_file():
+            shutil.copy2(run / name, target / name)
+    keep = {"command": " ".join(record.get("argv", [])), "finished": record.get("finished"),
+            "machine": record.get("machine"), "wall_time_s": record.get("wall_time_s"),
+            "summary": record.get("summary"), "key": record.get("key")}
+    (target / "summary.json").write_text(json.dumps(keep, indent=1, sort_keys=True) + "\n")
