@@ -72,10 +72,11 @@ OPTIONS: Final = ("window", "lambda_on", "lambda_off", "mad_scale", "mad_min", "
 #: never exceeds ``T_on >= 2``, and neither the counter, the jump rule nor the hard rule can fire.
 OBSERVE_FLOOR: Final = 2.0
 
-#: The grid: floors as quantiles of the undisturbed smoothed scores, and the reaction options.
-FLOOR_QUANTILES: Final = (0.1, 0.25, 0.5, 0.75, 0.9, 0.95)
+#: The grid: floors as quantiles of the undisturbed smoothed scores (0: the lowest, as good as no
+#: floor, the paper preset's choice), and the reaction options.
+FLOOR_QUANTILES: Final = (0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 0.95)
 WINDOWS: Final = (15, 30, 60)
-LAMBDAS_ON: Final = (3.0, 5.0, 8.0)
+LAMBDAS_ON: Final = (3.0, 5.0, 8.0, 12.0)
 PATIENCES: Final = (3, 5, 10)
 
 #: The alarm rate's unit: Interrupts per this many undisturbed steps (one episode of MetaWorld's 300).
