@@ -185,13 +185,12 @@ def assess(options: dict[str, Any], streams: Sequence[Stream]) -> Candidate:
 
 
 def _grid(base: dict[str, Any], floors: Sequence[float], *, floor_only: bool) -> list[dict[str, Any]]:
+    """The candidates' options, floors first (ascending), each ``lambda_off`` kept at most ``lambda_on``."""
     if floor_only:
         return [base | {"floor": f} for f in floors]
-    out = []
-    for floor, window, lambda_on, patience in itertools.product(floors, WINDOWS, LAMBDAS_ON, PATIENCES):
-        out.append(base | {"floor": floor, "window": window, "lambda_on": lambda_on,
-                           "lambda_off": min(base["lambda_off"], lambda_on), "patience": patience})
-    return out
+    return [base | {"floor": floor, "window": window, "lambda_on": lambda_on,
+                    "lambda_off": min(base["lambda_off"], lambda_on), "patience": patience}
+            for floor, window, lambda_on, patience in itertools.product(floors, WINDOWS, LAMBDAS_ON, PATIENCES)]
 
 
 def choose(base: Any, streams: Sequence[Stream], budget: float,
