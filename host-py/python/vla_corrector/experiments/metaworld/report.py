@@ -288,7 +288,8 @@ def _preset_line(episodes: Sequence[Mapping[str, Any]]) -> str:
                      f"on {summary['episodes']} observe-only tuning episodes: on them it detects "
                      f"{chosen['detected']} of {chosen['disturbed']} disturbances within {DETECTION_STEPS} steps, "
                      f"at {chosen['rate']:.2f} Interrupts per 300 undisturbed steps (budget {summary['budget']:g}); "
-                     f"the base preset {base['detected']} at {base['rate']:.2f}. Its data is in `docs/tune/`)")
+                     f"the base preset {base['detected']} at {base['rate']:.2f}. Its run: `{path.parent}`, which "
+                     "`report --docs` copies into `docs/tune/`)")
         else:
             text += "; `vlac metaworld tune`, its data in `docs/tune/`)"
         parts.append(text)
