@@ -617,9 +617,9 @@ def run_report(workdir: str | Path, cfg: Any, *, workers: int = 2, ray_address: 
         return build_report(evaluated.path, out, stage_times, command, cfg.eval.eta_horizon, cfg.eval.episode_length,
                             policy_loss, fit)
 
-    # version 2: the diagnosis section and the `fit` stage.
+    # version 2: the diagnosis section and the `fit` stage; 3: a tune run's preset described, its time listed.
     result = run_stage(workdir, "report", {"command": command}, work, upstream={"eval": evaluated, "fit": runs["fit"]},
-                       version="2", force=force)
+                       version="3", force=force)
     if docs is not None:
         target = Path(docs)
         target.mkdir(parents=True, exist_ok=True)
