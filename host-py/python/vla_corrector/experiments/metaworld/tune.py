@@ -39,7 +39,7 @@ from __future__ import annotations
 import itertools
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -143,27 +143,24 @@ def config_to_dict(config: Any) -> dict[str, Any]:
     return out
 
 
-def first_interrupt(config: Any, scores: npt.NDArray[np.float64]) -> int | None:
-    """The step of the first Interrupt of a fresh detector of ``config`` on ``scores`` (``NaN``:
-    undefined step), or ``None``."""
+def _interrupt_steps(config: Any, scores: npt.NDArray[np.float64]) -> Iterator[int]:
+    """The steps at which a fresh detector of ``config`` gives an Interrupt on ``scores`` (``NaN``:
+    undefined step), lazily: a caller that needs the first stops the replay there."""
     import vla_corrector as vc
 
     detector = vc.Detector(config)
-    for t, s in enumerate(scores):
-        if detector.step(None if np.isnan(s) else float(s)).interrupt:
-            return t
-    return None
+    return (t for t, s in enumerate(scores) if detector.step(None if np.isnan(s) else float(s)).interrupt)
+
+
+def first_interrupt(config: Any, scores: npt.NDArray[np.float64]) -> int | None:
+    """The step of the first Interrupt of a fresh detector of ``config`` on ``scores`` (``NaN``:
+    undefined step), or ``None``."""
+    return next(_interrupt_steps(config, scores), None)
 
 
 def replay_interrupts(config: Any, streams: Sequence[npt.NDArray[np.float64]]) -> list[int]:
     """Interrupts per score stream (``NaN``: undefined step) through a fresh detector of ``config``."""
-    import vla_corrector as vc
-
-    counts = []
-    for scores in streams:
-        detector = vc.Detector(config)
-        counts.append(sum(detector.step(None if np.isnan(s) else float(s)).interrupt for s in scores))
-    return counts
+    return [sum(1 for _ in _interrupt_steps(config, scores)) for scores in streams]
 
 
 def assess(options: dict[str, Any], streams: Sequence[Stream]) -> Candidate:
@@ -250,8 +247,9 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
 
     def work(out: Path) -> dict[str, Any]:
         base = detector_config(params.base)
+        base_options = config_to_dict(base)
         observe = out / "observe.json"
-        observe.write_text(json.dumps(config_to_dict(base) | {"floor": OBSERVE_FLOOR}, indent=1) + "\n")
+        observe.write_text(json.dumps(base_options | {"floor": OBSERVE_FLOOR}, indent=1) + "\n")
         plain = tuple(TUNE_SEEDS.seeds(params.episodes, 0))
         shaken = tuple(TUNE_SEEDS.seeds(params.disturbed_episodes, params.episodes))
         runs = [(task, None, plain) for task in cfg.collect.tasks]
@@ -272,7 +270,7 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
         streams = [Stream(np.asarray(t["score"], np.float64), np.asarray(t["smoothed"], np.float64), e["disturbed_at"])
                    for e, t in episodes]
         chosen, candidates, calibration = choose(base, streams, params.budget, progress=progress)
-        base_result = assess(config_to_dict(base), streams)
+        base_result = assess(base_options, streams)
         tuned = config_from_dict(chosen.options)
         (out / "preset.json").write_text(json.dumps(config_to_dict(tuned), indent=1) + "\n")
         (out / "candidates.json").write_text(json.dumps([c.to_dict() for c in candidates], indent=1) + "\n")
@@ -289,7 +287,7 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
             return {"rate": c.rate, "alarms": c.alarms, "steps_at_risk": c.steps_at_risk, "detected": c.detected,
                     "disturbed": c.disturbed}
 
-        changed = {k: v for k, v in chosen.options.items() if v != config_to_dict(base)[k]}
+        changed = {k: v for k, v in chosen.options.items() if v != base_options[k]}
         return {"calibration": calibration, "options": changed, "floor": tuned.floor, "base_floor": base.floor,
                 "budget": params.budget, "chosen": outcome(chosen), "base": outcome(base_result),
                 "candidates": len(candidates), "within_budget": sum(c.rate <= params.budget for c in candidates),
