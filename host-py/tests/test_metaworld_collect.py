@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -24,9 +25,11 @@ from vla_corrector.experiments.metaworld import stages  # noqa: E402
 from vla_corrector.experiments.metaworld.env import (  # noqa: E402
     IMAGE_KEY,
     STATE_KEY,
+    STATE_LAYOUTS,
     EnvConfig,
     MetaWorldEnv,
     rendering_available,
+    state_layout_for_dim,
 )
 from vla_corrector.experiments.metaworld.tasks import (  # noqa: E402
     ALL_TASKS,
@@ -87,6 +90,29 @@ def test_observation_format(env: Any) -> None:
     assert env.frame.shape == (SIZE, SIZE, 3) and env.frame.dtype == np.uint8
     np.testing.assert_allclose(img, env.frame.transpose(2, 0, 1) / 255.0, atol=1e-6)
     assert info["seed"] == 3 and len(info["rand_vec"]) >= 3
+
+
+def test_state_layouts() -> None:
+    with MetaWorldEnv(EnvConfig("push-v3", render=False, state="object_goal")) as e:
+        for seed in (1, 2):
+            obs, _ = e.reset(seed)
+            state = obs[STATE_KEY]
+            assert state.shape == (10,) and state.dtype == np.float32
+            np.testing.assert_array_equal(state[:4], e.raw_obs[:4].astype(np.float32))
+            phase = e.phase()  # MetaWorld's own object and goal, not read from the observation
+            np.testing.assert_allclose(state[4:7], phase.obj_pos, atol=1e-6)
+            np.testing.assert_allclose(state[7:], phase.goal_pos, atol=1e-6)
+        obs, *_ = e.step(np.array([1.0, 0.0, 0.0, 0.0]))
+        np.testing.assert_array_equal(obs[STATE_KEY], e.raw_obs[list(STATE_LAYOUTS["object_goal"])].astype(np.float32))
+    assert state_layout_for_dim(4) == "agent_pos" and state_layout_for_dim(10) == "object_goal"
+    with pytest.raises(ValueError, match="no MetaWorld state layout has 7 dims"):
+        state_layout_for_dim(7)
+    with pytest.raises(ValueError, match="state: expected one of"):
+        EnvConfig("push-v3", state="full")
+    # the default layout stays out of the dict that stage keys hash, so runs from before the option
+    # keep their keys; another layout is in it
+    assert "state" not in EnvConfig("push-v3").to_dict()
+    assert EnvConfig("push-v3", state="object_goal").to_dict()["state"] == "object_goal"
 
 
 @needs_render
@@ -337,6 +363,17 @@ def test_collect_tiny_dataset(env: Any, tmp_path: Path, capsys: Any) -> None:
     captured = capsys.readouterr()
     assert "cached" in captured.err and "coffee-button-v3" in captured.out
     assert len(list((tmp_path / "collect").glob("*/done.json"))) == 1
+
+    # the object_goal layout: another key, and a 10-dim state with its names
+    assert "state" not in cfg.params()["config"] and "state" not in cfg.params()["env"]
+    rich = run_collect(tmp_path, replace(cfg, episodes=1, state="object_goal"), progress=False)
+    assert rich.key != res.key and rich.summary["episodes"] == 1
+    feature = open_dataset(rich).meta.features[STATE_KEY]
+    assert tuple(feature["shape"]) == (10,) and feature["names"][4:] == ["object_x", "object_y", "object_z",
+                                                                          "goal_x", "goal_y", "goal_z"]
+    with MetaWorldEnv(EnvConfig("coffee-button-v3", render=False, state="object_goal")) as e:
+        obs, _ = e.reset(0)
+        np.testing.assert_allclose(open_dataset(rich)[0][STATE_KEY].numpy(), obs[STATE_KEY], atol=1e-6)
 
 
 def test_seed_ranges_and_cli_help(capsys: Any) -> None:

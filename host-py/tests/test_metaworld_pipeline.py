@@ -109,6 +109,25 @@ def test_rollouts_add_the_policys_own_episodes_to_the_corrector(smoke):
     assert ROLLOUT_SEEDS.start == 3_000_000  # apart from the evaluation and tuning seeds
 
 
+def test_an_object_goal_policy_is_evaluated_with_its_own_state(smoke):
+    from dataclasses import replace
+
+    from vla_corrector.experiments.metaworld.evaluate import _Loaded, policy_state_layout
+
+    workdir, cfg, _ = smoke
+    rich = replace(cfg, collect=replace(cfg.collect, state="object_goal"))
+    policy = run_train_policy(workdir, rich, progress=False)
+    assert policy.key != run_train_policy(workdir, cfg, progress=False).key
+    spec = json.loads((policy.path / "spec.json").read_text())
+    assert spec["state_dim"] == 10 and spec["max_state_dim"] == 10
+    assert policy_state_layout(_Loaded.get(str(policy.path), "")[1]) == "object_goal"
+    corrector = run_train_corrector(workdir, rich, progress=False)
+    cells = [c for c in eval_cells(rich, policy.path, corrector.path) if c.horizon == 10 and c.disturbance is None]
+    results = run_cells(cells, workers=2, progress=False)
+    assert [r.error for r in results] == [None] * len(cells) and len(cells) == 3
+    assert all(e["steps"] == cfg.eval.episode_length for r in results for e in r.episodes)
+
+
 def test_a_failing_cell_is_retried_then_reported(tmp_path):
     bad = EvalCell(task="plate-slide-v3", horizon=10, variant="open_loop", preset=None, seeds=(1_000_000,),
                    policy_dir=str(tmp_path / "no-policy"), corrector_dir="", episode_length=10)

@@ -45,6 +45,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def _collect_args(p: argparse.ArgumentParser) -> None:
     from vla_corrector.experiments.metaworld import collect as c
+    from vla_corrector.experiments.metaworld.env import STATE_LAYOUTS
 
     _common(p)
     p.add_argument("--episodes", type=int, default=50, help="saved expert episodes per task [50]")
@@ -62,6 +63,10 @@ def _collect_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--keep-failures", action="store_true", help="also save episodes the expert failed")
     p.add_argument("--msaa", type=int, default=0, help="anti-aliasing samples (MuJoCo default 4; slow on llvmpipe) [0]")
+    p.add_argument("--state", choices=tuple(STATE_LAYOUTS), default="agent_pos",
+                   help="observation.state: 'agent_pos' (LeRobot's hand xyz + gripper) or 'object_goal' (also the "
+                   "main object's and the goal's xyz, which a 64-px frame barely shows); evaluation reads the "
+                   "layout from the trained policy [agent_pos]")
 
 
 def _expert_args(p: argparse.ArgumentParser) -> None:
@@ -217,7 +222,7 @@ def _pipeline_config(args: argparse.Namespace) -> Any:
         return with_tasks(cfg, resolve_tasks(args.tasks)) if args.tasks != "default" else cfg
     collect = c.CollectConfig(tasks=resolve_tasks(args.tasks), episodes=args.episodes, image_size=args.image_size,
                               max_steps=args.max_steps, tail_steps=args.tail_steps, seed_base=args.seed_base,
-                              keep_failures=args.keep_failures, msaa_samples=args.msaa)
+                              keep_failures=args.keep_failures, msaa_samples=args.msaa, state=args.state)
     policy = PolicyParams(chunk_size=args.chunk_size, num_steps=args.denoise_steps, vision_width=args.width,
                           text_width=args.width, steps=args.policy_steps, batch_size=args.policy_batch, lr=args.policy_lr)
     corrector = CorrectorParams(k=args.k, widths=tuple(args.corrector_widths), epochs=args.corrector_epochs,
@@ -356,7 +361,7 @@ def _run_ship(args: argparse.Namespace) -> int:
 
 
 _STAGES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]] = {
-    "collect": ("scripted experts into a LeRobotDataset (corner2 PNG frames, agent_pos, actions, task text)",
+    "collect": ("scripted experts into a LeRobotDataset (corner2 PNG frames, the state, actions, task text)",
                 _collect_args, _run_collect),
     "expert-check": ("expert success per task over collection seeds (full-length, no rendering)",
                      _expert_args, _run_expert),

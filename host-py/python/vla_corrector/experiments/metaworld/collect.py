@@ -48,8 +48,9 @@ import numpy as np
 from vla_corrector.experiments.metaworld.env import (
     ACTION_DIM,
     IMAGE_KEY,
-    STATE_DIM,
     STATE_KEY,
+    STATE_LAYOUTS,
+    STATE_NAMES,
     EnvConfig,
     MetaWorldEnv,
 )
@@ -127,6 +128,8 @@ class CollectConfig:
         keep_failures: Save episodes whose expert never succeeded too.
         msaa_samples: Anti-aliasing samples (see :class:`~.env.EnvConfig`).
         lerobot_camera_pose: LeRobot's corner2 pose (see :class:`~.env.EnvConfig`).
+        state: The ``observation.state`` layout (:data:`~.env.STATE_LAYOUTS`); the policy trained on
+            the dataset reads the same layout at evaluation (from its state size).
     """
 
     tasks: tuple[str, ...]
@@ -138,9 +141,12 @@ class CollectConfig:
     keep_failures: bool = False
     msaa_samples: int = 0
     lerobot_camera_pose: bool = True
+    state: str = "agent_pos"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tasks", resolve_tasks(tuple(self.tasks)))
+        if self.state not in STATE_LAYOUTS:
+            raise ValueError(f"state: expected one of {tuple(STATE_LAYOUTS)}, got {self.state!r}")
         if self.episodes < 1:
             raise ValueError(f"episodes: expected >= 1, got {self.episodes}")
         if self.max_steps < 1 or self.tail_steps < 0:
@@ -160,12 +166,17 @@ class CollectConfig:
             episode_length=self.max_steps,
             msaa_samples=self.msaa_samples,
             lerobot_camera_pose=self.lerobot_camera_pose,
+            state=self.state,
         )
 
     def params(self) -> dict[str, Any]:
-        """Stage parameters: the config, the env settings and the simulator library versions."""
+        """Stage parameters: the config, the env settings and the simulator library versions
+        (``state`` only when it is not ``"agent_pos"``, so runs from before the option keep their keys)."""
+        config = asdict(self)
+        if self.state == "agent_pos":
+            del config["state"]
         return {
-            "config": asdict(self),
+            "config": config,
             "env": self.env_config(self.tasks[0]).to_dict() | {"task": None},
             "fps": FPS,
             "libraries": library_versions(),
@@ -183,8 +194,9 @@ def library_versions() -> dict[str, str]:
     return out
 
 
-def dataset_features(image_size: int) -> dict[str, dict[str, Any]]:
-    """LeRobot features of the collected dataset (images stored as PNG, not video)."""
+def dataset_features(image_size: int, state: str = "agent_pos") -> dict[str, dict[str, Any]]:
+    """LeRobot features of the collected dataset (images stored as PNG, not video; the state of the
+    ``state`` layout)."""
     return {
         IMAGE_KEY: {
             "dtype": "image",
@@ -193,8 +205,8 @@ def dataset_features(image_size: int) -> dict[str, dict[str, Any]]:
         },
         STATE_KEY: {
             "dtype": "float32",
-            "shape": (STATE_DIM,),
-            "names": ["hand_x", "hand_y", "hand_z", "gripper_opening"],
+            "shape": (len(STATE_LAYOUTS[state]),),
+            "names": list(STATE_NAMES[state]),
         },
         "action": {
             "dtype": "float32",
@@ -234,7 +246,7 @@ def collect_dataset(cfg: CollectConfig, out_dir: Path, *, progress: bool = True)
     ds = LeRobotDataset.create(
         REPO_ID,
         fps=FPS,
-        features=dataset_features(cfg.image_size),
+        features=dataset_features(cfg.image_size, cfg.state),
         root=out_dir / "dataset",
         robot_type="sawyer",
         use_videos=False,

@@ -27,8 +27,11 @@ Observations are LeRobot observation dicts (:class:`Observation`, a read-only ma
 :data:`IMAGE_KEY`, :data:`STATE_KEY`, ``"task"``; its frame is rendered when first read):
 
 * ``observation.images.corner2``: float32 ``(3, H, W)`` in ``[0, 1]`` (absent with ``render=False``);
-* ``observation.state``: float32 ``(4,)``, LeRobot's ``agent_pos`` = the first 4 MetaWorld obs dims:
-  the end-effector xyz and the normalized gripper opening (0 closed .. 1 open);
+* ``observation.state``: float32, the MetaWorld obs dims of the :attr:`EnvConfig.state` layout
+  (:data:`STATE_LAYOUTS`).  ``"agent_pos"`` (the default) is LeRobot's: the first 4 dims, the
+  end-effector xyz and the normalized gripper opening (0 closed .. 1 open).  ``"object_goal"`` adds the
+  main object's xyz (dims 4..6) and the goal's (dims 36..38): a 64-px frame shows the goal as about
+  one pixel, which a tiny CPU-trained policy cannot read, while the paper's 224-px policies can;
 * ``task``: the task text (LeRobot's ``TASK_DESCRIPTIONS``).
 
 The uint8 ``(H, W, 3)`` frame (what a dataset stores) is :attr:`MetaWorldEnv.frame`, and the raw
@@ -69,7 +72,9 @@ __all__ = [
     "IMAGE_KEY",
     "STATE_KEY",
     "ACTION_DIM",
-    "STATE_DIM",
+    "STATE_LAYOUTS",
+    "STATE_NAMES",
+    "state_layout_for_dim",
     "LEROBOT_CORNER2_POS",
     "EnvConfig",
     "PhaseSignals",
@@ -86,8 +91,29 @@ IMAGE_KEY: Final = "observation.images.corner2"
 STATE_KEY: Final = "observation.state"
 #: MetaWorld action size: xyz of the mocap target and the gripper effort.
 ACTION_DIM: Final = 4
-#: ``agent_pos`` size: end-effector xyz and gripper opening.
-STATE_DIM: Final = 4
+#: State layouts of ``observation.state``: name -> indices into the 39-dim MetaWorld observation
+#: (``[0:3]`` hand xyz, ``[3]`` gripper opening, ``[4:7]`` main object xyz, ``[36:39]`` goal xyz).
+STATE_LAYOUTS: Final[dict[str, tuple[int, ...]]] = {
+    "agent_pos": (0, 1, 2, 3),
+    "object_goal": (0, 1, 2, 3, 4, 5, 6, 36, 37, 38),
+}
+#: The feature names of each layout's dims, as a dataset stores them.
+STATE_NAMES: Final[dict[str, tuple[str, ...]]] = {
+    "agent_pos": ("hand_x", "hand_y", "hand_z", "gripper_opening"),
+    "object_goal": ("hand_x", "hand_y", "hand_z", "gripper_opening", "object_x", "object_y", "object_z",
+                    "goal_x", "goal_y", "goal_z"),
+}
+
+
+def state_layout_for_dim(dim: int) -> str:
+    """The layout of :data:`STATE_LAYOUTS` with ``dim`` dims (a trained policy's state size).
+
+    Raises ``ValueError`` when no layout has that size."""
+    for name, indices in STATE_LAYOUTS.items():
+        if len(indices) == dim:
+            return name
+    sizes = {name: len(ix) for name, ix in STATE_LAYOUTS.items()}
+    raise ValueError(f"state: no MetaWorld state layout has {dim} dims (layouts: {sizes})")
 #: The corner2 camera position LeRobot's MetaWorld env sets (``env.model.cam_pos[2]``).
 LEROBOT_CORNER2_POS: Final = (0.75, 0.075, 0.7)
 
@@ -111,6 +137,7 @@ class EnvConfig:
             0 here: resolving it costs ~2x the frame on llvmpipe at 64 px).
         render: Render frames at all (``False`` for state-only uses such as expert checks).
         benchmark_seed: Seed of ``metaworld.MT1`` (the task object; episodes are seeded separately).
+        state: The ``observation.state`` layout, a key of :data:`STATE_LAYOUTS`.
     """
 
     task: str
@@ -124,8 +151,11 @@ class EnvConfig:
     msaa_samples: int = 0
     render: bool = True
     benchmark_seed: int = 0
+    state: str = "agent_pos"
 
     def __post_init__(self) -> None:
+        if self.state not in STATE_LAYOUTS:
+            raise ValueError(f"state: expected one of {tuple(STATE_LAYOUTS)}, got {self.state!r}")
         if self.task not in ALL_TASKS:
             raise ValueError(f"task: unknown MetaWorld v3 task {self.task!r}")
         if not 8 <= self.image_size <= 1024:
@@ -141,8 +171,12 @@ class EnvConfig:
         return self.camera == "corner2" if self.flip is None else self.flip
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as a JSON-able dict."""
-        return asdict(self)
+        """The fields as a JSON-able dict; ``state`` only when it is not ``"agent_pos"``, so that the
+        stage keys of runs from before the option stay valid."""
+        out = asdict(self)
+        if self.state == "agent_pos":
+            del out["state"]
+        return out
 
 
 @dataclass(frozen=True)
@@ -341,6 +375,7 @@ class MetaWorldEnv:
             self._finalizer = weakref.finalize(self, _free_renderer, env.mujoco_renderer)
         self.task_text: str = task_text(config.task)
         self._expert: Any = None
+        self._state_indices = list(STATE_LAYOUTS[config.state])
         self._raw_obs: FloatArray = np.zeros(39)
         self._frame: npt.NDArray[np.uint8] | None = None
         self._moment = 0  # counts observations handed out; 0: none yet
@@ -424,7 +459,7 @@ class MetaWorldEnv:
     def _observation(self) -> Observation:
         self._moment += 1
         self._frame = None
-        return Observation(self, self._moment, self._raw_obs[:STATE_DIM].astype(np.float32))
+        return Observation(self, self._moment, self._raw_obs[self._state_indices].astype(np.float32))
 
     def _frame_at(self, moment: int) -> npt.NDArray[np.uint8]:
         """The frame of observation ``moment``, rendered on first use; the env must not have moved since."""

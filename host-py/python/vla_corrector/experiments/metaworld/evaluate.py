@@ -34,7 +34,8 @@ from typing import Any, Final, TypeVar
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["VARIANTS", "EvalCell", "CellResult", "config_from_dict", "detector_config", "preset_identity", "run_cell",
+__all__ = ["VARIANTS", "EvalCell", "CellResult", "config_from_dict", "detector_config", "policy_state_layout",
+           "preset_identity", "run_cell",
            "run_episode", "run_cells", "process_map", "raise_on_failures", "trace_key"]
 
 #: The variants of the ablation, in report order.
@@ -172,6 +173,17 @@ class _Loaded:
         return cls.cache[key]
 
 
+def policy_state_layout(adapter: Any) -> str:
+    """The env's ``observation.state`` layout that the adapter's policy was trained on, read from the
+    size of its state feature (:func:`~.env.state_layout_for_dim`)."""
+    from vla_corrector.experiments.metaworld.env import state_layout_for_dim
+
+    feature = adapter.policy.config.robot_state_feature
+    if feature is None:
+        raise ValueError("the policy has no observation.state feature; the MetaWorld env always gives one")
+    return state_layout_for_dim(int(feature.shape[0]))
+
+
 def run_episode(
     cell: EvalCell,
     seed: int,
@@ -252,7 +264,8 @@ def run_cell(cell: EvalCell) -> CellResult:
     torch.set_num_threads(1)
     began = time.perf_counter()
     _, adapter, corrector = _Loaded.get(cell.policy_dir, cell.corrector_dir if cell.variant != "open_loop" else "")
-    env = MetaWorldEnv(EnvConfig(cell.task, image_size=cell.image_size, episode_length=cell.episode_length))
+    env = MetaWorldEnv(EnvConfig(cell.task, image_size=cell.image_size, episode_length=cell.episode_length,
+                                 state=policy_state_layout(adapter)))
     episodes, traces = [], []
     try:
         for seed in cell.seeds:

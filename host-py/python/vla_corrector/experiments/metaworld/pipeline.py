@@ -149,11 +149,12 @@ def run_train_policy(workdir: str | Path, cfg: PipelineConfig, *, progress: bool
         meta_ds = open_dataset(collected)
         image_keys = tuple(meta_ds.meta.camera_keys)
         shape = meta_ds.meta.features[image_keys[0]]["shape"]  # (H, W, C)
+        state_dim = int(meta_ds.meta.features["observation.state"]["shape"][0])
         spec = PolicySpec(kind="smolvla", image_keys=image_keys, image_shape=(int(shape[2]), int(shape[0]), int(shape[1])),
-                          state_dim=int(meta_ds.meta.features["observation.state"]["shape"][0]),
-                          action_dim=int(meta_ds.meta.features["action"]["shape"][0]), chunk_size=p.chunk_size,
-                          num_steps=p.num_steps, vision_width=p.vision_width, text_width=p.text_width,
-                          patch_size=p.patch_size)
+                          state_dim=state_dim, action_dim=int(meta_ds.meta.features["action"]["shape"][0]),
+                          chunk_size=p.chunk_size, num_steps=p.num_steps, vision_width=p.vision_width,
+                          text_width=p.text_width, patch_size=p.patch_size,
+                          max_state_dim=max(PolicySpec.max_state_dim, state_dim))
         dataset = open_dataset(collected, delta_timestamps=action_chunk_timestamps(spec, meta_ds.meta.fps))
         _, history = train_policy(dataset, spec, out, steps=p.steps, batch_size=p.batch_size, lr=p.lr,
                                   warmup=p.warmup, seed=p.seed, progress=progress)

@@ -52,11 +52,12 @@ def rollout(job: RolloutJob) -> list[tuple[int, bool, npt.NDArray[np.float32], n
     import torch
 
     from vla_corrector.experiments.metaworld.env import EnvConfig, MetaWorldEnv
-    from vla_corrector.experiments.metaworld.evaluate import _Loaded
+    from vla_corrector.experiments.metaworld.evaluate import _Loaded, policy_state_layout
 
     torch.set_num_threads(1)
     _, adapter, _ = _Loaded.get(job.policy_dir, "")
-    env = MetaWorldEnv(EnvConfig(job.task, image_size=job.image_size, episode_length=job.episode_length))
+    env = MetaWorldEnv(EnvConfig(job.task, image_size=job.image_size, episode_length=job.episode_length,
+                                 state=policy_state_layout(adapter)))
     out = []
     try:
         for seed in job.seeds:
