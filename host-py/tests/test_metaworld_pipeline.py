@@ -128,6 +128,28 @@ def test_an_object_goal_policy_is_evaluated_with_its_own_state(smoke):
     assert all(e["steps"] == cfg.eval.episode_length for r in results for e in r.episodes)
 
 
+def test_a_reused_env_gives_the_results_of_a_new_one(smoke):
+    import numpy as np
+
+    from vla_corrector.experiments.metaworld.evaluate import _Envs, run_cell
+
+    workdir, cfg, _ = smoke
+    policy = run_train_policy(workdir, cfg, progress=False)
+    corrector = run_train_corrector(workdir, cfg, progress=False)
+    cells = eval_cells(cfg, policy.path, corrector.path)
+    cell = next(c for c in cells if c.variant == "truncation" and c.disturbance is None)
+    other = next(c for c in cells if c.variant == "open_loop" and c.disturbance is not None)
+    for config in list(_Envs.cache):
+        _Envs.drop(config)
+    fresh = run_cell(cell)
+    run_cell(other)  # the same env, through a disturbed episode
+    again = run_cell(cell)
+    assert len(_Envs.cache) == 1
+    assert [outcome(e) for e in again.episodes] == [outcome(e) for e in fresh.episodes]
+    for column in fresh.traces[0]:  # NaN where the lag buffers are still filling, in both
+        np.testing.assert_array_equal(again.traces[0][column], fresh.traces[0][column], err_msg=column)
+
+
 def test_a_failing_cell_is_retried_then_reported(tmp_path):
     bad = EvalCell(task="plate-slide-v3", horizon=10, variant="open_loop", preset=None, seeds=(1_000_000,),
                    policy_dir=str(tmp_path / "no-policy"), corrector_dir="", episode_length=10)

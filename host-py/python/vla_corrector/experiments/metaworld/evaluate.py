@@ -255,25 +255,52 @@ def run_episode(
     return result, columns
 
 
+class _Envs:
+    """The MetaWorld envs of one process, one per configuration, reused by all its cells.
+
+    Building one costs about 2.5 s (``metaworld.MT1``'s task sampling, the XML, the GL context), a fifth
+    of a 5-episode open-loop cell at H = 50. Reuse cannot change results: every episode starts with
+    ``reset(seed)``, whose state is a pure function of the seed, as the episodes within a cell already
+    rely on. An env whose episode raised is closed and dropped, so a retry starts from a new one."""
+
+    cache: dict[Any, Any] = {}
+
+    @classmethod
+    def get(cls, config: Any) -> Any:
+        from vla_corrector.experiments.metaworld.env import MetaWorldEnv
+
+        if config not in cls.cache:
+            cls.cache[config] = MetaWorldEnv(config)
+        return cls.cache[config]
+
+    @classmethod
+    def drop(cls, config: Any) -> None:
+        env = cls.cache.pop(config, None)
+        if env is not None:
+            env.close()
+
+
 def run_cell(cell: EvalCell) -> CellResult:
-    """Runs every episode of ``cell`` in this process (policy and corrector loaded once per process)."""
+    """Runs every episode of ``cell`` in this process (policy, corrector and env built once per process)."""
     import torch
 
-    from vla_corrector.experiments.metaworld.env import EnvConfig, MetaWorldEnv
+    from vla_corrector.experiments.metaworld.env import EnvConfig
 
     torch.set_num_threads(1)
     began = time.perf_counter()
     _, adapter, corrector = _Loaded.get(cell.policy_dir, cell.corrector_dir if cell.variant != "open_loop" else "")
-    env = MetaWorldEnv(EnvConfig(cell.task, image_size=cell.image_size, episode_length=cell.episode_length,
-                                 state=policy_state_layout(adapter)))
+    config = EnvConfig(cell.task, image_size=cell.image_size, episode_length=cell.episode_length,
+                       state=policy_state_layout(adapter))
+    env = _Envs.get(config)
     episodes, traces = [], []
     try:
         for seed in cell.seeds:
             result, trace = run_episode(cell, seed, env, adapter, corrector)
             episodes.append(result)
             traces.append(trace)
-    finally:
-        env.close()
+    except BaseException:
+        _Envs.drop(config)
+        raise
     return CellResult(cell, episodes, traces, seconds=time.perf_counter() - began)
 
 
