@@ -166,6 +166,7 @@ def test_the_report_has_its_tables_and_plots(smoke, tmp_path):
         assert (report.path / name).is_file() and (tmp_path / "docs" / name).is_file(), name
     text = (report.path / "results.md").read_text()
     assert "Produced by `smoke`" in text and "| 10 | open_loop |" in text and "| 50 | 48.72 |" in text
+    assert "state: `agent_pos` (hand_x, hand_y, hand_z, gripper_opening)" in text
     assert "## Disturbance suite" in text and all(f"### {kind}" in text for kind in cfg.eval.disturbances)
     assert "## What changes the outcome here" in text and "**Paired outcomes.**" in text and "**The policy.**" in text
     assert "**Its training data.**" in text and (workdir / "fit" / "latest.json").is_file()

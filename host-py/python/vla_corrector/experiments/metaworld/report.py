@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from vla_corrector.experiments.metaworld.disturb import DETECTION_STEPS
+from vla_corrector.experiments.metaworld.env import STATE_NAMES
 from vla_corrector.experiments.metaworld.evaluate import VARIANTS, trace_key
 from vla_corrector.experiments.metaworld.stages import StageResult, cpu_model, run_stage
 
@@ -480,10 +481,10 @@ def _write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
 
 def build_report(eval_dir: Path, out: Path, stage_times: Mapping[str, Any], command: str, eta_horizon: int,
                  episode_length: int, policy_loss: Sequence[float] | None = None,
-                 fit: Mapping[str, Any] | None = None) -> dict[str, Any]:
+                 fit: Mapping[str, Any] | None = None, state: str = "agent_pos") -> dict[str, Any]:
     """Writes ``summary.csv``, ``per_task.csv``, ``summary.json``, the plots and ``results.md`` to ``out``
     (``policy_loss``: the policy's training loss per step, ``fit``: the ``fit`` stage's ``fit.json``;
-    both for the diagnosis)."""
+    both for the diagnosis; ``state``: the policy's state layout, :data:`~.env.STATE_LAYOUTS`)."""
     episodes = [json.loads(line) for line in (eval_dir / "episodes.jsonl").read_text().splitlines() if line.strip()]
     if not episodes:
         raise ValueError(f"{eval_dir}: no episodes")
@@ -511,7 +512,8 @@ def build_report(eval_dir: Path, out: Path, stage_times: Mapping[str, Any], comm
     text = f"""# MetaWorld results
 
 Produced by `{command}` (the `report` stage of `vla_corrector.experiments.metaworld`); every number
-below is read from that run's files. Tasks: {', '.join(tasks)}; {len(episodes)} episodes. Report written
+below is read from that run's files. Tasks: {', '.join(tasks)}; {len(episodes)} episodes; the policy's
+state: `{state}` ({', '.join(STATE_NAMES[state])}) beside the corner2 frame. Report written
 {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} on {cpu_model()} ({os.cpu_count()} CPUs); the detector
 preset: {_preset_line(episodes)}.
 
@@ -615,11 +617,12 @@ def run_report(workdir: str | Path, cfg: Any, *, workers: int = 2, ray_address: 
 
     def work(out: Path) -> dict[str, Any]:
         return build_report(evaluated.path, out, stage_times, command, cfg.eval.eta_horizon, cfg.eval.episode_length,
-                            policy_loss, fit)
+                            policy_loss, fit, cfg.collect.state)
 
-    # version 2: the diagnosis section and the `fit` stage; 3: a tune run's preset described, its time listed.
+    # version 2: the diagnosis section and the `fit` stage; 3: a tune run's preset described, its time listed;
+    # 4: the policy's state layout named.
     result = run_stage(workdir, "report", {"command": command}, work, upstream={"eval": evaluated, "fit": runs["fit"]},
-                       version="3", force=force)
+                       version="4", force=force)
     if docs is not None:
         target = Path(docs)
         target.mkdir(parents=True, exist_ok=True)
