@@ -128,7 +128,7 @@ def test_the_preset_line_names_what_the_tune_run_measured(tmp_path):
     line = _preset_line([{"preset": str(run / "preset.json")}])
     assert line.startswith("`preset.json` (floor 0.200; other options changed: window 30, lambda_on 8.")
     assert "detects 12 of 19 disturbances within 25 steps, at 1.91 Interrupts per 300 undisturbed steps" in line
-    assert f"the base preset 16 at 6.50. Its run: `{run}`, which `report --docs` copies into `docs/tune/`)" in line
+    assert f"the base preset 16 at 6.50. Its run: `{run}`, which `report --docs DIR` copies into `DIR/tune/`)" in line
     docs = tmp_path / "docs" / "tune"
     docs.mkdir(parents=True)
     (docs / "stale.json").write_text("{}")

@@ -290,9 +290,9 @@ def _preset_line(episodes: Sequence[Mapping[str, Any]]) -> str:
                      f"{chosen['detected']} of {chosen['disturbed']} disturbances within {DETECTION_STEPS} steps, "
                      f"at {chosen['rate']:.2f} Interrupts per 300 undisturbed steps (budget {summary['budget']:g}); "
                      f"the base preset {base['detected']} at {base['rate']:.2f}. Its run: `{path.parent}`, which "
-                     "`report --docs` copies into `docs/tune/`)")
+                     "`report --docs DIR` copies into `DIR/tune/`)")
         else:
-            text += "; `vlac metaworld tune`, its data in `docs/tune/`)"
+            text += "; `vlac metaworld tune`, its data in `tune/` beside the docs copy of this file)"
         parts.append(text)
     return ", ".join(parts) or "none (open loop only)"
 
