@@ -53,6 +53,8 @@ from vla_corrector.experiments.metaworld.env import (
     STATE_NAMES,
     EnvConfig,
     MetaWorldEnv,
+    check_state_layout,
+    omit_default_state,
 )
 from vla_corrector.experiments.metaworld.stages import StageResult, run_stage
 from vla_corrector.experiments.metaworld.tasks import resolve_tasks, split_of
@@ -145,8 +147,7 @@ class CollectConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tasks", resolve_tasks(tuple(self.tasks)))
-        if self.state not in STATE_LAYOUTS:
-            raise ValueError(f"state: expected one of {tuple(STATE_LAYOUTS)}, got {self.state!r}")
+        check_state_layout(self.state)
         if self.episodes < 1:
             raise ValueError(f"episodes: expected >= 1, got {self.episodes}")
         if self.max_steps < 1 or self.tail_steps < 0:
@@ -171,12 +172,9 @@ class CollectConfig:
 
     def params(self) -> dict[str, Any]:
         """Stage parameters: the config, the env settings and the simulator library versions
-        (``state`` only when it is not ``"agent_pos"``, so runs from before the option keep their keys)."""
-        config = asdict(self)
-        if self.state == "agent_pos":
-            del config["state"]
+        (:func:`~.env.omit_default_state`)."""
         return {
-            "config": config,
+            "config": omit_default_state(asdict(self)),
             "env": self.env_config(self.tasks[0]).to_dict() | {"task": None},
             "fps": FPS,
             "libraries": library_versions(),

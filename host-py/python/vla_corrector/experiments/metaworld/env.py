@@ -74,6 +74,8 @@ __all__ = [
     "ACTION_DIM",
     "STATE_LAYOUTS",
     "STATE_NAMES",
+    "check_state_layout",
+    "omit_default_state",
     "state_layout_for_dim",
     "LEROBOT_CORNER2_POS",
     "EnvConfig",
@@ -103,6 +105,18 @@ STATE_NAMES: Final[dict[str, tuple[str, ...]]] = {
     "object_goal": ("hand_x", "hand_y", "hand_z", "gripper_opening", "object_x", "object_y", "object_z",
                     "goal_x", "goal_y", "goal_z"),
 }
+
+
+def check_state_layout(state: str) -> None:
+    """Raises ``ValueError`` unless ``state`` names a layout of :data:`STATE_LAYOUTS`."""
+    if state not in STATE_LAYOUTS:
+        raise ValueError(f"state: expected one of {tuple(STATE_LAYOUTS)}, got {state!r}")
+
+
+def omit_default_state(fields: dict[str, Any]) -> dict[str, Any]:
+    """``fields`` (a config's ``asdict``) without ``state`` when it is ``"agent_pos"``: the stage keys of
+    runs from before the option hash no ``state``, and stay valid."""
+    return {k: v for k, v in fields.items() if not (k == "state" and v == "agent_pos")}
 
 
 def state_layout_for_dim(dim: int) -> str:
@@ -154,8 +168,7 @@ class EnvConfig:
     state: str = "agent_pos"
 
     def __post_init__(self) -> None:
-        if self.state not in STATE_LAYOUTS:
-            raise ValueError(f"state: expected one of {tuple(STATE_LAYOUTS)}, got {self.state!r}")
+        check_state_layout(self.state)
         if self.task not in ALL_TASKS:
             raise ValueError(f"task: unknown MetaWorld v3 task {self.task!r}")
         if not 8 <= self.image_size <= 1024:
@@ -171,12 +184,8 @@ class EnvConfig:
         return self.camera == "corner2" if self.flip is None else self.flip
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as a JSON-able dict; ``state`` only when it is not ``"agent_pos"``, so that the
-        stage keys of runs from before the option stay valid."""
-        out = asdict(self)
-        if self.state == "agent_pos":
-            del out["state"]
-        return out
+        """The fields as a JSON-able dict (:func:`omit_default_state`)."""
+        return omit_default_state(asdict(self))
 
 
 @dataclass(frozen=True)

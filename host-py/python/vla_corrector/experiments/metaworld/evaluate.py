@@ -35,8 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 __all__ = ["VARIANTS", "EvalCell", "CellResult", "config_from_dict", "detector_config", "policy_state_layout",
-           "preset_identity", "run_cell",
-           "run_episode", "run_cells", "process_map", "raise_on_failures", "trace_key"]
+           "preset_identity", "run_cell", "run_episode", "run_cells", "process_map", "raise_on_failures", "trace_key"]
 
 #: The variants of the ablation, in report order.
 VARIANTS: Final = ("open_loop", "truncation", "truncation_ogg")
