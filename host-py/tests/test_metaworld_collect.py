@@ -374,6 +374,11 @@ def test_collect_tiny_dataset(env: Any, tmp_path: Path, capsys: Any) -> None:
     with MetaWorldEnv(EnvConfig("coffee-button-v3", render=False, state="object_goal")) as e:
         obs, _ = e.reset(0)
         np.testing.assert_allclose(open_dataset(rich)[0][STATE_KEY].numpy(), obs[STATE_KEY], atol=1e-6)
+    # the collect command passes --state on: it finds that run
+    capsys.readouterr()
+    assert cli.main([*argv[:6], "1", *argv[7:], "--state", "object_goal"]) == 0
+    assert f"cached {rich.path}" in capsys.readouterr().err
+    assert len(list((tmp_path / "collect").glob("*/done.json"))) == 2
 
 
 def test_seed_ranges_and_cli_help(capsys: Any) -> None:

@@ -92,17 +92,7 @@ def _run_bench(args: argparse.Namespace) -> int:
 def _run_collect(args: argparse.Namespace) -> int:
     from vla_corrector.experiments.metaworld import collect as c
 
-    cfg = c.CollectConfig(
-        tasks=resolve_tasks(args.tasks),
-        episodes=args.episodes,
-        image_size=args.image_size,
-        max_steps=args.max_steps,
-        tail_steps=args.tail_steps,
-        seed_base=args.seed_base,
-        keep_failures=args.keep_failures,
-        msaa_samples=args.msaa,
-    )
-    res = c.run_collect(args.workdir, cfg, force=args.force, progress=not args.no_progress)
+    res = c.run_collect(args.workdir, _collect_config(args), force=args.force, progress=not args.no_progress)
     s = res.summary
     print(f"collect: {s['episodes']} episodes, {s['frames']} frames, {s['wall_time_s']} s "
           f"({s['frames_per_s']} frames/s) -> {res.path / 'dataset'}")
@@ -204,10 +194,18 @@ def _pipeline_args(p: argparse.ArgumentParser, *, eval_args: bool) -> None:
                    help="the CI smoke pipeline (one task, tiny sizes; overrides the sizes above)")
 
 
+def _collect_config(args: argparse.Namespace) -> Any:
+    """The ``CollectConfig`` of the options :func:`_collect_args` adds (every stage has them)."""
+    from vla_corrector.experiments.metaworld import collect as c
+
+    return c.CollectConfig(tasks=resolve_tasks(args.tasks), episodes=args.episodes, image_size=args.image_size,
+                           max_steps=args.max_steps, tail_steps=args.tail_steps, seed_base=args.seed_base,
+                           keep_failures=args.keep_failures, msaa_samples=args.msaa, state=args.state)
+
+
 def _pipeline_config(args: argparse.Namespace) -> Any:
     from dataclasses import replace
 
-    from vla_corrector.experiments.metaworld import collect as c
     from vla_corrector.experiments.metaworld.pipeline import (
         CorrectorParams,
         EvalParams,
@@ -220,9 +218,7 @@ def _pipeline_config(args: argparse.Namespace) -> Any:
     if args.smoke:
         cfg = smoke_config()
         return with_tasks(cfg, resolve_tasks(args.tasks)) if args.tasks != "default" else cfg
-    collect = c.CollectConfig(tasks=resolve_tasks(args.tasks), episodes=args.episodes, image_size=args.image_size,
-                              max_steps=args.max_steps, tail_steps=args.tail_steps, seed_base=args.seed_base,
-                              keep_failures=args.keep_failures, msaa_samples=args.msaa, state=args.state)
+    collect = _collect_config(args)
     policy = PolicyParams(chunk_size=args.chunk_size, num_steps=args.denoise_steps, vision_width=args.width,
                           text_width=args.width, steps=args.policy_steps, batch_size=args.policy_batch, lr=args.policy_lr)
     corrector = CorrectorParams(k=args.k, widths=tuple(args.corrector_widths), epochs=args.corrector_epochs,
