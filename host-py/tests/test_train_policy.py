@@ -82,3 +82,37 @@ def test_schedule_and_errors(tmp_path):
         PolicySpec(kind="act", image_keys=(CAM,), image_shape=(3, 32, 32), state_dim=4, action_dim=4)
     with pytest.raises(FileNotFoundError, match="not a trained policy folder"):
         load_policy(tmp_path)
+
+
+def _vision(policy):
+    vision = policy.model.vlm_with_expert.get_vlm_model().vision_model
+    return {name: p.detach().clone() for name, p in vision.named_parameters()}
+
+
+@pytest.mark.parametrize("train_vlm", [False, True])
+def test_train_vlm_decides_whether_the_vision_tower_learns(tmp_path, monkeypatch, train_vlm):
+    """SmolVLA's defaults freeze the (here random) VLM; ``train_vlm`` trains it with the expert, and the
+    choice survives ``spec.json``."""
+    from dataclasses import replace
+
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    dataset = make_dataset(tmp_path / "ds", episodes=2, length=12)
+    spec = replace(SPEC, train_vlm=train_vlm)
+    initial = _vision(spec.build(dict(dataset_stats_of(dataset)), tmp_path / "init").policy)
+    tiny, _ = train_policy(dataset, spec, tmp_path / "p", steps=4, batch_size=8, lr=1e-2, warmup=1, progress=False)
+    trained = _vision(tiny.policy)
+    changed = [name for name in initial if not torch.equal(initial[name], trained[name])]
+    assert (len(changed) == len(initial)) if train_vlm else not changed, changed
+    assert PolicySpec.from_json((tmp_path / "p" / "spec.json").read_text()).train_vlm is train_vlm
+
+
+def test_a_spec_from_before_train_vlm_loads_as_frozen():
+    raw = SPEC.to_json().replace(',\n  "train_vlm": false', "")
+    assert "train_vlm" not in raw
+    assert PolicySpec.from_json(raw) == SPEC and not SPEC.train_vlm
+
+
+def dataset_stats_of(dataset):
+    from vla_corrector.lerobot.train_policy import dataset_stats
+
+    return dataset_stats(dataset.meta.stats, ("observation.state", "action"))

@@ -36,7 +36,10 @@ class PolicySpec:
 
     ``image_keys`` in the dataset's camera order, ``image_shape`` ``(3, H, W)``, ``state_dim`` /
     ``action_dim`` the dataset's, ``chunk_size`` ``C``, ``num_steps`` ``N`` (denoising steps),
-    ``vision_width`` / ``text_width`` (the latents' ``D``) / ``patch_size`` of the tiny SmolVLM.
+    ``vision_width`` / ``text_width`` (the latents' ``D``) / ``patch_size`` of the tiny SmolVLM;
+    ``train_vlm``: train the VLM (vision tower, connector, text layers) with the action expert.
+    SmolVLA's defaults (``freeze_vision_encoder``, ``train_expert_only``) train the expert alone,
+    which suits a pretrained VLM; the tiny VLM is random, so frozen it stays a random feature map.
     """
 
     kind: str
@@ -51,6 +54,7 @@ class PolicySpec:
     patch_size: int = 8
     max_state_dim: int = 8
     max_action_dim: int = 8
+    train_vlm: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -67,7 +71,8 @@ class PolicySpec:
             action_dim=self.action_dim, chunk_size=self.chunk_size, num_steps=self.num_steps,
             max_state_dim=self.max_state_dim, max_action_dim=self.max_action_dim, dataset_stats=stats,
             workdir=workdir, seed=seed, vision_width=self.vision_width, text_width=self.text_width,
-            patch_size=self.patch_size,
+            patch_size=self.patch_size, freeze_vision_encoder=not self.train_vlm,
+            train_expert_only=not self.train_vlm,
         )
 
     def to_json(self) -> str:

@@ -158,6 +158,9 @@ def _pipeline_args(p: argparse.ArgumentParser, *, eval_args: bool) -> None:
     g.add_argument("--policy-steps", type=int, default=pp.steps, help=f"optimizer steps [{pp.steps}]")
     g.add_argument("--policy-batch", type=int, default=pp.batch_size, help=f"batch size [{pp.batch_size}]")
     g.add_argument("--policy-lr", type=float, default=pp.lr, help=f"peak learning rate [{pp.lr}]")
+    g.add_argument("--train-vlm", action="store_true",
+                   help="train the tiny VLM (vision tower, connector, text layers) with the action expert; "
+                   "without it only the expert learns, on the random VLM's features (SmolVLA's default)")
     g = p.add_argument_group("corrector (train-corrector)")
     g.add_argument("--k", type=int, default=cp.k, help=f"prediction interval k [{cp.k}]")
     g.add_argument("--corrector-widths", type=_ints, default=cp.widths,
@@ -220,7 +223,8 @@ def _pipeline_config(args: argparse.Namespace) -> Any:
         return with_tasks(cfg, resolve_tasks(args.tasks)) if args.tasks != "default" else cfg
     collect = _collect_config(args)
     policy = PolicyParams(chunk_size=args.chunk_size, num_steps=args.denoise_steps, vision_width=args.width,
-                          text_width=args.width, steps=args.policy_steps, batch_size=args.policy_batch, lr=args.policy_lr)
+                          text_width=args.width, steps=args.policy_steps, batch_size=args.policy_batch, lr=args.policy_lr,
+                          train_vlm=args.train_vlm)
     corrector = CorrectorParams(k=args.k, widths=tuple(args.corrector_widths), epochs=args.corrector_epochs,
                                 rollouts=args.corrector_rollouts)
     cfg = PipelineConfig(collect=collect, policy=policy, corrector=corrector)

@@ -65,6 +65,14 @@ class PolicyParams:
     lr: float = 1e-3
     warmup: int = 100
     seed: int = 0
+    #: Train the tiny VLM with the action expert (:class:`PolicySpec`'s ``train_vlm``); False: the
+    #: expert alone, on the random VLM's features.
+    train_vlm: bool = False
+
+    def key_fields(self) -> dict[str, Any]:
+        """The fields the stage key hashes: all but ``train_vlm`` when False, so that the keys of runs
+        from before the option stay valid."""
+        return {k: v for k, v in asdict(self).items() if not (k == "train_vlm" and not v)}
 
 
 @dataclass(frozen=True)
@@ -154,7 +162,7 @@ def run_train_policy(workdir: str | Path, cfg: PipelineConfig, *, progress: bool
                           state_dim=state_dim, action_dim=int(meta_ds.meta.features["action"]["shape"][0]),
                           chunk_size=p.chunk_size, num_steps=p.num_steps, vision_width=p.vision_width,
                           text_width=p.text_width, patch_size=p.patch_size,
-                          max_state_dim=max(PolicySpec.max_state_dim, state_dim))
+                          max_state_dim=max(PolicySpec.max_state_dim, state_dim), train_vlm=p.train_vlm)
         dataset = open_dataset(collected, delta_timestamps=action_chunk_timestamps(spec, meta_ds.meta.fps))
         _, history = train_policy(dataset, spec, out, steps=p.steps, batch_size=p.batch_size, lr=p.lr,
                                   warmup=p.warmup, seed=p.seed, progress=progress)
@@ -162,7 +170,7 @@ def run_train_policy(workdir: str | Path, cfg: PipelineConfig, *, progress: bool
         return {"first_loss": sum(history.loss[:n]) / n, "last_loss": sum(history.loss[-n:]) / n,
                 "train_seconds": history.seconds, "frames": len(dataset)}
 
-    return run_stage(workdir, "train-policy", asdict(p), work, upstream={"collect": collected}, force=force)
+    return run_stage(workdir, "train-policy", p.key_fields(), work, upstream={"collect": collected}, force=force)
 
 
 def run_extract(workdir: str | Path, cfg: PipelineConfig, *, progress: bool = True, force: bool = False) -> StageResult:
