@@ -128,6 +128,23 @@ def test_an_object_goal_policy_is_evaluated_with_its_own_state(smoke):
     assert all(e["steps"] == cfg.eval.episode_length for r in results for e in r.episodes)
 
 
+def test_a_policy_with_a_trained_vlm_has_its_own_latents(smoke):
+    """``train_vlm`` is another policy (its own key) whose vision tower learned, so its latents (and the
+    corrector's data) differ from those of the frozen random tower."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from vla_corrector.train import load_episodes_npz
+
+    workdir, cfg, _ = smoke
+    trained = replace(cfg, policy=replace(cfg.policy, train_vlm=True))
+    assert run_train_policy(workdir, trained, progress=False).key != run_train_policy(workdir, cfg, progress=False).key
+    frozen_z = load_episodes_npz(run_extract(workdir, cfg, progress=False).path / "episodes.npz")[0]
+    trained_z = load_episodes_npz(run_extract(workdir, trained, progress=False).path / "episodes.npz")[0]
+    assert frozen_z.shape == trained_z.shape and not np.allclose(frozen_z, trained_z)
+
+
 def test_a_reused_env_gives_the_results_of_a_new_one(smoke):
     import numpy as np
 
