@@ -145,6 +145,20 @@ def test_a_policy_with_a_trained_vlm_has_its_own_latents(smoke):
     assert frozen_z.shape == trained_z.shape and not np.allclose(frozen_z, trained_z)
 
 
+def test_every_cell_renders_as_the_dataset_was():
+    """The sweep's, fit's and tune's cells all take their env from ``cell_env`` (so a coarse-mesh dataset's
+    policy is never evaluated on full-mesh frames), and the mesh detail is another collect."""
+    from dataclasses import replace
+
+    cfg = smoke_config()
+    coarse = replace(cfg, collect=replace(cfg.collect, mesh_faces=1000))
+    assert coarse.cell_env() == {"image_size": cfg.collect.image_size, "mesh_faces": 1000,
+                                 "episode_length": cfg.eval.episode_length}
+    assert {c.mesh_faces for c in eval_cells(coarse, "p", "c")} == {1000}
+    assert {c.mesh_faces for c in eval_cells(cfg, "p", "c")} == {None}
+    assert coarse.collect.params() != cfg.collect.params()
+
+
 def test_a_reused_env_gives_the_results_of_a_new_one(smoke):
     import numpy as np
 

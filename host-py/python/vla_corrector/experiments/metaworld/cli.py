@@ -67,6 +67,10 @@ def _collect_args(p: argparse.ArgumentParser) -> None:
                    help="observation.state: 'agent_pos' (LeRobot's hand xyz + gripper) or 'object_goal' (also the "
                    "main object's and the goal's xyz, which a 64-px frame barely shows); evaluation reads the "
                    "layout from the trained policy [agent_pos]")
+    p.add_argument("--mesh-faces", type=int, default=None,
+                   help="render every mesh with at most about this many faces (the physics keeps the full meshes; "
+                   "1000: about 2.5x faster frames on llvmpipe); every later stage renders as the dataset was "
+                   "[full meshes]")
 
 
 def _expert_args(p: argparse.ArgumentParser) -> None:
@@ -203,7 +207,8 @@ def _collect_config(args: argparse.Namespace) -> Any:
 
     return c.CollectConfig(tasks=resolve_tasks(args.tasks), episodes=args.episodes, image_size=args.image_size,
                            max_steps=args.max_steps, tail_steps=args.tail_steps, seed_base=args.seed_base,
-                           keep_failures=args.keep_failures, msaa_samples=args.msaa, state=args.state)
+                           keep_failures=args.keep_failures, msaa_samples=args.msaa, state=args.state,
+                           mesh_faces=args.mesh_faces)
 
 
 def _pipeline_config(args: argparse.Namespace) -> Any:
@@ -352,7 +357,7 @@ def _run_ship(args: argparse.Namespace) -> int:
     corrector = pl.run_train_corrector(args.workdir, cfg, progress=not args.no_progress)
     provenance = {"task": resolve_tasks(args.demo_task)[0], "horizon": args.demo_horizon, "eta": cfg.eval.etas[0],
                   "image_size": cfg.collect.image_size, "episode_length": cfg.eval.episode_length,
-                  "run": {"train-policy": policy.key, "train-corrector": corrector.key},
+                  "mesh_faces": cfg.collect.mesh_faces, "run": {"train-policy": policy.key, "train-corrector": corrector.key},
                   "config": asdict(cfg), "command": _command_line()}
     root = demo.ship(policy.path, corrector.path, provenance, cfg.eval.preset,
                      Path(args.to) if args.to else demo.SHIPPED)
@@ -365,7 +370,8 @@ _STAGES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callabl
                 _collect_args, _run_collect),
     "expert-check": ("expert success per task over collection seeds (full-length, no rendering)",
                      _expert_args, _run_expert),
-    "bench": ("ms per frame with / without shadows+reflections and MSAA, physics steps/s (not cached)",
+    "bench": ("ms per frame with / without shadows+reflections and MSAA and at three mesh details, interleaved; "
+              "physics steps/s (not cached)",
               _bench_args, _run_bench),
     "train-policy": ("a tiny SmolVLA (chunk 50) trained from scratch on the demos (runs collect first)",
                      lambda p: _pipeline_args(p, eval_args=False), _run_pipeline_stage("train-policy")),

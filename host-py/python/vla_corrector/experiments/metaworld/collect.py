@@ -53,8 +53,9 @@ from vla_corrector.experiments.metaworld.env import (
     STATE_NAMES,
     EnvConfig,
     MetaWorldEnv,
+    check_mesh_faces,
     check_state_layout,
-    omit_default_state,
+    omit_added_defaults,
 )
 from vla_corrector.experiments.metaworld.stages import StageResult, run_stage
 from vla_corrector.experiments.metaworld.tasks import resolve_tasks, split_of
@@ -132,6 +133,8 @@ class CollectConfig:
         lerobot_camera_pose: LeRobot's corner2 pose (see :class:`~.env.EnvConfig`).
         state: The ``observation.state`` layout (:data:`~.env.STATE_LAYOUTS`); the policy trained on
             the dataset reads the same layout at evaluation (from its state size).
+        mesh_faces: The renderer's mesh detail (see :class:`~.env.EnvConfig`); every later stage
+            renders as the dataset was rendered.
     """
 
     tasks: tuple[str, ...]
@@ -144,10 +147,12 @@ class CollectConfig:
     msaa_samples: int = 0
     lerobot_camera_pose: bool = True
     state: str = "agent_pos"
+    mesh_faces: int | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tasks", resolve_tasks(tuple(self.tasks)))
         check_state_layout(self.state)
+        check_mesh_faces(self.mesh_faces)
         if self.episodes < 1:
             raise ValueError(f"episodes: expected >= 1, got {self.episodes}")
         if self.max_steps < 1 or self.tail_steps < 0:
@@ -168,13 +173,14 @@ class CollectConfig:
             msaa_samples=self.msaa_samples,
             lerobot_camera_pose=self.lerobot_camera_pose,
             state=self.state,
+            mesh_faces=self.mesh_faces,
         )
 
     def params(self) -> dict[str, Any]:
         """Stage parameters: the config, the env settings and the simulator library versions
-        (:func:`~.env.omit_default_state`)."""
+        (:func:`~.env.omit_added_defaults`)."""
         return {
-            "config": omit_default_state(asdict(self)),
+            "config": omit_added_defaults(asdict(self)),
             "env": self.env_config(self.tasks[0]).to_dict() | {"task": None},
             "fps": FPS,
             "libraries": library_versions(),

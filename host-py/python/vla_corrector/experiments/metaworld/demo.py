@@ -101,7 +101,8 @@ def run_demo(
     cells = [EvalCell(task=name, horizon=h, variant=v, seeds=(s,), policy_dir=str(models.root / "policy"),
                       corrector_dir=str(models.root / "corrector"), preset=None if v == "open_loop" else models.preset,
                       eta=float(prov["eta"]),
-                      image_size=int(prov["image_size"]), episode_length=int(prov["episode_length"]))
+                      image_size=int(prov["image_size"]), episode_length=int(prov["episode_length"]),
+                      mesh_faces=prov.get("mesh_faces"))
              for v in VARIANTS for s in seeds]
     results = run_cells(cells, workers=workers, progress=progress)
     raise_on_failures(results, "demo", "episode")

@@ -57,7 +57,7 @@ class EvalCell:
             the detector preset, ``"paper"`` or ``"reference_eval"``, or a path to a JSON file of
             ``DetectorConfig`` keywords.
         eta: OGG strength (``truncation_ogg`` only).
-        image_size, episode_length: the env's (as the policy was trained).
+        image_size, episode_length, mesh_faces: the env's (as the policy was trained).
         disturbance: one of :data:`~.disturb.KINDS` (None: undisturbed), fired once per episode by
             task phase (:class:`~.disturb.Disturbance`).
     """
@@ -73,6 +73,7 @@ class EvalCell:
     image_size: int = 64
     episode_length: int = 300
     disturbance: str | None = None
+    mesh_faces: int | None = None
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -289,6 +290,7 @@ def run_cell(cell: EvalCell) -> CellResult:
     began = time.perf_counter()
     _, adapter, corrector = _Loaded.get(cell.policy_dir, cell.corrector_dir if cell.variant != "open_loop" else "")
     config = EnvConfig(cell.task, image_size=cell.image_size, episode_length=cell.episode_length,
+                       mesh_faces=cell.mesh_faces,
                        state=policy_state_layout(adapter))
     env = _Envs.get(config)
     episodes, traces = [], []
@@ -408,7 +410,10 @@ def _ray_map(cells: Sequence[EvalCell], address: str, retries: int) -> Iterable[
 
 
 def cell_to_dict(cell: EvalCell) -> dict[str, Any]:
-    """The cell as JSON-ready data."""
-    out = asdict(cell)
+    """The cell as JSON-ready data (:func:`~.env.omit_added_defaults`: cells from before an option keep
+    their keys)."""
+    from vla_corrector.experiments.metaworld.env import omit_added_defaults
+
+    out = omit_added_defaults(asdict(cell))
     out["seeds"] = list(cell.seeds)
     return out

@@ -67,7 +67,7 @@ def run_fit(workdir: str | Path, cfg: Any, params: FitParams = FitParams(), *, w
         seeds = demo_seeds(collect.path, cfg.collect.tasks, params.episodes)
         cells = [EvalCell(task=task, horizon=horizon, variant="open_loop", seeds=task_seeds,
                           policy_dir=str(policy.path), corrector_dir="", preset=None,
-                          image_size=cfg.collect.image_size, episode_length=cfg.eval.episode_length)
+                          **cfg.cell_env())
                  for task, task_seeds in seeds.items()]
         began = time.perf_counter()
         results = run_cells(cells, workers=workers, ray_address=ray_address, progress=progress)

@@ -137,6 +137,12 @@ class PipelineConfig:
         """JSON-able."""
         return asdict(self)
 
+    def cell_env(self) -> dict[str, Any]:
+        """The env fields of every :class:`~.evaluate.EvalCell` this pipeline runs (sweep, fit, tune):
+        the episode length of the sweep, rendered as the dataset was (image size, mesh detail)."""
+        return {"image_size": self.collect.image_size, "mesh_faces": self.collect.mesh_faces,
+                "episode_length": self.eval.episode_length}
+
 
 def _collect(workdir: Path, cfg: PipelineConfig, progress: bool) -> StageResult:
     return run_collect(workdir, cfg.collect, progress=progress)
@@ -256,8 +262,7 @@ def eval_cells(cfg: PipelineConfig, policy_dir: Path, corrector_dir: Path, tasks
                 runs.extend((task, horizon, variant, e.etas[0], disturbance) for variant in e.variants)
     return [EvalCell(task=task, horizon=horizon, variant=variant, seeds=block, policy_dir=str(policy_dir),
                      corrector_dir=str(corrector_dir), preset=None if variant == "open_loop" else e.preset, eta=eta,
-                     image_size=cfg.collect.image_size,
-                     episode_length=e.episode_length, disturbance=disturbance)
+                     disturbance=disturbance, **cfg.cell_env())
             for task, horizon, variant, eta, disturbance in runs for block in blocks]
 
 

@@ -44,6 +44,7 @@ class RolloutJob:
     image_size: int
     episode_length: int
     horizon: int
+    mesh_faces: int | None = None
 
 
 def rollout(job: RolloutJob) -> list[tuple[int, bool, npt.NDArray[np.float32], npt.NDArray[np.float32]]]:
@@ -57,6 +58,7 @@ def rollout(job: RolloutJob) -> list[tuple[int, bool, npt.NDArray[np.float32], n
     torch.set_num_threads(1)
     _, adapter, _ = _Loaded.get(job.policy_dir, "")
     env = MetaWorldEnv(EnvConfig(job.task, image_size=job.image_size, episode_length=job.episode_length,
+                                 mesh_faces=job.mesh_faces,
                                  state=policy_state_layout(adapter)))
     out = []
     try:
@@ -94,7 +96,7 @@ def run_rollouts(workdir: str | Path, cfg: Any, *, workers: int = 2, progress: b
         raise ValueError(f"rollouts: expected >= 1 episodes per task, got {n}")
     horizon = cfg.policy.chunk_size
     jobs = [RolloutJob(task, tuple(ROLLOUT_SEEDS.seeds(n)), str(policy.path), cfg.collect.image_size,
-                       cfg.eval.episode_length, horizon) for task in cfg.collect.tasks]
+                       cfg.eval.episode_length, horizon, cfg.collect.mesh_faces) for task in cfg.collect.tasks]
 
     def work(out: Path) -> dict[str, Any]:
         began = time.perf_counter()

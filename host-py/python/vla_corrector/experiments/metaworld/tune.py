@@ -258,8 +258,7 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
                      if task in cfg.eval.disturbance_tasks and task in TASKS_OF[kind]]
         cells = [EvalCell(task=task, horizon=params.horizon, variant="truncation", seeds=seeds,
                           policy_dir=str(policy.path), corrector_dir=str(corrector.path), preset=str(observe),
-                          image_size=cfg.collect.image_size, episode_length=cfg.eval.episode_length,
-                          disturbance=kind)
+                          disturbance=kind, **cfg.cell_env())
                  for task, kind, seeds in runs]
         began = time.perf_counter()
         results = run_cells(cells, workers=workers, progress=progress)
