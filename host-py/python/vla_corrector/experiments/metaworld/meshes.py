@@ -67,7 +67,9 @@ def simplify_mesh(
 def render_model(model: Any, max_faces: int) -> tuple[Any, MeshReport]:
     """A copy of ``model`` (an ``MjModel``) whose untextured meshes with more than ``max_faces`` faces
     are simplified to about ``max_faces`` (:func:`simplify_mesh`), for an ``MjrContext``; ``model`` is
-    not changed. Textured meshes keep their faces (their texture coordinates would not follow)."""
+    not changed. Textured meshes keep their faces (their texture coordinates would not follow), and so
+    does a mesh whose simplified form has more vertices than it has normals (no room for one normal per
+    vertex); neither is in the report's ``simplified``."""
     import mujoco  # type: ignore[import-untyped]
 
     if isinstance(max_faces, bool) or not isinstance(max_faces, int) or max_faces < 1:
