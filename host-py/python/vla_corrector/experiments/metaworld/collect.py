@@ -55,9 +55,8 @@ from vla_corrector.experiments.metaworld.env import (
     MetaWorldEnv,
     check_mesh_faces,
     check_state_layout,
-    omit_added_defaults,
 )
-from vla_corrector.experiments.metaworld.stages import StageResult, run_stage
+from vla_corrector.experiments.metaworld.stages import StageResult, omit_added_defaults, run_stage
 from vla_corrector.experiments.metaworld.tasks import resolve_tasks, split_of
 
 __all__ = [
@@ -178,7 +177,7 @@ class CollectConfig:
 
     def params(self) -> dict[str, Any]:
         """Stage parameters: the config, the env settings and the simulator library versions
-        (:func:`~.env.omit_added_defaults`)."""
+        (:func:`~.stages.omit_added_defaults`)."""
         return {
             "config": omit_added_defaults(asdict(self)),
             "env": self.env_config(self.tasks[0]).to_dict() | {"task": None},

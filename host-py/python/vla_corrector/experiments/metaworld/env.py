@@ -67,6 +67,7 @@ import numpy as np
 import numpy.typing as npt
 
 from vla_corrector.experiments.metaworld.meshes import MeshReport, render_model
+from vla_corrector.experiments.metaworld.stages import omit_added_defaults
 from vla_corrector.experiments.metaworld.tasks import ALL_TASKS, task_text
 
 __all__ = [
@@ -76,7 +77,6 @@ __all__ = [
     "STATE_LAYOUTS",
     "STATE_NAMES",
     "check_state_layout",
-    "omit_added_defaults",
     "check_mesh_faces",
     "state_layout_for_dim",
     "LEROBOT_CORNER2_POS",
@@ -113,16 +113,6 @@ def check_state_layout(state: str) -> None:
     """Raises ``ValueError`` unless ``state`` names a layout of :data:`STATE_LAYOUTS`."""
     if state not in STATE_LAYOUTS:
         raise ValueError(f"state: expected one of {tuple(STATE_LAYOUTS)}, got {state!r}")
-
-
-#: Options added after the first runs, with their defaults: :func:`omit_added_defaults` leaves them
-#: out of keyed dicts, so the keys of runs from before them stay valid.
-ADDED_DEFAULTS: dict[str, Any] = {"state": "agent_pos", "mesh_faces": None}
-
-
-def omit_added_defaults(fields: dict[str, Any]) -> dict[str, Any]:
-    """``fields`` (a config's ``asdict``) without the :data:`ADDED_DEFAULTS` options at their defaults."""
-    return {k: v for k, v in fields.items() if not (k in ADDED_DEFAULTS and v == ADDED_DEFAULTS[k])}
 
 
 def check_mesh_faces(mesh_faces: int | None) -> None:
@@ -203,7 +193,7 @@ class EnvConfig:
         return self.camera == "corner2" if self.flip is None else self.flip
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as a JSON-able dict (:func:`omit_added_defaults`)."""
+        """The fields as a JSON-able dict (:func:`~.stages.omit_added_defaults`)."""
         return omit_added_defaults(asdict(self))
 
 

@@ -410,9 +410,9 @@ def _ray_map(cells: Sequence[EvalCell], address: str, retries: int) -> Iterable[
 
 
 def cell_to_dict(cell: EvalCell) -> dict[str, Any]:
-    """The cell as JSON-ready data (:func:`~.env.omit_added_defaults`: cells from before an option keep
-    their keys)."""
-    from vla_corrector.experiments.metaworld.env import omit_added_defaults
+    """The cell as JSON-ready data (:func:`~.stages.omit_added_defaults`: cells from before an option
+    keep their keys)."""
+    from vla_corrector.experiments.metaworld.stages import omit_added_defaults
 
     out = omit_added_defaults(asdict(cell))
     out["seeds"] = list(cell.seeds)

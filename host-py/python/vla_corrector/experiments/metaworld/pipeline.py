@@ -36,7 +36,7 @@ from vla_corrector.experiments.metaworld.evaluate import (
     run_cells,
     trace_key,
 )
-from vla_corrector.experiments.metaworld.stages import StageResult, fingerprint, run_stage
+from vla_corrector.experiments.metaworld.stages import StageResult, fingerprint, omit_added_defaults, run_stage
 
 __all__ = [
     "PolicyParams",
@@ -69,11 +69,6 @@ class PolicyParams:
     #: expert alone, on the random VLM's features.
     train_vlm: bool = False
 
-    def key_fields(self) -> dict[str, Any]:
-        """The fields the stage key hashes: all but ``train_vlm`` when False, so that the keys of runs
-        from before the option stay valid."""
-        return {k: v for k, v in asdict(self).items() if not (k == "train_vlm" and not v)}
-
 
 @dataclass(frozen=True)
 class CorrectorParams:
@@ -95,12 +90,6 @@ class CorrectorParams:
         if self.rollouts < 0:
             raise ValueError(f"rollouts: expected >= 0 episodes per task, got {self.rollouts}")
 
-    def params(self) -> dict[str, Any]:
-        """The stage key's parameters (``rollouts`` only when used, so runs without keep their keys)."""
-        out = asdict(self)
-        if not self.rollouts:
-            del out["rollouts"]
-        return out
 
 
 @dataclass(frozen=True)
@@ -176,7 +165,7 @@ def run_train_policy(workdir: str | Path, cfg: PipelineConfig, *, progress: bool
         return {"first_loss": sum(history.loss[:n]) / n, "last_loss": sum(history.loss[-n:]) / n,
                 "train_seconds": history.seconds, "frames": len(dataset)}
 
-    return run_stage(workdir, "train-policy", p.key_fields(), work, upstream={"collect": collected}, force=force)
+    return run_stage(workdir, "train-policy", omit_added_defaults(asdict(p)), work, upstream={"collect": collected}, force=force)
 
 
 def run_extract(workdir: str | Path, cfg: PipelineConfig, *, progress: bool = True, force: bool = False) -> StageResult:
@@ -239,7 +228,7 @@ def run_train_corrector(workdir: str | Path, cfg: PipelineConfig, *, progress: b
                 "best_val_cos": history.val_cos[history.best_epoch - 1] if history.best_epoch else None,
                 "best_epoch": history.best_epoch, "seconds": history.total_seconds}
 
-    return run_stage(workdir, "train-corrector", c.params(), work, upstream=upstream, force=force)
+    return run_stage(workdir, "train-corrector", omit_added_defaults(asdict(c)), work, upstream=upstream, force=force)
 
 
 def eval_cells(cfg: PipelineConfig, policy_dir: Path, corrector_dir: Path, tasks: tuple[str, ...] | None = None) -> list[EvalCell]:

@@ -37,6 +37,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+#: Options added after the first runs, with their defaults: :func:`omit_added_defaults` leaves them
+#: out of the dicts that stage keys hash, so the keys of runs from before them stay valid.
+ADDED_DEFAULTS: dict[str, Any] = {"state": "agent_pos", "mesh_faces": None, "train_vlm": False, "rollouts": 0}
+
+
+def omit_added_defaults(fields: dict[str, Any]) -> dict[str, Any]:
+    """``fields`` (a config's ``asdict``) without the :data:`ADDED_DEFAULTS` options at their defaults."""
+    return {k: v for k, v in fields.items() if not (k in ADDED_DEFAULTS and v == ADDED_DEFAULTS[k])}
+
 __all__ = [
     "DONE_FILE",
     "StageResult",
