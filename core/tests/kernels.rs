@@ -71,9 +71,11 @@ fn check(kern: Blocked, name: &str, m: usize, n: usize, k: usize) {
 #[test]
 fn every_forced_path_matches_the_naive_product_across_blocks() {
     // k past two of the largest k block any path uses (the AVX-512 dot kernel's: 6 rows in three
-    // quarters of L1d, at least the packed engines' 1024); m past the AVX2 row block; every tile
-    // remainder (for the few-row dot kernels: fewer columns than one tile, k below one vector).
+    // quarters of L1d, at least the packed engines' 1024); m past the AVX2 row block and n past
+    // its column block (this machine's, a few thousand each); every tile remainder (for the few-row dot kernels: fewer
+    // columns than one tile, k below one vector).
     let k_big = 2 * (cache_sizes().l1d * 3 / 16 / 6 / 16 * 16).clamp(1024, 4096) + 37;
+    let avx2 = Blocking::new(cache_sizes(), 16, 6);
     let shapes = [
         (1, 300, k_big),
         (1, 7, 5),
@@ -87,6 +89,10 @@ fn every_forced_path_matches_the_naive_product_across_blocks() {
         (50, 97, k_big),
         (300, 21, 600),
         (64, 64, 256),
+        (avx2.mc + 7, 19, 40),
+        (2 * avx2.mc + 1, 3, 1100),
+        (13, avx2.nc + 21, 40),
+        (7, 2 * avx2.nc + 3, 1100),
     ];
     for (name, kern) in paths() {
         for &(m, n, k) in &shapes {
@@ -121,8 +127,8 @@ fn every_kernel_path_is_tested_here() {
 }
 
 /// `index*/level` + `index*/type` + `index*/size` of cpu0 in sysfs, as (L1d, L2) bytes.
-fn sysfs_caches() -> Option<(usize, usize)> {
-    let (mut l1d, mut l2) = (None, None);
+fn sysfs_caches() -> Option<(usize, usize, usize)> {
+    let (mut l1d, mut l2, mut l3) = (None, None, None);
     for i in 0..8 {
         let dir = format!("/sys/devices/system/cpu/cpu0/cache/index{i}");
         let read = |f: &str| std::fs::read_to_string(format!("{dir}/{f}")).ok().map(|s| s.trim().to_owned());
@@ -131,37 +137,41 @@ fn sysfs_caches() -> Option<(usize, usize)> {
         match (level.as_str(), kind.as_str()) {
             ("1", "Data") => l1d = Some(bytes),
             ("2", "Data" | "Unified") => l2 = Some(bytes),
+            ("3", "Data" | "Unified") => l3 = Some(bytes),
             _ => {}
         }
     }
-    Some((l1d?, l2?))
+    Some((l1d?, l2?, l3?))
 }
 
 #[test]
 fn cache_sizes_agree_with_the_kernels_report() {
     let c = cache_sizes();
-    assert!(c.l1d >= 4096 && c.l2 >= c.l1d, "{c:?}");
+    assert!(c.l1d >= 4096 && c.l2 >= c.l1d && c.l3 >= c.l2, "{c:?}");
     // Where Linux reports the caches (x86_64 here), cpuid must give the same sizes.
     if cfg!(target_arch = "x86_64")
-        && let Some((l1d, l2)) = sysfs_caches()
+        && let Some((l1d, l2, l3)) = sysfs_caches()
     {
-        assert_eq!((c.l1d, c.l2), (l1d, l2), "cpuid vs /sys/devices/system/cpu/cpu0/cache");
+        assert_eq!((c.l1d, c.l2, c.l3), (l1d, l2, l3), "cpuid vs /sys/devices/system/cpu/cpu0/cache");
     }
 }
 
 #[test]
 fn blocking_follows_the_caches() {
     // The Skylake-SP values the constants were tuned to, measured, before they were derived.
-    let skx = Blocking::new(CacheSizes { l1d: 32 * 1024, l2: 1024 * 1024 }, 32, 12);
+    let skx = Blocking::new(CacheSizes { l1d: 32 * 1024, l2: 1024 * 1024, l3: 1 << 25 }, 32, 12);
     assert_eq!((skx.kc, skx.c_budget, skx.ct_budget_few), (256, 192 * 1024, 64 * 1024));
-    let avx2 = Blocking::new(CacheSizes { l1d: 32 * 1024, l2: 1024 * 1024 }, 16, 6);
-    assert_eq!((avx2.kc, avx2.mc), (512, 252));
+    // An AVX2 Zen core (32 KiB L1d, 512 KiB L2, a 32 MiB L3): a 4092-row packed block of A (8 MiB,
+    // a quarter of L3), so every corrector product packs its right-hand panels once per k block.
+    let zen = Blocking::new(CacheSizes { l1d: 32 * 1024, l2: 512 * 1024, l3: 32 << 20 }, 16, 6);
+    assert_eq!((zen.kc, zen.mc, zen.nc), (512, 4092, 4096));
+    assert_eq!((zen.row_block(256, 6), zen.row_block(64, 6), zen.row_block(16, 6)), (258, 66, 18));
     // Larger caches, larger blocks; kc stays a multiple of 16 in [64, 1024].
-    let spr = Blocking::new(CacheSizes { l1d: 48 * 1024, l2: 2 * 1024 * 1024 }, 32, 12);
+    let spr = Blocking::new(CacheSizes { l1d: 48 * 1024, l2: 2 * 1024 * 1024, l3: 1 << 25 }, 32, 12);
     assert_eq!((spr.kc, spr.c_budget), (384, 384 * 1024));
     for l1d in [1usize, 4096, 48 * 1024, 1 << 22] {
-        let b = Blocking::new(CacheSizes { l1d, l2: 1 << 20 }, 32, 12);
+        let b = Blocking::new(CacheSizes { l1d, l2: 1 << 20, l3: 1 << 23 }, 32, 12);
         assert!(b.kc.is_multiple_of(16) && (64..=1024).contains(&b.kc), "{b:?}");
-        assert!(b.mc >= 12 && b.mc.is_multiple_of(12));
+        assert!(b.mc >= 12 && b.mc.is_multiple_of(12) && b.nc >= 32 && b.nc.is_multiple_of(32), "{b:?}");
     }
 }

@@ -4,9 +4,15 @@
 //! a 6 × 16 register tile (12 accumulators, 2 right-hand vectors, 1 broadcast: 15 of the 16
 //! registers), the left operand packed into 6-row micro-panels interleaved along `k`
 //! (`ap[q * 6 + r]`, so a `k` step's six broadcasts read consecutive floats), the right operand into
-//! 16-column panels (`bp[q * 16 + s]`) that stay in L1: copied from `B` for `gemm_nn`, transposed
-//! from `W` for `gemm_nt`. Loop order: `k` blocks of `kc`, row blocks of `mc` (packed once, in L2),
-//! 16-column panels, 6-row tiles; `kc` and `mc` come from the caches ([`Blocking`]).
+//! 16-column panels (`bp[q * 16 + s]`, one panel stays in L1 while the tiles of a row block use it):
+//! for `gemm_nn` a whole column block of them copied row by row from `B` (each row read once, in
+//! order), for `gemm_nt` one panel at a time, transposed 8 × 8 from `W` just before its tiles use it
+//! (so it is still in L1; the rows of `W` are read in order either way). Loop order: `k` blocks of
+//! `kc`, column blocks of `nc`, row blocks (packed once per column block), panels, 6-row tiles;
+//! `kc`, `nc` and `mc` come from the caches ([`Blocking`]), and for the corrector's products (at
+//! most a few thousand rows and columns) each `k` block packs both operands once. The interleaved
+//! A/B runs that chose this (`products` bench, AMD EPYC, AVX2): the `B` block against panels
+//! packed one at a time from `B`, 1.09x faster input gradients; the same block for `Wᵀ`, 0.92x.
 //!
 //! Fewer than [`MIN_ROWS`] rows would leave most of a 6-row tile idle; those products read the
 //! weights once instead: `gemm_nt` as dot products (one row of `A` against eight rows of `W`, or two
@@ -35,16 +41,39 @@ pub(super) fn blocking() -> Blocking {
     Blocking::for_machine(NR, MR)
 }
 
-/// Floats of scratch the engine needs for `m` rows (any `n`, `k`) with blocks `bl`: one packed row
-/// block (`mc` rows, rounded up to whole tiles) and one right-hand panel.
-pub(super) const fn scratch_len(bl: Blocking, m: usize) -> usize {
+/// Floats of scratch the engine needs for at most `m` rows and `n` columns (any `k`) with blocks
+/// `bl`: one packed row block (at most `min(m, mc)` rows rounded up to whole tiles, the most that
+/// [`Blocking::row_block`] gives for any row count up to `m`) and one packed column block (at most
+/// `min(n, nc)` columns in whole panels). Monotone in `m` and `n`.
+pub(super) const fn scratch_len(bl: Blocking, m: usize, n: usize) -> usize {
     let rows = if m < bl.mc { m } else { bl.mc };
-    rows.div_ceil(MR) * MR * bl.kc + bl.kc * NR
+    let cols = if n < bl.nc { n } else { bl.nc };
+    rows.div_ceil(MR) * MR * bl.kc + cols.div_ceil(NR) * NR * bl.kc
+}
+
+/// Columns `jc .. jc + cols` of rows `kb .. kb + kc` of a row-major `B` (stride `ld`) as
+/// `⌈cols / 16⌉` panels of `16 kc` floats: `bp[p 16 kc + q 16 + s] = B[kb + q][jc + 16 p + s]`, zero
+/// past column `jc + cols`. Each row of `B` is read once, front to back (a panel at a time would
+/// read 64 bytes from each of `kc` rows `ld` floats apart, which the caches and prefetchers serve
+/// badly when `ld` is a multiple of 1024).
+fn pack_b_block(src: &[f32], ld: usize, jc: usize, cols: usize, kb: usize, kc: usize, bp: &mut [f32]) {
+    let (full, rest) = (cols / NR, cols % NR);
+    for q in 0..kc {
+        let row = &src[(kb + q) * ld + jc..][..cols];
+        for (p, chunk) in row.chunks_exact(NR).enumerate() {
+            bp[p * kc * NR + q * NR..][..NR].copy_from_slice(chunk);
+        }
+        if rest != 0 {
+            let dst = &mut bp[full * kc * NR + q * NR..][..NR];
+            dst[..rest].copy_from_slice(&row[full * NR..]);
+            dst[rest..].fill(0.0);
+        }
+    }
 }
 
 /// One right-hand panel of `Wᵀ` (`W` is `[n×k]`, stride `ld`): columns `j .. j + nr` (`nr <= 16`),
-/// `k` range `kb .. kb + kc`, `bp[q 16 + s] = W[j + s][kb + q]`, zero for `s >= nr`. (Panels of a
-/// row-major `B` are [`portable::pack_b`]'s, the same layout.)
+/// `k` range `kb .. kb + kc`, `bp[q 16 + s] = W[j + s][kb + q]`, zero for `s >= nr` (the layout of
+/// [`pack_b_block`]'s panels).
 fn pack_bt(src: &[f32], ld: usize, j: usize, nr: usize, kb: usize, kc: usize, bp: &mut [f32]) {
     let bp = &mut bp[..kc * NR];
     if nr < NR {
@@ -189,36 +218,46 @@ unsafe fn packed<const TRANS: bool>(
 ) {
     let GemmDims { m, n, k } = dims;
     let bl = blocking();
-    let (ap, rest) = scratch.split_at_mut(m.min(bl.mc).div_ceil(MR) * MR * bl.kc);
-    let bp = &mut rest[..bl.kc * NR];
+    let (mc, nc) = (bl.row_block(m, MR), bl.nc);
+    let (ap, bp) = scratch.split_at_mut(mc * bl.kc);
     let pc = c.as_mut_ptr();
     let mut kb = 0;
     while kb < k {
         let kc = bl.kc.min(k - kb);
-        let mut ic = 0;
-        while ic < m {
-            let rows = bl.mc.min(m - ic);
-            portable::pack_a::<MR>(rows, kb, kc, &a[ic * lda..], lda, ap);
-            let mut j = 0;
-            while j < n {
-                let nr = NR.min(n - j);
-                if TRANS {
-                    pack_bt(r, ldr, j, nr, kb, kc, bp);
-                } else {
-                    portable::pack_b::<NR>(kb, kc, j, nr, r, ldr, bp);
-                }
-                let mut i = 0;
-                while i < rows {
-                    let mr = MR.min(rows - i);
-                    // SAFETY: micro-panel i / 6 of the packed block (6 kc floats from i kc), the
-                    // panel bp (16 kc floats), rows ic + i .. + mr <= m and columns j .. j + nr <= n
-                    // of the checked C.
-                    unsafe { micro(kc, ap.as_ptr().add(i * kc), bp.as_ptr(), pc.add((ic + i) * ldc + j), ldc, mr, nr) };
-                    i += MR;
-                }
-                j += NR;
+        let mut jc = 0;
+        while jc < n {
+            let cols = nc.min(n - jc);
+            if !TRANS {
+                pack_b_block(r, ldr, jc, cols, kb, kc, bp);
             }
-            ic += rows;
+            let mut ic = 0;
+            while ic < m {
+                let rows = mc.min(m - ic);
+                portable::pack_a::<MR>(rows, kb, kc, &a[ic * lda..], lda, ap);
+                for p in 0..cols.div_ceil(NR) {
+                    let (j, nr) = (jc + p * NR, NR.min(cols - p * NR));
+                    // `Wᵀ` panels are transposed just before their tiles use them (still in L1);
+                    // `B`'s come from the block packed above.
+                    let panel = if TRANS {
+                        pack_bt(r, ldr, j, nr, kb, kc, bp);
+                        &bp[..kc * NR]
+                    } else {
+                        &bp[p * kc * NR..][..kc * NR]
+                    };
+                    let mut i = 0;
+                    while i < rows {
+                        let mr = MR.min(rows - i);
+                        // SAFETY: micro-panel i / 6 of the packed row block (6 kc floats from i kc),
+                        // one packed panel (16 kc floats), rows ic + i .. + mr <= m and columns
+                        // j .. j + nr <= n of the checked C.
+                        let (pa, pcij) = (ap[i * kc..].as_ptr(), pc.wrapping_add((ic + i) * ldc + j));
+                        unsafe { micro(kc, pa, panel.as_ptr(), pcij, ldc, mr, nr) };
+                        i += MR;
+                    }
+                }
+                ic += rows;
+            }
+            jc += cols;
         }
         kb += kc;
     }

@@ -957,9 +957,9 @@ mod tests {
 
     #[test]
     fn dot_blocks_follow_the_caches() {
-        assert_eq!(dot_blocks(CacheSizes { l1d: 32 * 1024, l2: 1024 * 1024 }), (1024, 128));
-        assert_eq!(dot_blocks(CacheSizes { l1d: 48 * 1024, l2: 2 * 1024 * 1024 }), (1536, 170));
-        assert_eq!(dot_blocks(CacheSizes { l1d: 1024, l2: 4096 }), (64, 8));
+        assert_eq!(dot_blocks(CacheSizes { l1d: 32 * 1024, l2: 1024 * 1024, l3: 1 << 25 }), (1024, 128));
+        assert_eq!(dot_blocks(CacheSizes { l1d: 48 * 1024, l2: 2 * 1024 * 1024, l3: 1 << 25 }), (1536, 170));
+        assert_eq!(dot_blocks(CacheSizes { l1d: 1024, l2: 4096, l3: 16384 }), (64, 8));
     }
 
     fn rng_vec(n: usize, seed: &mut u64) -> Vec<f32> {

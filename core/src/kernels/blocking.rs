@@ -1,6 +1,7 @@
 //! Block sizes derived at run time from the data cache sizes ([`cache_sizes`]), the way BLIS and
 //! faer size theirs: the packed right-hand panel a micro-kernel re-reads on every `k` step lives in
-//! L1, the packed left-hand block and the column block of `C` it updates share L2.
+//! L1, the column block of `C` it updates shares L2; the AVX2 engine's packed left-hand block is as
+//! tall as L3 allows ([`Blocking::mc`]).
 //!
 //! On a 32 KiB L1d / 1 MiB L2 core (the Skylake-SP the constants were first tuned on) the formulas
 //! give exactly those tuned values: `kc = 256` for the 32-column AVX-512 panels, a 192 Ki-float `C`
@@ -24,16 +25,23 @@ pub struct Blocking {
     /// The same for the `Cᵀ` block of the transposed AVX-512 `gemm_nt` with at most 128 rows, which
     /// shares L2 with the stream of weight rows: a quarter of L2.
     pub ct_budget_few: usize,
-    /// Rows of the left-hand operand per packed block (AVX2 engine): `mc · kc` floats fill half of
-    /// L2, `mc` a multiple of the tile height `mr`, at least `mr`.
+    /// Most rows of the left-hand operand per packed block (AVX2 engine): `mc · kc` floats fill a
+    /// quarter of L3, `mc` a multiple of the tile height `mr`, at least `mr`. The block need not
+    /// fit L2: the micro-kernel reads `A` at `4 mr` bytes per `mr · nr / 8` FMAs (4 bytes a cycle
+    /// at two FMAs a cycle for the 6 × 16 tile), which L3 supplies, and taller blocks mean fewer
+    /// of them, each of which re-reads every packed panel. [`Blocking::row_block`] splits `m`.
     pub mc: usize,
+    /// Most columns of the right-hand operand per packed block (AVX2 engine): `nc · kc` floats
+    /// fill a quarter of L3, `nc` a multiple of the panel width `nr`, at least `nr`. Each row
+    /// block re-packs nothing of it.
+    pub nc: usize,
 }
 
 impl Blocking {
     /// The blocks for caches `caches`, right-hand panels `nr` floats wide and tiles `mr` rows high.
     #[must_use]
     pub const fn new(caches: CacheSizes, nr: usize, mr: usize) -> Self {
-        let (l1, l2) = (caches.l1d / 4, caches.l2 / 4); // in floats
+        let (l1, l2, l3) = (caches.l1d / 4, caches.l2 / 4, caches.l3 / 4); // in floats
         let kc = l1 / nr / 16 * 16;
         let kc = if kc < 64 {
             64
@@ -42,13 +50,25 @@ impl Blocking {
         } else {
             kc
         };
-        let mc = l2 / 2 / kc / mr * mr;
+        let mc = l3 / 4 / kc / mr * mr;
         let mc = if mc < mr { mr } else { mc };
+        let nc = l3 / 4 / kc / nr * nr;
+        let nc = if nc < nr { nr } else { nc };
         if cfg!(test) {
-            // Unit tests shrink the L2 blocks so that their small products cross block edges.
-            return Self { kc, c_budget: 2048, ct_budget_few: 2048, mc: mr * 2 };
+            // Unit tests shrink the cache blocks so that their small products cross block edges.
+            return Self { kc, c_budget: 2048, ct_budget_few: 2048, mc: mr * 2, nc: nr * 2 };
         }
-        Self { kc, c_budget: l2 * 3 / 4, ct_budget_few: l2 / 4, mc }
+        Self { kc, c_budget: l2 * 3 / 4, ct_budget_few: l2 / 4, mc, nc }
+    }
+
+    /// Rows per packed block for a product with `m` rows: `m` in `⌈m / mc⌉` blocks of equal height,
+    /// rounded up to whole `mr`-row tiles (never above `mc`), so that no short last block re-packs
+    /// every right-hand panel for a few rows.
+    #[must_use]
+    pub const fn row_block(&self, m: usize, mr: usize) -> usize {
+        let blocks = if m == 0 { 1 } else { m.div_ceil(self.mc) };
+        let rows = m.div_ceil(blocks).div_ceil(mr) * mr;
+        if rows > self.mc { self.mc } else { rows }
     }
 
     /// The blocks for this machine's caches ([`cache_sizes`]).
@@ -64,14 +84,31 @@ mod tests {
 
     #[test]
     fn the_tuned_skylake_constants_follow_from_its_caches() {
-        let b = Blocking::new(CacheSizes { l1d: 32 * 1024, l2: 1024 * 1024 }, 32, 12);
+        let b = Blocking::new(CacheSizes { l1d: 32 * 1024, l2: 1024 * 1024, l3: 1 << 25 }, 32, 12);
         assert_eq!(b.kc, 256);
         // (The L2 budgets are shrunk in unit tests; the formulas are checked in tests/kernels.rs.)
-        let big = Blocking::new(CacheSizes { l1d: 48 * 1024, l2: 2 * 1024 * 1024 }, 32, 12);
+        let big = Blocking::new(CacheSizes { l1d: 48 * 1024, l2: 2 * 1024 * 1024, l3: 1 << 25 }, 32, 12);
         assert_eq!(big.kc, 384);
-        let tiny = Blocking::new(CacheSizes { l1d: 4 * 1024, l2: 64 * 1024 }, 32, 12);
+        let tiny = Blocking::new(CacheSizes { l1d: 4 * 1024, l2: 64 * 1024, l3: 256 * 1024 }, 32, 12);
         assert_eq!((tiny.kc, tiny.mc % 12), (64, 0));
-        let huge = Blocking::new(CacheSizes { l1d: 1 << 20, l2: 1 << 24 }, 16, 6);
+        let huge = Blocking::new(CacheSizes { l1d: 1 << 20, l2: 1 << 24, l3: 1 << 26 }, 16, 6);
         assert_eq!(huge.kc, 1024);
+    }
+
+    #[test]
+    fn row_blocks_are_balanced_whole_tiles() {
+        let b = Blocking { kc: 512, c_budget: 0, ct_budget_few: 0, mc: 60, nc: 64 };
+        // 64 rows: two blocks of 32 (rounded up to 36), not 60 + 4.
+        assert_eq!(b.row_block(64, 6), 36);
+        assert_eq!(b.row_block(60, 6), 60);
+        assert_eq!(b.row_block(7, 6), 12);
+        assert_eq!(b.row_block(0, 6), 0);
+        // Never above mc or the scratch bound min(m, mc) in whole tiles (for every smaller m too),
+        // and every m is covered by ⌈m / mc⌉ blocks of that height.
+        for m in 0..500usize {
+            let rows = b.row_block(m, 6);
+            assert!(rows <= m.min(60).div_ceil(6) * 6 && rows.is_multiple_of(6), "{m}: {rows}");
+            assert!(m.div_ceil(60) * rows >= m, "{m}: {rows}");
+        }
     }
 }

@@ -96,36 +96,41 @@ fn detect() -> SimdLevel {
     SimdLevel::Portable
 }
 
-/// The per-core data cache sizes the kernels block for, in bytes.
+/// The data cache sizes the kernels block for, in bytes: L1d and L2 per core, L3 as `cpuid`
+/// reports it (its whole size, though other cores share it).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct CacheSizes {
     /// Level-1 data cache.
     pub l1d: usize,
     /// Level-2 (data or unified) cache.
     pub l2: usize,
+    /// Level-3 cache (unified; shared with the other cores of its complex).
+    pub l3: usize,
 }
 
 impl CacheSizes {
     /// What the kernels assume when `cpuid` does not tell (32 KiB L1d, 1 MiB L2: a Skylake-SP core,
-    /// the smallest of current x86 server cores).
-    pub const FALLBACK: Self = Self { l1d: 32 * 1024, l2: 1024 * 1024 };
+    /// the smallest of current x86 server cores; 8 MiB L3, below any current server part's).
+    pub const FALLBACK: Self = Self { l1d: 32 * 1024, l2: 1024 * 1024, l3: 8 * 1024 * 1024 };
 }
 
 static L1D: AtomicUsize = AtomicUsize::new(0);
 static L2: AtomicUsize = AtomicUsize::new(0);
+static L3: AtomicUsize = AtomicUsize::new(0);
 
 /// This CPU's [`CacheSizes`] (cached after the first call): `cpuid` leaf 4 (Intel) or `0x8000001D`
-/// (AMD), size = ways · partitions · line size · sets of the level-1 data and level-2 entries;
-/// [`CacheSizes::FALLBACK`] for what neither reports (and off `x86_64`).
+/// (AMD), size = ways · partitions · line size · sets of the level-1 data, level-2 and level-3
+/// entries; [`CacheSizes::FALLBACK`] for what neither reports (and off `x86_64`).
 #[must_use]
 pub fn cache_sizes() -> CacheSizes {
-    let (l1d, l2) = (L1D.load(Ordering::Relaxed), L2.load(Ordering::Relaxed));
-    if l1d != 0 && l2 != 0 {
-        return CacheSizes { l1d, l2 };
+    let (l1d, l2, l3) = (L1D.load(Ordering::Relaxed), L2.load(Ordering::Relaxed), L3.load(Ordering::Relaxed));
+    if l1d != 0 && l2 != 0 && l3 != 0 {
+        return CacheSizes { l1d, l2, l3 };
     }
     let found = detect_caches();
     L1D.store(found.l1d, Ordering::Relaxed);
     L2.store(found.l2, Ordering::Relaxed);
+    L3.store(found.l3, Ordering::Relaxed);
     found
 }
 
@@ -133,8 +138,8 @@ pub fn cache_sizes() -> CacheSizes {
 fn detect_caches() -> CacheSizes {
     use core::arch::x86_64::__cpuid_count;
     /// Walks the deterministic cache parameters of `leaf` (4 or 0x8000001D, same format).
-    fn walk(leaf: u32) -> (usize, usize) {
-        let (mut l1d, mut l2) = (0, 0);
+    fn walk(leaf: u32) -> [usize; 3] {
+        let mut found = [0; 3]; // L1d, L2, L3
         for sub in 0..16 {
             let r = __cpuid_count(leaf, sub);
             let kind = r.eax & 0x1F; // 0: no more caches, 1: data, 2: instruction, 3: unified
@@ -148,26 +153,29 @@ fn detect_caches() -> CacheSizes {
             let sets = r.ecx as usize + 1;
             let size = ways * parts * line * sets;
             match (level, kind) {
-                (1, 1 | 3) => l1d = size,
-                (2, 1 | 3) => l2 = size,
+                (1, 1 | 3) => found[0] = size,
+                (2, 1 | 3) => found[1] = size,
+                (3, 1 | 3) => found[2] = size,
                 _ => {}
             }
         }
-        (l1d, l2)
+        found
     }
     let max_basic = core::arch::x86_64::__cpuid(0).eax;
-    let (mut l1d, mut l2) = if max_basic >= 4 { walk(4) } else { (0, 0) };
-    if l1d == 0 || l2 == 0 {
+    let mut found = if max_basic >= 4 { walk(4) } else { [0; 3] };
+    if found.contains(&0) {
         let max_ext = core::arch::x86_64::__cpuid(0x8000_0000).eax;
         if max_ext >= 0x8000_001D {
-            let (a, b) = walk(0x8000_001D);
-            (l1d, l2) = (if l1d == 0 { a } else { l1d }, if l2 == 0 { b } else { l2 });
+            for (have, amd) in found.iter_mut().zip(walk(0x8000_001D)) {
+                if *have == 0 {
+                    *have = amd;
+                }
+            }
         }
     }
-    CacheSizes {
-        l1d: if l1d == 0 { CacheSizes::FALLBACK.l1d } else { l1d },
-        l2: if l2 == 0 { CacheSizes::FALLBACK.l2 } else { l2 },
-    }
+    let or = |size: usize, fallback: usize| if size == 0 { fallback } else { size };
+    let f = CacheSizes::FALLBACK;
+    CacheSizes { l1d: or(found[0], f.l1d), l2: or(found[1], f.l2), l3: or(found[2], f.l3) }
 }
 
 #[cfg(not(target_arch = "x86_64"))]

@@ -208,7 +208,7 @@ fn scratch_floats(m: usize, n: usize) -> usize {
     // The portable gemm_nn: 4-row panels of A, one 16-column panel of B.
     let portable = m.div_ceil(4) * 4 * dims::NN_KC + dims::NN_KC * 16;
     #[cfg(target_arch = "x86_64")]
-    let simd = avx512::packed_scratch_len(avx512::blocking(), m, n).max(avx2::scratch_len(avx2::blocking(), m));
+    let simd = avx512::packed_scratch_len(avx512::blocking(), m, n).max(avx2::scratch_len(avx2::blocking(), m, n));
     #[cfg(not(target_arch = "x86_64"))]
     let simd = 0;
     portable.max(simd) + 32
