@@ -22,6 +22,8 @@ from vla_corrector.experiments.metaworld.tune import (
     config_to_dict,
     first_interrupt,
     replay_interrupts,
+    _interrupt_steps,
+    without_stale_retrigger,
 )
 
 LAG = 10  # undefined scores before the first lagged latent (t < k)
@@ -82,7 +84,7 @@ def test_choose_takes_the_most_detections_within_the_budget():
         streams.append(smoothed_stream(noise, jump))
     base = vc.DetectorConfig.reference_eval()
     budget = 1.0
-    chosen, candidates, calibration = choose(base, streams, budget)
+    chosen, candidates, calibration = choose(base, streams, budget, k=LAG)
     assert calibration == "disturbances"
     assert len(candidates) == len(FLOOR_QUANTILES) * len(WINDOWS) * len(LAMBDAS_ON) * len(PATIENCES)
     within = [c for c in candidates if c.rate <= budget]
@@ -93,12 +95,12 @@ def test_choose_takes_the_most_detections_within_the_budget():
     assert chosen == assess(chosen.options, streams)  # what it reports is what it replays
     # without a disturbed stream only the floor is tuned: the lowest within the budget
     quiet = [Stream(s.scores, s.smoothed, None) for s in streams[:3]]
-    chosen, candidates, calibration = choose(base, quiet, budget)
+    chosen, candidates, calibration = choose(base, quiet, budget, k=LAG)
     assert calibration == "floor within the alarm budget"
     assert len(candidates) == len(FLOOR_QUANTILES)
     assert all(set(c.options) == set(config_to_dict(base)) for c in candidates)
     assert {k: v for k, v in chosen.options.items() if k != "floor"} == \
-        {k: v for k, v in config_to_dict(base).items() if k != "floor"}
+        {k: v for k, v in without_stale_retrigger(config_to_dict(base), LAG).items() if k != "floor"}
     floors = [c.options["floor"] for c in candidates]
     assert floors == sorted(floors)
     first_within = next((c for c in candidates if c.rate <= budget), candidates[-1])
@@ -108,4 +110,30 @@ def test_choose_takes_the_most_detections_within_the_budget():
 def test_choose_needs_a_defined_undisturbed_score():
     empty = Stream(np.full(50, np.nan), np.full(50, np.nan), None)
     with pytest.raises(RuntimeError, match="no defined score"):
-        choose(vc.DetectorConfig.reference_eval(), [empty], 1.0)
+        choose(vc.DetectorConfig.reference_eval(), [empty], 1.0, k=LAG)
+
+
+def test_the_hard_rule_is_off_where_it_could_only_fire_on_stale_evidence():
+    base = base_options()  # reference_eval: cooldown 10, hard_retrigger (0.08, 3)
+    assert base["cooldown"] == 10 and base["hard_retrigger"] == [0.08, 3]
+    assert without_stale_retrigger(base, 10)["hard_retrigger"] is None  # cooldown <= k
+    assert without_stale_retrigger(base, 10) == base | {"hard_retrigger": None}
+    assert without_stale_retrigger(base, 5) == base  # cooldown > k: its later steps see the new chunk
+    off = base | {"hard_retrigger": None}
+    assert without_stale_retrigger(off, 10) == off
+    # What it prevents: a score that stays high for as long as the lag keeps the cut chunk in it.
+    # With the hard rule, one Interrupt every 3 steps; without it, one, and the next only after the
+    # cooldown and a fresh patience count.
+    high = stream([(LAG, 0.2), (100, 2.0), (130, 0.2)], None)
+    config = config_from_dict(base)
+    steps = list(_interrupt_steps(config, high.scores))
+    assert np.diff(steps[:4]).tolist() == [3, 3, 3]
+    calm = list(_interrupt_steps(config_from_dict(off), high.scores))
+    assert len(calm) < len(steps) and all(b - a > base["cooldown"] for a, b in zip(calm, calm[1:]))
+    # and every candidate that choose() replays has it off (the replay cannot see after a first Interrupt)
+    streams = [stream([(LAG, 0.2)], None), stream([(LAG, 0.2), (150, 1.0)], 150)]
+    _, candidates, _ = choose(vc.DetectorConfig.reference_eval(), streams, 1.0, k=LAG)
+    assert all(c.options["hard_retrigger"] is None for c in candidates)
+    _, candidates, _ = choose(vc.DetectorConfig.reference_eval(), streams, 1.0, k=5)
+    assert all(c.options["hard_retrigger"] == [0.08, 3] for c in candidates)
+

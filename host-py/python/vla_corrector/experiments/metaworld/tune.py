@@ -22,6 +22,9 @@ records what the detector has to tell apart here, then picks the options that te
      ones before their jump) per 300 such steps at risk (a stream is at risk until its first Interrupt);
    - its **detections**: disturbed episodes with no Interrupt before the jump and one within
      :data:`~.disturb.DETECTION_STEPS` steps after it.
+   Every candidate has the hard rule (``hard_retrigger``) off where it could only act on stale
+   evidence (:func:`without_stale_retrigger`): the replay cannot see what it does, which comes after
+   the first Interrupt, and in the eval episodes it fired bursts of Interrupts 3 steps apart.
 3. **The choice**: the most detections among the candidates whose alarm rate is within
    :attr:`TuneParams.budget`, then the lowest rate, then the earlier candidate in grid order. Where no
    episode was disturbed (no task of the set has a disturbance, or no episode reached its phase), only
@@ -59,8 +62,8 @@ from vla_corrector.experiments.metaworld.evaluate import (
 from vla_corrector.experiments.metaworld.stages import StageResult, run_stage
 
 __all__ = ["OPTIONS", "OBSERVE_FLOOR", "FLOOR_QUANTILES", "WINDOWS", "LAMBDAS_ON", "PATIENCES", "TuneParams",
-           "Stream", "Candidate", "config_to_dict", "first_interrupt", "replay_interrupts", "assess", "choose",
-           "run_tune"]
+           "Stream", "Candidate", "config_to_dict", "first_interrupt", "replay_interrupts", "assess",
+           "without_stale_retrigger", "choose", "run_tune"]
 
 #: The ``DetectorConfig`` keywords, in SPEC section 3's order.
 OPTIONS: Final = ("window", "lambda_on", "lambda_off", "mad_scale", "mad_min", "floor", "min_scores",
@@ -181,6 +184,20 @@ def assess(options: dict[str, Any], streams: Sequence[Stream]) -> Candidate:
     return Candidate(options, rate, alarms, at_risk, detected, disturbed)
 
 
+def without_stale_retrigger(options: dict[str, Any], k: int) -> dict[str, Any]:
+    """``options`` with the hard rule off (``hard_retrigger`` None) when ``cooldown <= k``.
+
+    The hard rule fires only in the cooldown after an Interrupt, and the score at step ``t`` measures the
+    transition from ``t - k`` to ``t`` (SPEC section 2: ``dZ_hat`` from ``(Z_{t-k}, a_{t-k})``). With
+    ``cooldown <= k``, every step it could fire on measures actions of the chunk that the Interrupt
+    already cut: it fires on evidence that has been acted on, and since each Interrupt restarts the
+    cooldown, it goes on firing every ``steps`` steps while that evidence lasts. Otherwise ``options``
+    unchanged."""
+    if options["hard_retrigger"] is not None and options["cooldown"] <= k:
+        return options | {"hard_retrigger": None}
+    return options
+
+
 def _grid(base: dict[str, Any], floors: Sequence[float], *, floor_only: bool) -> list[dict[str, Any]]:
     """The candidates' options, floors first (ascending), each ``lambda_off`` kept at most ``lambda_on``."""
     if floor_only:
@@ -190,11 +207,12 @@ def _grid(base: dict[str, Any], floors: Sequence[float], *, floor_only: bool) ->
             for floor, window, lambda_on, patience in itertools.product(floors, WINDOWS, LAMBDAS_ON, PATIENCES)]
 
 
-def choose(base: Any, streams: Sequence[Stream], budget: float,
+def choose(base: Any, streams: Sequence[Stream], budget: float, *, k: int,
            progress: bool = False) -> tuple[Candidate, list[Candidate], str]:
-    """``(chosen, candidates, calibration)``: every candidate of the grid around ``base`` on ``streams``
-    and the choice of step 3 of the module doc; ``calibration`` is ``"disturbances"`` or, with no
-    disturbed stream, ``"floor within the alarm budget"``."""
+    """``(chosen, candidates, calibration)``: every candidate of the grid around ``base`` (the hard rule
+    off where :func:`without_stale_retrigger` says, for a corrector of lag ``k``) on ``streams`` and the
+    choice of step 3 of the module doc; ``calibration`` is ``"disturbances"`` or, with no disturbed
+    stream, ``"floor within the alarm budget"``."""
     from tqdm.auto import tqdm  # type: ignore[import-untyped]
 
     smoothed = np.concatenate([s.smoothed[: s.quiet] for s in streams])
@@ -203,7 +221,7 @@ def choose(base: Any, streams: Sequence[Stream], budget: float,
         raise RuntimeError("tune: no defined score on any undisturbed step")
     floors = [float(np.quantile(smoothed, q)) for q in FLOOR_QUANTILES]
     floor_only = not any(s.jump is not None for s in streams)
-    grid = _grid(config_to_dict(base), floors, floor_only=floor_only)
+    grid = _grid(without_stale_retrigger(config_to_dict(base), k), floors, floor_only=floor_only)
     candidates = [assess(o, streams) for o in tqdm(grid, desc="tune candidates", disable=not progress)]
     within = [c for c in candidates if c.rate <= budget]
     if floor_only:
@@ -268,7 +286,7 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
             raise RuntimeError("tune: an observe-only episode had an Interrupt")
         streams = [Stream(np.asarray(t["score"], np.float64), np.asarray(t["smoothed"], np.float64), e["disturbed_at"])
                    for e, t in episodes]
-        chosen, candidates, calibration = choose(base, streams, params.budget, progress=progress)
+        chosen, candidates, calibration = choose(base, streams, params.budget, k=cfg.corrector.k, progress=progress)
         base_result = assess(base_options, streams)
         tuned = config_from_dict(chosen.options)
         (out / "preset.json").write_text(json.dumps(config_to_dict(tuned), indent=1) + "\n")
@@ -293,5 +311,6 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
                 "episodes": len(episodes), "disturbed_episodes": sum(s.jump is not None for s in streams),
                 "successes": int(success.sum()), "seconds": time.perf_counter() - began}
 
+    # Version 2: the hard rule off where it could only act on stale evidence (without_stale_retrigger).
     return run_stage(workdir, "tune", asdict(params), work,
-                     upstream={"train-policy": policy, "train-corrector": corrector}, force=force)
+                     upstream={"train-policy": policy, "train-corrector": corrector}, force=force, version="2")
