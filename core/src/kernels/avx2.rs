@@ -11,8 +11,9 @@
 //! `kc`, column blocks of `nc`, row blocks (packed once per column block), panels, 6-row tiles;
 //! `kc`, `nc` and `mc` come from the caches ([`Blocking`]), and for the corrector's products (at
 //! most a few thousand rows and columns) each `k` block packs both operands once. The interleaved
-//! A/B runs that chose this (`products` bench, AMD EPYC, AVX2): the `B` block against panels
-//! packed one at a time from `B`, 1.09x faster input gradients; the same block for `Wᵀ`, 0.92x.
+//! A/B runs that chose this (`products` bench, AMD EPYC, AVX2, 5 rounds): the `B` block against
+//! panels packed one at a time from `B`, forward + gradient passes 1.08x (256x2048) and 1.19x
+//! (64x960) faster; the same block for `Wᵀ` too, forward passes 0.95x and 0.93x.
 //!
 //! Fewer than [`MIN_ROWS`] rows would leave most of a 6-row tile idle; those products read the
 //! weights once instead: `gemm_nt` as dot products (one row of `A` against eight rows of `W`, or two
