@@ -402,3 +402,40 @@ def test_seed_ranges_and_cli_help(capsys: Any) -> None:
         assert exc.value.code == 0
         assert "--workdir" in capsys.readouterr().out
     assert cli.main([]) == 2
+
+
+def test_recovery_demos_schedule() -> None:
+    from vla_corrector.experiments.metaworld.collect import CollectConfig
+
+    half = CollectConfig(tasks=("push-wall-v3",), episodes=2, recovery_share=0.5)
+    assert [half.recovery_kind("push-wall-v3", j) for j in range(6)] == [
+        None, "object-at-grasp", None, "goal-after-grasp", None, "object-at-grasp"]
+    # plate-slide has only the goal disturbance; basketball none
+    assert [half.recovery_kind("plate-slide-v3", j) for j in range(4)] == [None, "goal-after-grasp", None,
+                                                                            "goal-after-grasp"]
+    assert all(half.recovery_kind("basketball-v3", j) is None for j in range(10))
+    third = CollectConfig(tasks=("push-v3",), episodes=2, recovery_share=1 / 3)
+    assert sum(third.recovery_kind("push-v3", j) is not None for j in range(30)) == 10
+    none = CollectConfig(tasks=("push-v3",), episodes=2)
+    assert all(none.recovery_kind("push-v3", j) is None for j in range(10))
+    # the option is left out of the key at its default (old runs keep their keys), in it otherwise
+    assert "recovery_share" not in none.params()["config"] and half.params()["config"]["recovery_share"] == 0.5
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="recovery_share"):
+            CollectConfig(tasks=("push-v3",), episodes=2, recovery_share=bad)
+
+
+@needs_render
+def test_recovery_demos_are_disturbed_and_recovered(tmp_path: Path) -> None:
+    pytest.importorskip("lerobot")
+    from vla_corrector.experiments.metaworld.collect import CollectConfig, run_collect
+
+    cfg = CollectConfig(tasks=("push-wall-v3",), episodes=2, image_size=SIZE, tail_steps=5, state="object_goal",
+                        recovery_share=1.0)
+    res = run_collect(tmp_path, cfg, progress=False)
+    records = [json.loads(line) for line in (res.path / "episodes.jsonl").read_text().splitlines()]
+    kept = [r for r in records if r["kept"]]
+    assert [r["disturbance"] for r in records[:2]] == ["object-at-grasp", "goal-after-grasp"]
+    assert len(kept) == 2 and res.summary["tasks"]["push-wall-v3"]["kept_disturbed"] == 2
+    for r in kept:  # the expert saw the jump and still succeeded after it
+        assert r["disturbed_at"] is not None and r["success_step"] > r["disturbed_at"]

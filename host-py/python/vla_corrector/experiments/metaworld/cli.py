@@ -71,6 +71,10 @@ def _collect_args(p: argparse.ArgumentParser) -> None:
                    help="render every mesh with at most about this many faces (the physics keeps the full meshes; "
                    "1000: a 64 px frame in 10.8 ms instead of 23.1 on llvmpipe); every later stage renders as the dataset was "
                    "[full meshes]")
+    p.add_argument("--recovery-demos", type=float, default=0.0, metavar="SHARE",
+                   help="share of each task's expert attempts with one disturbance of the suite (object moved at "
+                   "the grasp, goal moved after it, the task's kinds in turn), so the policy sees the expert "
+                   "recover; tasks without a disturbance get none [0]")
 
 
 def _expert_args(p: argparse.ArgumentParser) -> None:
@@ -208,7 +212,7 @@ def _collect_config(args: argparse.Namespace) -> Any:
     return c.CollectConfig(tasks=resolve_tasks(args.tasks), episodes=args.episodes, image_size=args.image_size,
                            max_steps=args.max_steps, tail_steps=args.tail_steps, seed_base=args.seed_base,
                            keep_failures=args.keep_failures, msaa_samples=args.msaa, state=args.state,
-                           mesh_faces=args.mesh_faces)
+                           mesh_faces=args.mesh_faces, recovery_share=args.recovery_demos)
 
 
 def _pipeline_config(args: argparse.Namespace) -> Any:

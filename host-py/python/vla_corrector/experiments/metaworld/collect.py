@@ -45,6 +45,7 @@ from typing import Any, Final
 
 import numpy as np
 
+from vla_corrector.experiments.metaworld.disturb import KINDS, TASKS_OF, Disturbance
 from vla_corrector.experiments.metaworld.env import (
     ACTION_DIM,
     IMAGE_KEY,
@@ -134,6 +135,10 @@ class CollectConfig:
             the dataset reads the same layout at evaluation (from its state size).
         mesh_faces: The renderer's mesh detail (see :class:`~.env.EnvConfig`); every later stage
             renders as the dataset was rendered.
+        recovery_share: The share of each task's attempts in which one disturbance of the suite
+            (:mod:`~.disturb`, the task's own kinds in turn) fires while the expert works, so that the
+            policy sees the expert recover from it (:meth:`recovery_kind`; 0: none). The scripted
+            experts act on the current state, so they re-aim at the moved object or goal.
     """
 
     tasks: tuple[str, ...]
@@ -147,9 +152,12 @@ class CollectConfig:
     lerobot_camera_pose: bool = True
     state: str = "agent_pos"
     mesh_faces: int | None = None
+    recovery_share: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tasks", resolve_tasks(tuple(self.tasks)))
+        if not 0.0 <= self.recovery_share <= 1.0:
+            raise ValueError(f"recovery_share: expected a share in [0, 1], got {self.recovery_share}")
         check_state_layout(self.state)
         check_mesh_faces(self.mesh_faces)
         if self.episodes < 1:
@@ -162,6 +170,19 @@ class CollectConfig:
     def max_attempts(self) -> int:
         """Seeds tried per task at most."""
         return self.episodes if self.keep_failures else 2 * self.episodes + 10
+
+    def recovery_kind(self, task: str, attempt: int) -> str | None:
+        """The disturbance of ``task``'s ``attempt``-th attempt (0-based), or ``None``.
+
+        Attempt ``j`` is disturbed when ``floor((j + 1) * s) > floor(j * s)`` for ``s`` =
+        :attr:`recovery_share`, which spreads the disturbed attempts evenly (``s = 0.5``: every second
+        one); the ``d``-th disturbed attempt gets the task's ``d``-th kind of :data:`~.disturb.KINDS`
+        in turn. Tasks without a disturbance are never disturbed."""
+        kinds = [k for k in KINDS if task in TASKS_OF[k]]
+        before = int(np.floor(attempt * self.recovery_share))
+        if not kinds or int(np.floor((attempt + 1) * self.recovery_share)) == before:
+            return None
+        return kinds[before % len(kinds)]
 
     def env_config(self, task: str) -> EnvConfig:
         """The environment of ``task`` for this collection."""
@@ -262,16 +283,20 @@ def collect_dataset(cfg: CollectConfig, out_dir: Path, *, progress: bool = True)
     with open(out_dir / "episodes.jsonl", "w") as log:
         for task in cfg.tasks:
             env = MetaWorldEnv(cfg.env_config(task))
-            kept = attempts = successes = clipped = frames = 0
+            kept = attempts = successes = clipped = frames = disturbed = 0
             success_steps: list[int] = []
             try:
                 for seed in COLLECT_SEEDS.seeds(cfg.max_attempts, cfg.seed_base - COLLECT_SEEDS.start):
                     if kept >= cfg.episodes:
                         break
+                    kind = cfg.recovery_kind(task, attempts)
+                    disturb = Disturbance(kind, seed) if kind is not None else None
                     attempts += 1
                     obs, _ = env.reset(seed)
                     buf: list[dict[str, Any]] = []
                     while True:
+                        if disturb is not None:  # before every step, as in evaluation
+                            disturb(env, env.steps)
                         action = env.expert_action()
                         frame = env.frame
                         state = obs[STATE_KEY]
@@ -300,6 +325,8 @@ def collect_dataset(cfg: CollectConfig, out_dir: Path, *, progress: bool = True)
                         "episode_index": ds.meta.total_episodes if keep else None,
                         "success": ok,
                         "success_step": env.success_step,
+                        "disturbance": kind,
+                        "disturbed_at": disturb.fired_at if disturb is not None else None,
                         "length": len(buf),
                         "clip_steps": env.clip_steps,
                         "clipped_components": env.clipped_components,
@@ -314,6 +341,7 @@ def collect_dataset(cfg: CollectConfig, out_dir: Path, *, progress: bool = True)
                     ds.save_episode()
                     write_s += time.perf_counter() - t0
                     kept += 1
+                    disturbed += disturb is not None and disturb.fired_at is not None
                     frames += len(buf)
                     clipped += env.clip_steps
                     if env.success_step is not None:
@@ -337,6 +365,7 @@ def collect_dataset(cfg: CollectConfig, out_dir: Path, *, progress: bool = True)
                 "attempts": attempts,
                 "successes": successes,
                 "kept": kept,
+                "kept_disturbed": disturbed,
                 "expert_success_rate": successes / max(attempts, 1),
                 "mean_success_step": float(np.mean(success_steps)) if success_steps else None,
                 "frames": frames,

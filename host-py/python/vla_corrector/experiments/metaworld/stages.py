@@ -39,7 +39,8 @@ from typing import Any
 
 #: Options added after the first runs, with their defaults: :func:`omit_added_defaults` leaves them
 #: out of the dicts that stage keys hash, so the keys of runs from before them stay valid.
-ADDED_DEFAULTS: dict[str, Any] = {"state": "agent_pos", "mesh_faces": None, "train_vlm": False, "rollouts": 0}
+ADDED_DEFAULTS: dict[str, Any] = {"state": "agent_pos", "mesh_faces": None, "train_vlm": False, "rollouts": 0,
+                                  "recovery_share": 0.0}
 
 
 def omit_added_defaults(fields: dict[str, Any]) -> dict[str, Any]:
