@@ -69,7 +69,8 @@ def _collect_args(p: argparse.ArgumentParser) -> None:
                    "layout from the trained policy [agent_pos]")
     p.add_argument("--mesh-faces", type=int, default=None,
                    help="render every mesh with at most about this many faces (the physics keeps the full meshes; "
-                   "1000: a 64 px frame in 10.8 ms instead of 23.1 on llvmpipe); every later stage renders as the dataset was "
+                   "1000: a 64 px frame in 10.8 ms instead of 23.1 on llvmpipe on an Intel Xeon 2.0 GHz; `vlac metaworld bench` "
+                   "times it here); every later stage renders as the dataset was "
                    "[full meshes]")
     p.add_argument("--recovery-demos", type=float, default=0.0, metavar="SHARE",
                    help="share of each task's expert attempts with one disturbance of the suite (object moved at "

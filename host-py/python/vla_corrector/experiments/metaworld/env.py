@@ -157,8 +157,8 @@ class EnvConfig:
         state: The ``observation.state`` layout, a key of :data:`STATE_LAYOUTS`.
         mesh_faces: Render every mesh with at most about this many faces (:mod:`.meshes`; the physics
             keeps the full meshes); ``None``: the full meshes. At 1000 the Sawyer's 72,000 faces
-            become about 14,000, and a 64 px frame renders in 10.8 ms instead of 23.1 on llvmpipe (the
-            collect stage's ``render_ms_per_frame``).
+            become about 14,000, and a 64 px frame renders in 10.8 ms instead of 23.1 on llvmpipe on an
+            Intel Xeon 2.0 GHz (the collect stage's ``render_ms_per_frame``; 4.3 ms on an AMD EPYC).
     """
 
     task: str
