@@ -73,7 +73,8 @@ fn every_forced_path_matches_the_naive_product_across_blocks() {
     // k past two of the largest k block any path uses (the AVX-512 dot kernel's: 6 rows in three
     // quarters of L1d, at least the packed engines' 1024); m past the AVX2 row block and n past
     // its column block (this machine's, a few thousand each); every tile remainder (for the few-row dot kernels: fewer
-    // columns than one tile, k below one vector).
+    // columns than one tile, k below one vector; for AVX2's `Cᵀ = W·Aᵀ` at 6..=16 rows: n a multiple of 6,
+    // below 6, and the rows around 16).
     let k_big = 2 * (cache_sizes().l1d * 3 / 16 / 6 / 16 * 16).clamp(1024, 4096) + 37;
     let avx2 = Blocking::new(cache_sizes(), 16, 6);
     let shapes = [
@@ -86,6 +87,10 @@ fn every_forced_path_matches_the_naive_product_across_blocks() {
         (6, 16, 1),
         (7, 33, k_big),
         (13, 70, 300),
+        (16, 12, 300),
+        (9, 5, 40),
+        (16, 256, 256),
+        (17, 30, 90),
         (50, 97, k_big),
         (300, 21, 600),
         (64, 64, 256),

@@ -15,6 +15,11 @@
 //! panels packed one at a time from `B`, forward + gradient passes 1.08x (256x2048) and 1.19x
 //! (64x960) faster; the same block for `Wᵀ` too, forward passes 0.95x and 0.93x.
 //!
+//! Products with 6 to 16 rows (the corrector's tokens at small shapes) run the engine the other
+//! way round, `Cᵀ = W · Aᵀ` (`gemm_nt`) or `Cᵀ = Bᵀ · Aᵀ` (`gemm_nn`, [`transposed`]): `Aᵀ` fits one panel, and
+//! the rows of `W` (columns of `B`) are the left operand read in place, so the weights are read
+//! once and never packed per call.
+//!
 //! Fewer than [`MIN_ROWS`] rows would leave most of a 6-row tile idle; those products read the
 //! weights once instead: `gemm_nt` as dot products (one row of `A` against eight rows of `W`, or two
 //! against four: eight accumulator chains either way, enough for 2 FMA ports × 4 cycles of latency),
@@ -143,22 +148,68 @@ unsafe fn transpose8(src: *const f32, ld: usize, dst: *mut f32) {
     }
 }
 
-/// `C[mr×nr] += P[6×kc] · Q[kc×16]` restricted to its first `mr` rows and `nr` columns, `P` one
-/// packed micro-panel of `ap`, `Q` the packed panel `bp`.
+/// Where a tile's left operand `P[6×kc]` lives: `P[i][q] = ap[Self::at(i, q, ld)]`.
+trait Left {
+    /// The offset of `P[i][q]` from the operand's start, for a matrix of stride `ld`.
+    fn at(i: usize, q: usize, ld: usize) -> usize;
+}
+
+/// A packed micro-panel, `ap[q 6 + i]` (`ld` unused).
+struct Packed;
+/// Six rows of a row-major matrix, read in place: `ap[i ld + q]` (`W` of `Cᵀ = W · Aᵀ`).
+struct Rows;
+/// Six columns of a row-major matrix, read in place: `ap[q ld + i]` (`Bᵀ` of `Cᵀ = Bᵀ · Aᵀ`).
+struct Cols;
+
+impl Left for Packed {
+    #[inline]
+    fn at(i: usize, q: usize, _: usize) -> usize {
+        q * MR + i
+    }
+}
+
+impl Left for Rows {
+    #[inline]
+    fn at(i: usize, q: usize, ld: usize) -> usize {
+        i * ld + q
+    }
+}
+
+impl Left for Cols {
+    #[inline]
+    fn at(i: usize, q: usize, ld: usize) -> usize {
+        q * ld + i
+    }
+}
+
+/// `T[mr×nr] += P[6×kc] · Q[kc×16]` restricted to its first `mr` rows and `nr` columns, `Q` the
+/// packed panel `bp`, `P` at `ap` laid out as `L` says (stride `lda`). The tile `T` is `C`
+/// (`c[i ldc + s]`) or, with `TC`, `Cᵀ` (`c[s ldc + i]`).
 ///
 /// # Safety
-/// AVX2 and FMA are available; `ap` has `6 kc` and `bp` `16 kc` readable floats; `c` has `mr <= 6`
-/// rows (stride `ldc`) of `nr <= 16` writable floats.
+/// AVX2 and FMA are available; `bp` has `16 kc` readable floats and `ap` every `P[i][q]`, `i < 6`,
+/// `q < kc` (a packed panel holds its zero padding; read in place, `mr = 6`); `c` has `mr <= 6`
+/// rows (stride `ldc`) of `nr <= 16` writable floats, or with `TC` `nr` rows of `mr`.
 #[inline(never)] // its own function: LLVM then keeps the 12 accumulators in registers
 #[target_feature(enable = "avx2,fma")]
-unsafe fn micro(kc: usize, ap: *const f32, bp: *const f32, c: *mut f32, ldc: usize, mr: usize, nr: usize) {
+#[allow(clippy::too_many_arguments)]
+unsafe fn micro<L: Left, const TC: bool>(
+    kc: usize,
+    ap: *const f32,
+    lda: usize,
+    bp: *const f32,
+    c: *mut f32,
+    ldc: usize,
+    mr: usize,
+    nr: usize,
+) {
     let mut acc = [[_mm256_setzero_ps(); 2]; MR];
     let step = |acc: &mut [[__m256; 2]; MR], q: usize| {
         // SAFETY: q < kc: inside both panels (contract).
         let (b0, b1) = unsafe { (_mm256_loadu_ps(bp.add(q * NR)), _mm256_loadu_ps(bp.add(q * NR + 8))) };
         for (i, row) in acc.iter_mut().enumerate() {
-            // SAFETY: as above, float q * 6 + i < 6 kc of the micro-panel.
-            let x = unsafe { _mm256_broadcast_ss(&*ap.add(q * MR + i)) };
+            // SAFETY: P[i][q] with i < 6, q < kc (contract).
+            let x = unsafe { _mm256_broadcast_ss(&*ap.add(L::at(i, q, lda))) };
             row[0] = _mm256_fmadd_ps(x, b0, row[0]);
             row[1] = _mm256_fmadd_ps(x, b1, row[1]);
         }
@@ -173,7 +224,7 @@ unsafe fn micro(kc: usize, ap: *const f32, bp: *const f32, c: *mut f32, ldc: usi
     for q in 4 * quads..kc {
         step(&mut acc, q);
     }
-    if mr == MR && nr == NR {
+    if !TC && mr == MR && nr == NR {
         for (i, row) in acc.iter().enumerate() {
             // SAFETY: row i < 6 of C has 16 writable floats (contract, full tile).
             unsafe {
@@ -194,8 +245,9 @@ unsafe fn micro(kc: usize, ap: *const f32, bp: *const f32, c: *mut f32, ldc: usi
     }
     for (i, t) in tile.iter().enumerate().take(mr) {
         for (s, v) in t.iter().enumerate().take(nr) {
-            // SAFETY: row i < mr, column s < nr of C (contract).
-            unsafe { *c.add(i * ldc + s) += *v };
+            let at = if TC { s * ldc + i } else { i * ldc + s };
+            // SAFETY: row i < mr, column s < nr of the tile, inside C or Cᵀ (contract).
+            unsafe { *c.add(at) += *v };
         }
     }
 }
@@ -252,7 +304,7 @@ unsafe fn packed<const TRANS: bool>(
                         // one packed panel (16 kc floats), rows ic + i .. + mr <= m and columns
                         // j .. j + nr <= n of the checked C.
                         let (pa, pcij) = (ap[i * kc..].as_ptr(), pc.wrapping_add((ic + i) * ldc + j));
-                        unsafe { micro(kc, pa, panel.as_ptr(), pcij, ldc, mr, nr) };
+                        unsafe { micro::<Packed, false>(kc, pa, 0, panel.as_ptr(), pcij, ldc, mr, nr) };
                         i += MR;
                     }
                 }
@@ -264,9 +316,74 @@ unsafe fn packed<const TRANS: bool>(
     }
 }
 
+/// `C[m×n] += A[m×k] · R` for `m <= 16` rows as `Cᵀ = Rᵀ · Aᵀ`, `R = Wᵀ` (`TRANS`, `W` is `[n×k]`)
+/// or `B` (`[k×n]`): `Aᵀ` is one 16-column panel per `k` block ([`pack_bt`] of `A`), and `Rᵀ` is
+/// the left operand six rows at a time, read in place: rows of `W` ([`Rows`]) or columns of `B`
+/// ([`Cols`]); the last `n % 6` are packed, zero-padded. `R` is read once and never packed, where
+/// [`packed`] would copy (for `W`: transpose) all of it for every call. The tiles add into `C`
+/// through transposed stores.
+///
+/// # Safety
+/// AVX2 and FMA are available; the slices hold the shapes with their strides (checked by the
+/// caller); `m <= 16`; `scratch` has [`scratch_len`] floats for `m >= MIN_ROWS` rows.
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn transposed<const TRANS: bool>(
+    dims: GemmDims,
+    a: &[f32],
+    lda: usize,
+    r: &[f32],
+    ldr: usize,
+    c: &mut [f32],
+    ldc: usize,
+    scratch: &mut [f32],
+) {
+    let GemmDims { m, n, k } = dims;
+    let kc_max = blocking().kc;
+    let (ap, bp) = scratch.split_at_mut(MR * kc_max);
+    let pc = c.as_mut_ptr();
+    let full = n / MR * MR;
+    let mut kb = 0;
+    while kb < k {
+        let kc = kc_max.min(k - kb);
+        pack_bt(a, lda, 0, m, kb, kc, bp);
+        let panel = bp.as_ptr();
+        let mut i = 0;
+        while i < full {
+            // SAFETY: rows i .. i + 6 <= n of W from column kb (kc floats each), or rows kb .. kb + kc
+            // of B from column i (6 floats each); the packed panel (16 kc floats); columns i .. i + 6
+            // of rows 0 .. m of the checked C.
+            unsafe {
+                if TRANS {
+                    micro::<Rows, true>(kc, r.as_ptr().add(i * ldr + kb), ldr, panel, pc.add(i), ldc, MR, m);
+                } else {
+                    micro::<Cols, true>(kc, r.as_ptr().add(kb * ldr + i), ldr, panel, pc.add(i), ldc, MR, m);
+                }
+            }
+            i += MR;
+        }
+        if full < n {
+            let rest = n - full;
+            if TRANS {
+                portable::pack_a::<MR>(rest, kb, kc, &r[full * ldr..], ldr, ap);
+            } else {
+                for q in 0..kc {
+                    let dst = &mut ap[q * MR..][..MR];
+                    dst[..rest].copy_from_slice(&r[(kb + q) * ldr + full..][..rest]);
+                    dst[rest..].fill(0.0);
+                }
+            }
+            // SAFETY: one packed micro-panel (6 kc floats), the panel, columns full .. n of rows
+            // 0 .. m of the checked C.
+            unsafe { micro::<Packed, true>(kc, ap.as_ptr(), 0, panel, pc.add(full), ldc, rest, m) };
+        }
+        kb += kc;
+    }
+}
+
 /// `C[m×n] += A[m×k] Rᵀ` (`TRANS`: `gemm_nt`, `R = W` is `[n×k]`) or `C += A R` (`gemm_nn`, `R = B`
 /// is `[k×n]`), bounds and scratch checked by the caller, AVX2 and FMA present: on the packed engine
-/// from [`MIN_ROWS`] rows, else a few rows at a time reading `R` once per group ([`dot_rows`] for
+/// from [`MIN_ROWS`] rows (as [`transposed`] up to 16 rows), else a few rows at a time reading `R` once per group ([`dot_rows`] for
 /// two rows, [`nn_stream`] for four).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn gemm<const TRANS: bool>(
@@ -280,6 +397,11 @@ pub(super) fn gemm<const TRANS: bool>(
     scratch: &mut [f32],
 ) {
     let GemmDims { m, n, k } = dims;
+    if (MIN_ROWS..=NR).contains(&m) {
+        // SAFETY: as below; m <= 16.
+        unsafe { transposed::<TRANS>(dims, a, lda, r, ldr, c, ldc, scratch) };
+        return;
+    }
     if m >= MIN_ROWS {
         // SAFETY: this path is only chosen when AVX2 and FMA are present; slices and scratch
         // checked by the caller.
