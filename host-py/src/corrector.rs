@@ -108,7 +108,8 @@ fn convert_pt(
     let convert = py.import("vla_corrector.convert").map_err(|e| {
         if e.is_instance_of::<PyImportError>(py) {
             PyImportError::new_err(format!(
-                "{}: loading a .pt checkpoint needs torch (pip install torch), or convert it once with \
+                "{}: loading a .pt checkpoint needs torch (`python -m pip install torch` in this package's \
+                 virtual environment), or convert it once with \
                  `vlac convert` where torch is installed: {e}",
                 path.display()
             ))

@@ -364,14 +364,12 @@ unsafe fn transposed<const TRANS: bool>(
         }
         if full < n {
             let rest = n - full;
+            // The same micro-panel layout either way: rows of W interleaved, or B's columns as one
+            // 6-wide panel (`ap[q 6 + i]`).
             if TRANS {
                 portable::pack_a::<MR>(rest, kb, kc, &r[full * ldr..], ldr, ap);
             } else {
-                for q in 0..kc {
-                    let dst = &mut ap[q * MR..][..MR];
-                    dst[..rest].copy_from_slice(&r[(kb + q) * ldr + full..][..rest]);
-                    dst[rest..].fill(0.0);
-                }
+                portable::pack_b::<MR>(kb, kc, full, rest, r, ldr, ap);
             }
             // SAFETY: one packed micro-panel (6 kc floats), the panel, columns full .. n of rows
             // 0 .. m of the checked C.

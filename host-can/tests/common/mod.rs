@@ -31,7 +31,7 @@ pub fn python_with(modules: &[&str]) -> Result<PathBuf, String> {
     }
     let why = format!(
         "no Python with `{import}` (tried $VLAC_CAN_PYTHON, {}/.venv, python3); install with \
-         `pip install -r host-can/requirements-test.txt`",
+         `.venv/bin/python -m pip install -r host-can/requirements-test.txt`, the project's venv",
         workspace.display()
     );
     assert!(std::env::var_os("CI").is_none(), "{why} (CI is set: the cross-check must run)");

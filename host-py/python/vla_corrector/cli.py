@@ -316,7 +316,8 @@ def _open_lerobot_dataset(root_text: str, repo_id: str | None) -> Any:
     try:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset  # type: ignore[import-untyped]
     except ImportError as exc:
-        raise CliError(f"--dataset needs lerobot (pip install 'vla_corrector[lerobot]'): {exc}") from exc
+        raise CliError("--dataset needs lerobot (`python -m pip install 'vla_corrector[lerobot]'` in this "
+                       f"package's virtual environment): {exc}") from exc
     try:
         return LeRobotDataset(repo_id or f"local/{root.resolve().name}", root=root)
     except Exception as exc:  # a broken dataset folder: report it as the user's input problem

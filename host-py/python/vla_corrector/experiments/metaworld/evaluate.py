@@ -395,7 +395,8 @@ def _ray_map(cells: Sequence[EvalCell], address: str, retries: int) -> Iterable[
     try:
         import ray  # type: ignore[import-not-found, unused-ignore]  # typed when installed (CI), absent elsewhere
     except ImportError as e:
-        raise RuntimeError("--ray needs Ray: pip install 'ray[default]' (see host-py/requirements-lerobot.txt)") from e
+        raise RuntimeError("--ray needs Ray: `python -m pip install 'ray[default]'` in this package's virtual "
+                           "environment (see host-py/requirements-lerobot.txt)") from e
     if not ray.is_initialized():
         if address == "local":
             ray.init(num_cpus=os.cpu_count() or 1, include_dashboard=False, log_to_driver=False)
