@@ -1,22 +1,29 @@
 //! Row-wise `LayerNorm`, `SiLU` and their derivatives, written so LLVM vectorizes them.
 //!
-//! Each public function is compiled twice: for the build target and, on `x86_64`, with AVX-512 F
-//! enabled (taken when [`simd_level`] reports it), since the default target has only SSE2. The two
-//! give the same results (no reassociation, no contraction into FMA).
+//! Each public function is compiled three times: for the build target and, on `x86_64`, with
+//! AVX-512 F or with AVX2 + FMA enabled (the one [`simd_level`] reports is taken), since the default
+//! target has only SSE2. All give the same bits (no reassociation, and Rust never contracts a
+//! multiply and an add into an FMA); the tests below check it on this CPU's paths.
 #![allow(clippy::inline_always)]
 
-#[cfg(target_arch = "x86_64")]
 use crate::kernels::{SimdLevel, simd_level};
 
-/// Defines `pub(crate) fn $name` that runs `$body` (an `#[inline(always)]` function with the same
-/// arguments) compiled with AVX-512 F when the CPU has it, else for the build target.
+/// Defines `pub(crate) fn $name`, which runs `$body` (an `#[inline(always)]` function with the same
+/// arguments) on this CPU's [`simd_level`], and `fn $at`, which runs it on a given level: compiled
+/// with AVX-512 F or AVX2 + FMA enabled, or for the build target (`Portable`, and any level the CPU
+/// lacks).
 macro_rules! multiversion {
-    ($(#[$m:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:ident) => {
+    ($(#[$m:meta])* fn $name:ident / $at:ident($($arg:ident: $ty:ty),* $(,)?) => $body:ident) => {
         $(#[$m])*
-        #[allow(unsafe_code, clippy::too_many_arguments)]
+        #[allow(clippy::too_many_arguments)]
         pub(crate) fn $name($($arg: $ty),*) {
+            $at(simd_level(), $($arg),*);
+        }
+
+        #[allow(unsafe_code, clippy::too_many_arguments)]
+        fn $at(level: SimdLevel, $($arg: $ty),*) {
             #[cfg(target_arch = "x86_64")]
-            if simd_level() == SimdLevel::Avx512 {
+            if level == SimdLevel::Avx512 && simd_level() == SimdLevel::Avx512 {
                 #[target_feature(enable = "avx512f")]
                 fn wide($($arg: $ty),*) {
                     $body($($arg),*);
@@ -25,6 +32,18 @@ macro_rules! multiversion {
                 unsafe { wide($($arg),*) };
                 return;
             }
+            #[cfg(target_arch = "x86_64")]
+            if level == SimdLevel::Avx2 && simd_level() >= SimdLevel::Avx2 {
+                #[target_feature(enable = "avx2,fma")]
+                fn ymm($($arg: $ty),*) {
+                    $body($($arg),*);
+                }
+                // SAFETY: the CPU has AVX2 and FMA (`simd_level` reports `Avx2` or `Avx512` only
+                // when cpuid says both and xgetbv says the OS saves the YMM state).
+                unsafe { ymm($($arg),*) };
+                return;
+            }
+            let _ = level;
             $body($($arg),*);
         }
     };
@@ -66,7 +85,7 @@ fn mean_rstd(row: &[f32], eps: f32) -> (f32, f32) {
 multiversion! {
     /// For each row `x` of width `w`: `x̂ = (x - mean) / sqrt(var + eps)` (biased variance,
     /// statistics in f64), `y = x̂ ⊙ gamma + beta`; saves `x̂` and `1/σ`.
-    fn layer_norm_rows(x: &[f32], w: usize, gamma: &[f32], beta: &[f32], eps: f32, xhat: &mut [f32], rstd: &mut [f32], y: &mut [f32]) => layer_norm_rows_body
+    fn layer_norm_rows / layer_norm_rows_at(x: &[f32], w: usize, gamma: &[f32], beta: &[f32], eps: f32, xhat: &mut [f32], rstd: &mut [f32], y: &mut [f32]) => layer_norm_rows_body
 }
 
 #[inline(always)]
@@ -96,7 +115,7 @@ fn layer_norm_rows_body(
 multiversion! {
     /// `LayerNorm` input gradient per row: with `ĝ = gy ⊙ gamma`,
     /// `gx = (1/σ) (ĝ - mean(ĝ) - x̂ mean(ĝ ⊙ x̂))`; written to `gx`, or added when `accumulate`.
-    fn layer_norm_back_rows(gy: &[f32], w: usize, gamma: &[f32], xhat: &[f32], rstd: &[f32], gx: &mut [f32], accumulate: bool) => layer_norm_back_rows_body
+    fn layer_norm_back_rows / layer_norm_back_rows_at(gy: &[f32], w: usize, gamma: &[f32], xhat: &[f32], rstd: &[f32], gx: &mut [f32], accumulate: bool) => layer_norm_back_rows_body
 }
 
 #[inline(always)]
@@ -145,21 +164,25 @@ fn layer_norm_back_rows_body(
 /// `x = n ln2 + r`, `|r| <= ln2/2`, `p` a degree-7 Taylor polynomial (error below 2 ulp on
 /// `[-87, 88]`; below that the result flushes towards 0, above it saturates to `f32::MAX · 2`).
 #[inline(always)]
-#[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_possible_wrap)]
 pub(crate) fn exp_f32(x: f32) -> f32 {
     const LOG2E: f32 = core::f32::consts::LOG2_E;
     const LN2_HI: f32 = 0.693_145_75;
     const LN2_LO: f32 = 1.428_606_8e-6;
+    /// `1.5 · 2^23`: adding it rounds to an integer and leaves that integer in the low mantissa
+    /// bits (every float in `[2^23, 2^24)` has the same exponent; `|n| <= 127` is far inside).
+    const ROUND: f32 = 12_582_912.0;
     let x = x.clamp(-87.0, 88.0);
-    // Round to nearest without calling a libm function.
-    let n = (x * LOG2E + 12_582_912.0) - 12_582_912.0;
+    let shifted = x * LOG2E + ROUND;
+    let n = shifted - ROUND;
     let r = (x - n * LN2_HI) - n * LN2_LO;
     let p = 1.0
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
-    let bits = ((n as i32 + 127) as u32) << 23;
-    p * f32::from_bits(bits)
+    // `2^n` built from those mantissa bits: integer lanes, where `n as i32` (a saturating
+    // conversion, NaN to 0) kept the whole loop scalar. A NaN `x` gives a NaN `p`, so a NaN result.
+    let biased = shifted.to_bits().wrapping_sub(ROUND.to_bits()).wrapping_add(127);
+    p * f32::from_bits(biased << 23)
 }
 
 /// `σ(u) = 1 / (1 + e^{-u})`.
@@ -170,7 +193,7 @@ pub(crate) fn sigmoid(u: f32) -> f32 {
 
 multiversion! {
     /// `y = SiLU(u) = u σ(u)` elementwise.
-    fn silu_rows(u: &[f32], y: &mut [f32]) => silu_rows_body
+    fn silu_rows / silu_rows_at(u: &[f32], y: &mut [f32]) => silu_rows_body
 }
 
 #[inline(always)]
@@ -182,7 +205,7 @@ fn silu_rows_body(u: &[f32], y: &mut [f32]) {
 
 multiversion! {
     /// `g ← g ⊙ SiLU'(u)`, `SiLU'(u) = σ(u) (1 + u (1 - σ(u)))`.
-    fn silu_back_in_place(g: &mut [f32], u: &[f32]) => silu_back_in_place_body
+    fn silu_back_in_place / silu_back_in_place_at(g: &mut [f32], u: &[f32]) => silu_back_in_place_body
 }
 
 #[inline(always)]
@@ -190,5 +213,152 @@ fn silu_back_in_place_body(g: &mut [f32], u: &[f32]) {
     for (gv, uv) in g.iter_mut().zip(u) {
         let s = sigmoid(*uv);
         *gv *= s * (1.0 + uv * (1.0 - s));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{
+        SimdLevel, exp_f32, layer_norm_back_rows_at, layer_norm_rows_at, silu_back_in_place_at, silu_rows_at,
+        simd_level,
+    };
+
+    /// `exp_f32` as it was written first, with `n as i32`: the bits must not have moved.
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_possible_wrap)]
+    fn exp_f32_scalar_cast(x: f32) -> f32 {
+        let x = x.clamp(-87.0, 88.0);
+        let n = (x * core::f32::consts::LOG2_E + 12_582_912.0) - 12_582_912.0;
+        let r = (x - n * 0.693_145_75) - n * 1.428_606_8e-6;
+        let p = 1.0
+            + r * (1.0
+                + r * (0.5
+                    + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+        p * f32::from_bits(((n as i32 + 127) as u32) << 23)
+    }
+
+    /// Every 64th float from -100 to 100 (about 2.6 million), the infinities and NaN: the same bits
+    /// as the first version, and within 2 ulp of `libm::expf` on `[-87, 88]`, as its doc says.
+    #[test]
+    fn exp_keeps_its_bits_and_its_error_bound() {
+        let ulps = |a: f32, b: f32| (i64::from(a.to_bits()) - i64::from(b.to_bits())).unsigned_abs();
+        let mut worst = 0;
+        let sweep = |from: f32, to: f32| (from.to_bits()..=to.to_bits()).step_by(64).map(f32::from_bits);
+        for x in sweep(0.0, 100.0).chain(sweep(-0.0, -100.0)).chain([f32::INFINITY, f32::NEG_INFINITY]) {
+            assert_eq!(exp_f32(x).to_bits(), exp_f32_scalar_cast(x).to_bits(), "exp({x})");
+            if (-87.0..=88.0).contains(&x) {
+                worst = worst.max(ulps(exp_f32(x), libm::expf(x)));
+            }
+        }
+        assert!(exp_f32(f32::NAN).is_nan());
+        assert!(worst <= 2, "worst error {worst} ulp");
+    }
+
+    /// `n` floats from a xorshift generator, uniform in `[-scale, scale)`.
+    fn draw(seed: &mut u64, n: usize, scale: f32) -> [f32; 4096] {
+        let mut out = [0.0f32; 4096];
+        for v in &mut out[..n] {
+            *seed ^= *seed << 13;
+            *seed ^= *seed >> 7;
+            *seed ^= *seed << 17;
+            #[allow(clippy::cast_possible_truncation)]
+            let unit = (*seed >> 40) as f32 / (1u64 << 24) as f32;
+            *v = (2.0 * unit - 1.0) * scale;
+        }
+        out
+    }
+
+    /// The levels this CPU can run besides `Portable`, the reference.
+    fn levels() -> impl Iterator<Item = SimdLevel> {
+        [SimdLevel::Avx2, SimdLevel::Avx512].into_iter().filter(|l| *l <= simd_level())
+    }
+
+    fn bits(v: &[f32]) -> impl Iterator<Item = u32> + '_ {
+        v.iter().map(|x| x.to_bits())
+    }
+
+    /// Widths with and without a tail past the 8-lane chunks; inputs wide enough to reach the
+    /// clamps of `exp_f32` and offsets that make the variance small against the mean.
+    const SHAPES: [(usize, usize); 4] = [(1, 8), (3, 37), (16, 256), (5, 100)];
+
+    #[test]
+    fn layer_norm_paths_agree_bit_for_bit() {
+        let mut seed = 0x9E37_79B9_7F4A_7C15;
+        for (rows, w) in SHAPES {
+            for (scale, offset) in [(1.0, 0.0), (30.0, 5.0), (1e-3, 100.0)] {
+                let n = rows * w;
+                let mut x = draw(&mut seed, n, scale);
+                x[..n].iter_mut().for_each(|v| *v += offset);
+                let (gamma, beta) = (draw(&mut seed, w, 2.0), draw(&mut seed, w, 1.0));
+                let run = |level| {
+                    let (mut xhat, mut rstd, mut y) = ([0.0; 4096], [0.0; 16], [0.0; 4096]);
+                    layer_norm_rows_at(
+                        level,
+                        &x[..n],
+                        w,
+                        &gamma[..w],
+                        &beta[..w],
+                        1e-5,
+                        &mut xhat[..n],
+                        &mut rstd[..rows],
+                        &mut y[..n],
+                    );
+                    (xhat, rstd, y)
+                };
+                let reference = run(SimdLevel::Portable);
+                for level in levels() {
+                    let got = run(level);
+                    assert!(bits(&got.0[..n]).eq(bits(&reference.0[..n])), "{level:?} x̂ {rows}x{w}");
+                    assert!(bits(&got.1[..rows]).eq(bits(&reference.1[..rows])), "{level:?} 1/σ {rows}x{w}");
+                    assert!(bits(&got.2[..n]).eq(bits(&reference.2[..n])), "{level:?} y {rows}x{w}");
+                }
+                let (gy, prior) = (draw(&mut seed, n, 3.0), draw(&mut seed, n, 1.0));
+                for accumulate in [false, true] {
+                    let back = |level| {
+                        let mut gx = prior;
+                        layer_norm_back_rows_at(
+                            level,
+                            &gy[..n],
+                            w,
+                            &gamma[..w],
+                            &reference.0[..n],
+                            &reference.1[..rows],
+                            &mut gx[..n],
+                            accumulate,
+                        );
+                        gx
+                    };
+                    let want = back(SimdLevel::Portable);
+                    for level in levels() {
+                        assert!(
+                            bits(&back(level)[..n]).eq(bits(&want[..n])),
+                            "{level:?} LayerNorm backward {rows}x{w}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn silu_paths_agree_bit_for_bit() {
+        let mut seed = 0x2545_F491_4F6C_DD1D;
+        for (rows, w) in SHAPES {
+            let n = rows * w;
+            for scale in [1.0, 8.0, 120.0] {
+                let (u, g0) = (draw(&mut seed, n, scale), draw(&mut seed, n, 2.0));
+                let run = |level| {
+                    let (mut y, mut g) = ([0.0; 4096], g0);
+                    silu_rows_at(level, &u[..n], &mut y[..n]);
+                    silu_back_in_place_at(level, &mut g[..n], &u[..n]);
+                    (y, g)
+                };
+                let reference = run(SimdLevel::Portable);
+                for level in levels() {
+                    let got = run(level);
+                    assert!(bits(&got.0[..n]).eq(bits(&reference.0[..n])), "{level:?} SiLU {rows}x{w} scale {scale}");
+                    assert!(bits(&got.1[..n]).eq(bits(&reference.1[..n])), "{level:?} SiLU' {rows}x{w} scale {scale}");
+                }
+            }
+        }
     }
 }

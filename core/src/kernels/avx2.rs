@@ -18,7 +18,8 @@
 //! Products with 6 to 16 rows (the corrector's tokens at small shapes) run the engine the other
 //! way round, `Cᵀ = W · Aᵀ` (`gemm_nt`) or `Cᵀ = Bᵀ · Aᵀ` (`gemm_nn`, [`transposed`]): `Aᵀ` fits one panel, and
 //! the rows of `W` (columns of `B`) are the left operand read in place, so the weights are read
-//! once and never packed per call.
+//! once and never packed per call. A tile of `Cᵀ` reaches `C` through two 8 × 8 register transposes
+//! (six floats per row of `C`); stored a float at a time it took a fifth of the tile's time.
 //!
 //! Fewer than [`MIN_ROWS`] rows would leave most of a 6-row tile idle; those products read the
 //! weights once instead: `gemm_nt` as dot products (one row of `A` against eight rows of `W`, or two
@@ -26,9 +27,10 @@
 //! `gemm_nn` by streaming four rows of `B` at a time into every row of `C`.
 
 use core::arch::x86_64::{
-    __m128, __m256, _mm_add_ps, _mm_storeu_ps, _mm256_add_ps, _mm256_broadcast_ss, _mm256_castps256_ps128,
-    _mm256_extractf128_ps, _mm256_fmadd_ps, _mm256_hadd_ps, _mm256_loadu_ps, _mm256_permute2f128_ps, _mm256_set1_ps,
-    _mm256_setzero_ps, _mm256_shuffle_ps, _mm256_storeu_ps, _mm256_unpackhi_ps, _mm256_unpacklo_ps,
+    __m128, __m128i, __m256, _mm_add_ps, _mm_castps_si128, _mm_castsi128_ps, _mm_loadl_epi64, _mm_loadu_ps,
+    _mm_storel_epi64, _mm_storeu_ps, _mm256_add_ps, _mm256_broadcast_ss, _mm256_castps256_ps128, _mm256_extractf128_ps,
+    _mm256_fmadd_ps, _mm256_hadd_ps, _mm256_loadu_ps, _mm256_permute2f128_ps, _mm256_set1_ps, _mm256_setzero_ps,
+    _mm256_shuffle_ps, _mm256_storeu_ps, _mm256_unpackhi_ps, _mm256_unpacklo_ps,
 };
 
 use super::blocking::Blocking;
@@ -115,6 +117,16 @@ fn pack_bt(src: &[f32], ld: usize, j: usize, nr: usize, kb: usize, kc: usize, bp
 unsafe fn transpose8(src: *const f32, ld: usize, dst: *mut f32) {
     // SAFETY: rows t < 8 of src, 8 floats each (contract).
     let r: [__m256; 8] = core::array::from_fn(|t| unsafe { _mm256_loadu_ps(src.add(t * ld)) });
+    for (u, v) in transpose8x8(r).iter().enumerate() {
+        // SAFETY: row u < 8 of dst, 8 floats (contract).
+        unsafe { _mm256_storeu_ps(dst.add(u * NR), *v) };
+    }
+}
+
+/// The 8 × 8 transpose in registers: lane `t` of output `u` is lane `u` of input `t`.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn transpose8x8(r: [__m256; 8]) -> [__m256; 8] {
     // Pairs of rows interleaved, then quadruples, then the 128-bit halves swapped into place.
     let t0 = _mm256_unpacklo_ps(r[0], r[1]);
     let t1 = _mm256_unpackhi_ps(r[0], r[1]);
@@ -132,7 +144,7 @@ unsafe fn transpose8(src: *const f32, ld: usize, dst: *mut f32) {
     let u5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
     let u6 = _mm256_shuffle_ps::<0x44>(t5, t7);
     let u7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
-    let out = [
+    [
         _mm256_permute2f128_ps::<0x20>(u0, u4),
         _mm256_permute2f128_ps::<0x20>(u1, u5),
         _mm256_permute2f128_ps::<0x20>(u2, u6),
@@ -141,10 +153,24 @@ unsafe fn transpose8(src: *const f32, ld: usize, dst: *mut f32) {
         _mm256_permute2f128_ps::<0x31>(u1, u5),
         _mm256_permute2f128_ps::<0x31>(u2, u6),
         _mm256_permute2f128_ps::<0x31>(u3, u7),
-    ];
-    for (u, v) in out.iter().enumerate() {
-        // SAFETY: row u < 8 of dst, 8 floats (contract).
-        unsafe { _mm256_storeu_ps(dst.add(u * NR), *v) };
+    ]
+}
+
+/// `dst[0..6] += v[0..6]`: four floats and two, so that the seventh and eighth are not touched.
+///
+/// # Safety
+/// AVX2; `dst` has 6 writable floats.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn add6(dst: *mut f32, v: __m256) {
+    // SAFETY: floats 0 .. 4 and 4 .. 6 of dst (contract); the 64-bit moves need no alignment.
+    unsafe {
+        _mm_storeu_ps(dst, _mm_add_ps(_mm_loadu_ps(dst), _mm256_castps256_ps128(v)));
+        // `movq` has no alignment requirement, whatever the pointer type says.
+        #[allow(clippy::cast_ptr_alignment)]
+        let tail = dst.add(4).cast::<__m128i>();
+        let sum = _mm_add_ps(_mm_castsi128_ps(_mm_loadl_epi64(tail)), _mm256_extractf128_ps::<1>(v));
+        _mm_storel_epi64(tail, _mm_castps_si128(sum));
     }
 }
 
@@ -231,6 +257,28 @@ unsafe fn micro<L: Left, const TC: bool>(
                 let ci = c.add(i * ldc);
                 _mm256_storeu_ps(ci, _mm256_add_ps(_mm256_loadu_ps(ci), row[0]));
                 _mm256_storeu_ps(ci.add(8), _mm256_add_ps(_mm256_loadu_ps(ci.add(8)), row[1]));
+            }
+        }
+        return;
+    }
+    if TC && mr == MR {
+        // Cᵀ: each of the tile's columns is 6 consecutive floats of a row of C. Two 8 × 8
+        // transposes (rows 6 and 7 zero) turn the 12 accumulators into those columns.
+        let zero = _mm256_setzero_ps();
+        for half in [0, 1] {
+            let cols = transpose8x8([
+                acc[0][half],
+                acc[1][half],
+                acc[2][half],
+                acc[3][half],
+                acc[4][half],
+                acc[5][half],
+                zero,
+                zero,
+            ]);
+            for (u, v) in cols.iter().enumerate().take(nr.saturating_sub(8 * half)) {
+                // SAFETY: row 8 half + u < nr of Cᵀ's tile holds 6 floats of C (contract).
+                unsafe { add6(c.add((8 * half + u) * ldc), *v) };
             }
         }
         return;

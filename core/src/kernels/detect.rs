@@ -69,7 +69,7 @@ fn runtime() -> SimdLevel {
     // XMM | YMM state enabled by the OS; opmask | ZMM_Hi256 | Hi16_ZMM for AVX-512.
     let os_avx = xcr0 & 0b110 == 0b110;
     let os_avx512 = xcr0 & 0b1110_0110 == 0b1110_0110;
-    if avx512f && os_avx && os_avx512 {
+    if avx512f && avx2 && os_avx && os_avx512 {
         SimdLevel::Avx512
     } else if avx2 && os_avx {
         SimdLevel::Avx2
