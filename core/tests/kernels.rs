@@ -73,8 +73,8 @@ fn every_forced_path_matches_the_naive_product_across_blocks() {
     // k past two of the largest k block any path uses (the AVX-512 dot kernel's: 6 rows in three
     // quarters of L1d, at least the packed engines' 1024); m past the AVX2 row block and n past
     // its column block (this machine's, a few thousand each); every tile remainder (for the few-row dot kernels: fewer
-    // columns than one tile, k below one vector; for AVX2's `Cᵀ = W·Aᵀ` at 6..=16 rows: n a multiple of 6,
-    // below 6, and the rows around 16).
+    // columns than one tile, k below one vector; for AVX2's `Cᵀ = W·Aᵀ`: n a multiple of 6, below
+    // 6, the rows around 16, several panels with a ragged last one, and the rows around its limit).
     let k_big = 2 * (cache_sizes().l1d * 3 / 16 / 6 / 16 * 16).clamp(1024, 4096) + 37;
     let avx2 = Blocking::new(cache_sizes(), 16, 6);
     let shapes = [
@@ -91,6 +91,9 @@ fn every_forced_path_matches_the_naive_product_across_blocks() {
         (9, 5, 40),
         (16, 256, 256),
         (17, 30, 90),
+        (40, 13, 300),
+        (avx2.transposed_rows, 50, 600),
+        (avx2.transposed_rows + 1, 9, 70),
         (50, 97, k_big),
         (300, 21, 600),
         (64, 64, 256),
@@ -171,6 +174,8 @@ fn blocking_follows_the_caches() {
     let zen = Blocking::new(CacheSizes { l1d: 32 * 1024, l2: 512 * 1024, l3: 32 << 20 }, 16, 6);
     assert_eq!((zen.kc, zen.mc, zen.nc), (512, 4092, 4096));
     assert_eq!((zen.row_block(256, 6), zen.row_block(64, 6), zen.row_block(16, 6)), (258, 66, 18));
+    // Its transposed gemm_nt takes up to 128 rows: 128 x 512 floats of panels, half of L2.
+    assert_eq!(zen.transposed_rows, 128);
     // Larger caches, larger blocks; kc stays a multiple of 16 in [64, 1024].
     let spr = Blocking::new(CacheSizes { l1d: 48 * 1024, l2: 2 * 1024 * 1024, l3: 1 << 25 }, 32, 12);
     assert_eq!((spr.kc, spr.c_budget), (384, 384 * 1024));

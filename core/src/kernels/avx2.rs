@@ -15,10 +15,14 @@
 //! panels packed one at a time from `B`, forward + gradient passes 1.08x (256x2048) and 1.19x
 //! (64x960) faster; the same block for `Wᵀ` too, forward passes 0.95x and 0.93x.
 //!
-//! Products with 6 to 16 rows (the corrector's tokens at small shapes) run the engine the other
-//! way round, `Cᵀ = W · Aᵀ` (`gemm_nt`) or `Cᵀ = Bᵀ · Aᵀ` (`gemm_nn`, [`transposed`]): `Aᵀ` fits one panel, and
-//! the rows of `W` (columns of `B`) are the left operand read in place, so the weights are read
-//! once and never packed per call. A tile of `Cᵀ` reaches `C` through two 8 × 8 register transposes
+//! Products with few rows (the corrector's tokens) run the engine the other way round, `Cᵀ = W · Aᵀ`
+//! (`gemm_nt`, up to [`Blocking::transposed_rows`] rows: 128 on a 512 KiB L2) or `Cᵀ = Bᵀ · Aᵀ`
+//! (`gemm_nn`, up to 16 rows) ([`transposed`]): `Aᵀ` is packed into 16-column panels, and the rows
+//! of `W` (columns of `B`) are the left operand read in place, so the weights are read once and
+//! never packed per call. Interleaved A/B (`products` bench, this EPYC): 16x256 forward 1.24x and
+//! forward + gradient 1.21x faster at 16 rows; `gemm_nt` up to 64 rows, 64x960 1.11x and 1.08x;
+//! `gemm_nn` up to 64 rows, 64x960 forward + gradient 0.88x (the columns of `B` sit `ldb` floats
+//! apart, and the strips' cache lines collide in L1), so it stops at one panel. A tile of `Cᵀ` reaches `C` through two 8 × 8 register transposes
 //! (six floats per row of `C`); stored a float at a time it took a fifth of the tile's time.
 //!
 //! Fewer than [`MIN_ROWS`] rows would leave most of a 6-row tile idle; those products read the
@@ -56,7 +60,10 @@ pub(super) fn blocking() -> Blocking {
 pub(super) const fn scratch_len(bl: Blocking, m: usize, n: usize) -> usize {
     let rows = if m < bl.mc { m } else { bl.mc };
     let cols = if n < bl.nc { n } else { bl.nc };
-    rows.div_ceil(MR) * MR * bl.kc + cols.div_ceil(NR) * NR * bl.kc
+    let engine = rows.div_ceil(MR) * MR * bl.kc + cols.div_ceil(NR) * NR * bl.kc;
+    let tokens = if m < bl.transposed_rows { m } else { bl.transposed_rows };
+    let transposed = MR * bl.kc + tokens.div_ceil(NR) * NR * bl.kc;
+    if engine > transposed { engine } else { transposed }
 }
 
 /// Columns `jc .. jc + cols` of rows `kb .. kb + kc` of a row-major `B` (stride `ld`) as
@@ -364,16 +371,17 @@ unsafe fn packed<const TRANS: bool>(
     }
 }
 
-/// `C[m×n] += A[m×k] · R` for `m <= 16` rows as `Cᵀ = Rᵀ · Aᵀ`, `R = Wᵀ` (`TRANS`, `W` is `[n×k]`)
-/// or `B` (`[k×n]`): `Aᵀ` is one 16-column panel per `k` block ([`pack_bt`] of `A`), and `Rᵀ` is
-/// the left operand six rows at a time, read in place: rows of `W` ([`Rows`]) or columns of `B`
-/// ([`Cols`]); the last `n % 6` are packed, zero-padded. `R` is read once and never packed, where
+/// `C[m×n] += A[m×k] · R` as `Cᵀ = Rᵀ · Aᵀ`, `R = Wᵀ` (`TRANS`, `W` is `[n×k]`) or `B` (`[k×n]`):
+/// `Aᵀ` is `⌈m / 16⌉` 16-column panels per `k` block ([`pack_bt`] of `A`), and `Rᵀ` is the left
+/// operand six rows at a time, read in place and kept in L1 across the panels: rows of `W`
+/// ([`Rows`]) or columns of `B` ([`Cols`]); the last `n % 6` are packed, zero-padded. `R` is read once and never packed, where
 /// [`packed`] would copy (for `W`: transpose) all of it for every call. The tiles add into `C`
 /// through transposed stores.
 ///
 /// # Safety
 /// AVX2 and FMA are available; the slices hold the shapes with their strides (checked by the
-/// caller); `m <= 16`; `scratch` has [`scratch_len`] floats for `m >= MIN_ROWS` rows.
+/// caller); `m <= transposed_rows` of [`blocking`]; `scratch` has [`scratch_len`] floats for `m`
+/// rows.
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
 unsafe fn transposed<const TRANS: bool>(
@@ -391,21 +399,27 @@ unsafe fn transposed<const TRANS: bool>(
     let (ap, bp) = scratch.split_at_mut(MR * kc_max);
     let pc = c.as_mut_ptr();
     let full = n / MR * MR;
+    let panels = m.div_ceil(NR);
     let mut kb = 0;
     while kb < k {
         let kc = kc_max.min(k - kb);
-        pack_bt(a, lda, 0, m, kb, kc, bp);
-        let panel = bp.as_ptr();
+        for p in 0..panels {
+            pack_bt(a, lda, p * NR, NR.min(m - p * NR), kb, kc, &mut bp[p * kc * NR..]);
+        }
         let mut i = 0;
         while i < full {
-            // SAFETY: rows i .. i + 6 <= n of W from column kb (kc floats each), or rows kb .. kb + kc
-            // of B from column i (6 floats each); the packed panel (16 kc floats); columns i .. i + 6
-            // of rows 0 .. m of the checked C.
-            unsafe {
-                if TRANS {
-                    micro::<Rows, true>(kc, r.as_ptr().add(i * ldr + kb), ldr, panel, pc.add(i), ldc, MR, m);
-                } else {
-                    micro::<Cols, true>(kc, r.as_ptr().add(kb * ldr + i), ldr, panel, pc.add(i), ldc, MR, m);
+            for p in 0..panels {
+                let (panel, nr) = (bp[p * kc * NR..].as_ptr(), NR.min(m - p * NR));
+                // SAFETY: rows i .. i + 6 <= n of W from column kb (kc floats each), or rows kb .. kb + kc
+                // of B from column i (6 floats each); packed panel p (16 kc floats); columns i .. i + 6
+                // of rows 16 p .. 16 p + nr <= m of the checked C.
+                unsafe {
+                    let pcp = pc.add(p * NR * ldc + i);
+                    if TRANS {
+                        micro::<Rows, true>(kc, r.as_ptr().add(i * ldr + kb), ldr, panel, pcp, ldc, MR, nr);
+                    } else {
+                        micro::<Cols, true>(kc, r.as_ptr().add(kb * ldr + i), ldr, panel, pcp, ldc, MR, nr);
+                    }
                 }
             }
             i += MR;
@@ -419,9 +433,12 @@ unsafe fn transposed<const TRANS: bool>(
             } else {
                 portable::pack_b::<MR>(kb, kc, full, rest, r, ldr, ap);
             }
-            // SAFETY: one packed micro-panel (6 kc floats), the panel, columns full .. n of rows
-            // 0 .. m of the checked C.
-            unsafe { micro::<Packed, true>(kc, ap.as_ptr(), 0, panel, pc.add(full), ldc, rest, m) };
+            for p in 0..panels {
+                let (panel, nr) = (bp[p * kc * NR..].as_ptr(), NR.min(m - p * NR));
+                // SAFETY: one packed micro-panel (6 kc floats), packed panel p, columns full .. n of
+                // rows 16 p .. 16 p + nr <= m of the checked C.
+                unsafe { micro::<Packed, true>(kc, ap.as_ptr(), 0, panel, pc.add(p * NR * ldc + full), ldc, rest, nr) };
+            }
         }
         kb += kc;
     }
@@ -429,8 +446,9 @@ unsafe fn transposed<const TRANS: bool>(
 
 /// `C[m×n] += A[m×k] Rᵀ` (`TRANS`: `gemm_nt`, `R = W` is `[n×k]`) or `C += A R` (`gemm_nn`, `R = B`
 /// is `[k×n]`), bounds and scratch checked by the caller, AVX2 and FMA present: on the packed engine
-/// from [`MIN_ROWS`] rows (as [`transposed`] up to 16 rows), else a few rows at a time reading `R` once per group ([`dot_rows`] for
-/// two rows, [`nn_stream`] for four).
+/// from [`MIN_ROWS`] rows (as [`transposed`] up to `transposed_rows` rows for `gemm_nt`, 16 for
+/// `gemm_nn`), else a few rows at a time reading `R` once per group ([`dot_rows`] for two rows,
+/// [`nn_stream`] for four).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn gemm<const TRANS: bool>(
     dims: GemmDims,
@@ -443,8 +461,11 @@ pub(super) fn gemm<const TRANS: bool>(
     scratch: &mut [f32],
 ) {
     let GemmDims { m, n, k } = dims;
-    if (MIN_ROWS..=NR).contains(&m) {
-        // SAFETY: as below; m <= 16.
+    // `Bᵀ`'s columns read in place are `ldb` floats apart: past one panel of rows the strips'
+    // cache lines collide in L1 (A/B: 64x960 forward + gradient 0.88x), so `gemm_nn` stops at 16.
+    let most = if TRANS { blocking().transposed_rows } else { NR };
+    if (MIN_ROWS..=most).contains(&m) {
+        // SAFETY: as below; m <= transposed_rows (the scratch holds that many rows of panels).
         unsafe { transposed::<TRANS>(dims, a, lda, r, ldr, c, ldc, scratch) };
         return;
     }

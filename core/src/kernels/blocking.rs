@@ -1,7 +1,8 @@
 //! Block sizes derived at run time from the data cache sizes ([`cache_sizes`]), the way BLIS and
 //! faer size theirs: the packed right-hand panel a micro-kernel re-reads on every `k` step lives in
 //! L1, the column block of `C` it updates shares L2; the AVX2 engine's packed left-hand block is as
-//! tall as L3 allows ([`Blocking::mc`]).
+//! tall as L3 allows ([`Blocking::mc`]), and its transposed `gemm_nt` takes as many rows as half of
+//! L2 holds ([`Blocking::transposed_rows`]).
 //!
 //! On a 32 KiB L1d / 1 MiB L2 core (the Skylake-SP the constants were first tuned on) the formulas
 //! give exactly those tuned values: `kc = 256` for the 32-column AVX-512 panels, a 192 Ki-float `C`
@@ -35,6 +36,11 @@ pub struct Blocking {
     /// fill a quarter of L3, `nc` a multiple of the panel width `nr`, at least `nr`. Each row
     /// block re-packs nothing of it.
     pub nc: usize,
+    /// Most rows of a `gemm_nt` that the AVX2 engine runs the other way round, `Cᵀ = W · Aᵀ`:
+    /// its packed `Aᵀ` panels (`rows · kc` floats) take at most half of L2, and `rows` is a
+    /// multiple of `nr`, at least `nr`. Above it the panels would crowd out the weight rows
+    /// streaming through L2.
+    pub transposed_rows: usize,
 }
 
 impl Blocking {
@@ -54,11 +60,13 @@ impl Blocking {
         let mc = if mc < mr { mr } else { mc };
         let nc = l3 / 4 / kc / nr * nr;
         let nc = if nc < nr { nr } else { nc };
+        let transposed_rows = l2 / 2 / kc / nr * nr;
+        let transposed_rows = if transposed_rows < nr { nr } else { transposed_rows };
         if cfg!(test) {
             // Unit tests shrink the cache blocks so that their small products cross block edges.
-            return Self { kc, c_budget: 2048, ct_budget_few: 2048, mc: mr * 2, nc: nr * 2 };
+            return Self { kc, c_budget: 2048, ct_budget_few: 2048, mc: mr * 2, nc: nr * 2, transposed_rows: nr * 2 };
         }
-        Self { kc, c_budget: l2 * 3 / 4, ct_budget_few: l2 / 4, mc, nc }
+        Self { kc, c_budget: l2 * 3 / 4, ct_budget_few: l2 / 4, mc, nc, transposed_rows }
     }
 
     /// Rows per packed block for a product with `m` rows: `m` in `⌈m / mc⌉` blocks of equal height,
@@ -97,7 +105,7 @@ mod tests {
 
     #[test]
     fn row_blocks_are_balanced_whole_tiles() {
-        let b = Blocking { kc: 512, c_budget: 0, ct_budget_few: 0, mc: 60, nc: 64 };
+        let b = Blocking { kc: 512, c_budget: 0, ct_budget_few: 0, mc: 60, nc: 64, transposed_rows: 16 };
         // 64 rows: two blocks of 32 (rounded up to 36), not 60 + 4.
         assert_eq!(b.row_block(64, 6), 36);
         assert_eq!(b.row_block(60, 6), 60);
