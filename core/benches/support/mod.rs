@@ -1,4 +1,5 @@
-//! Shared by the benchmarks: the benchmark shapes, a seeded random corrector and the FMA peak loops.
+//! Shared by the benchmarks: the benchmark shapes, a seeded random corrector, the FMA peak loops
+//! and the read-bandwidth probe.
 #![allow(dead_code, clippy::cast_precision_loss)] // each bench target uses a part
 
 use std::collections::HashMap;
@@ -128,4 +129,50 @@ pub fn fma_peak_gflops(wide: bool) -> Option<f64> {
         let _ = wide;
         None
     }
+}
+
+/// `Σ v` in eight independent 8-lane sums, so that the loop is bound by loads, not by add latency.
+fn sum_portable(v: &[f32]) -> f32 {
+    let mut acc = [[0.0f32; 8]; 8];
+    let (blocks, rest) = v.as_chunks::<64>();
+    for b in blocks {
+        for (a, c) in acc.iter_mut().zip(b.as_chunks::<8>().0) {
+            for (x, y) in a.iter_mut().zip(c) {
+                *x += y;
+            }
+        }
+    }
+    acc.iter().flatten().sum::<f32>() + rest.iter().sum::<f32>()
+}
+
+/// [`sum_portable`] compiled for AVX2 (32-byte loads).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn sum_avx2(v: &[f32]) -> f32 {
+    sum_portable(v)
+}
+
+/// The read bandwidth one core gets from a working set of `bytes` (rounded down to whole floats,
+/// at least one), in GB/s (`10^9` bytes a second): the best of five passes over a buffer written
+/// once beforehand, so that its pages exist and it sits wherever that size stays (L2, L3, memory).
+#[must_use]
+pub fn read_gbs(bytes: usize) -> f64 {
+    let v = vec![1.0f32; (bytes / 4).max(1)];
+    let sum = |v: &[f32]| {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 was detected just now.
+            return unsafe { sum_avx2(v) };
+        }
+        sum_portable(v)
+    };
+    std::hint::black_box(sum(&v));
+    let best = (0..5)
+        .map(|_| {
+            let t = Instant::now();
+            std::hint::black_box(sum(std::hint::black_box(&v)));
+            t.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min);
+    (v.len() * 4) as f64 / best / 1e9
 }
