@@ -28,7 +28,11 @@
 //! Fewer than [`MIN_ROWS`] rows would leave most of a 6-row tile idle; those products read the
 //! weights once instead: `gemm_nt` as dot products (one row of `A` against eight rows of `W`, or two
 //! against four: eight accumulator chains either way, enough for 2 FMA ports × 4 cycles of latency),
-//! `gemm_nn` by streaming four rows of `B` at a time into every row of `C`.
+//! `gemm_nn` by streaming four rows of `B` at a time into every row of `C`. Those rows are `n / 8`
+//! (`k / 4`) apart, not adjacent, so that each of the eight (four) memory streams runs through
+//! consecutive rows instead of ending after one: these products are bound by memory bandwidth, and a
+//! core gets far more of it from several long streams. A/B (`products`, 15 rounds, this EPYC): 1x512
+//! forward 1.20x, forward + gradient 1.39x faster.
 
 use core::arch::x86_64::{
     __m128, __m128i, __m256, _mm_add_ps, _mm_castps_si128, _mm_castsi128_ps, _mm_loadl_epi64, _mm_loadu_ps,
@@ -523,26 +527,28 @@ unsafe fn dot_rows<const R: usize, const NW: usize>(
     c: *mut f32,
     ldc: usize,
 ) {
-    let mut j = 0;
-    while j + NW <= n {
-        // SAFETY: rows j .. j + NW <= n of W and columns j .. j + NW of C (the caller's bounds).
-        unsafe { dot_tile::<R, NW>(k, a, lda, w.add(j * ldw), ldw, c.add(j), ldc) };
-        j += NW;
+    // Tile t takes rows t, t + step, .., t + (NW - 1) step: NW long runs of consecutive rows, each
+    // read front to back, where NW adjacent rows would be NW short streams of one row each.
+    let step = n / NW;
+    for t in 0..step {
+        // SAFETY: rows t + u step < NW step <= n of W and columns t + u step of C, u < NW (the
+        // caller's bounds).
+        unsafe { dot_tile::<R, NW>(k, a, lda, w.add(t * ldw), step * ldw, c.add(t), ldc, step) };
     }
-    while j < n {
+    for j in NW * step..n {
         // SAFETY: row j < n of W, column j of C.
-        unsafe { dot_tile::<R, 1>(k, a, lda, w.add(j * ldw), ldw, c.add(j), ldc) };
-        j += 1;
+        unsafe { dot_tile::<R, 1>(k, a, lda, w.add(j * ldw), ldw, c.add(j), ldc, 1) };
     }
 }
 
 /// `C[R×NW] += A[R×k] W[NW×k]ᵀ`: `R·NW` dot products, 8 lanes at a time, the last `k % 8` terms
-/// scalar. `NW` is 1 or a multiple of 4.
+/// scalar. `NW` is 1 or a multiple of 4. Column `jj` of the tile is `c[i ldc + jj cs]`.
 ///
 /// # Safety
 /// AVX2 and FMA; rows `0..R` of `a` (stride `lda`) and `0..NW` of `w` (stride `ldw`) have `k`
-/// readable floats; `c` has `R` rows (stride `ldc`) of `NW` writable floats.
+/// readable floats; `c` has `R` rows (stride `ldc`) with `NW` writable floats `cs` apart.
 #[inline]
+#[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn dot_tile<const R: usize, const NW: usize>(
     k: usize,
@@ -552,6 +558,7 @@ unsafe fn dot_tile<const R: usize, const NW: usize>(
     ldw: usize,
     c: *mut f32,
     ldc: usize,
+    cs: usize,
 ) {
     let mut acc = [[_mm256_setzero_ps(); NW]; R];
     let k8 = k / 8 * 8;
@@ -594,14 +601,14 @@ unsafe fn dot_tile<const R: usize, const NW: usize>(
                 // SAFETY: row i < R of A, row jj < NW of W, column q < k.
                 *s += unsafe { *a.add(i * lda + q) * *w.add(jj * ldw + q) };
             }
-            // SAFETY: row i < R, column jj < NW of C.
-            unsafe { *c.add(i * ldc + jj) += *s };
+            // SAFETY: row i < R, column jj cs of C.
+            unsafe { *c.add(i * ldc + jj * cs) += *s };
         }
     }
 }
 
-/// `C[R×n] += A[R×k] B` for `R <= 4` rows: four rows of `B` at a time, each read once and
-/// multiplied into every row of `C` (which stays in L1); the last `n % 8` columns scalar.
+/// `C[R×n] += A[R×k] B` for `R <= 4` rows: four rows of `B` at a time, `k / 4` apart, each read
+/// once and multiplied into every row of `C` (which stays in L1); the last `n % 8` columns scalar.
 ///
 /// # Safety
 /// AVX2 and FMA; `a` has `R` rows (stride `lda`) of `k` floats, `b` `k` rows (stride `ldb`) of `n`,
@@ -620,23 +627,22 @@ unsafe fn nn_stream<const R: usize>(
 ) {
     const U: usize = 4;
     let n8 = n / 8 * 8;
-    let mut q = 0;
-    while q < k {
-        let u = U.min(k - q);
-        // x[i][t] = A[i][q + t] broadcast (zero past u, so the rows of B past k are never read).
+    // Adds `Σ_t A[i][rows[t]] B[rows[t]]` (t < u) into every row `i` of C.
+    let group = |rows: [usize; U], u: usize| {
+        // x[i][t] = A[i][rows[t]] broadcast (zero past u, so no row of B past k is ever read).
         let mut x = [[_mm256_setzero_ps(); U]; R];
         for (i, xi) in x.iter_mut().enumerate() {
             for (t, xt) in xi.iter_mut().enumerate().take(u) {
-                // SAFETY: row i < R of A, column q + t < k.
-                *xt = _mm256_set1_ps(unsafe { *a.add(i * lda + q + t) });
+                // SAFETY: row i < R of A, column rows[t] < k.
+                *xt = _mm256_set1_ps(unsafe { *a.add(i * lda + rows[t]) });
             }
         }
         let mut j = 0;
         while j < n8 {
             let mut bv = [_mm256_setzero_ps(); U];
             for (t, bt) in bv.iter_mut().enumerate().take(u) {
-                // SAFETY: row q + t < k of B, columns j .. j + 8 <= n.
-                *bt = unsafe { _mm256_loadu_ps(b.add((q + t) * ldb + j)) };
+                // SAFETY: row rows[t] < k of B, columns j .. j + 8 <= n.
+                *bt = unsafe { _mm256_loadu_ps(b.add(rows[t] * ldb + j)) };
             }
             for (i, xi) in x.iter().enumerate() {
                 // SAFETY: row i < R of C, columns j .. j + 8 <= n.
@@ -653,16 +659,25 @@ unsafe fn nn_stream<const R: usize>(
         }
         for jj in n8..n {
             for i in 0..R {
-                // SAFETY: row i < R, column jj < n of C; rows q + t < k of B and columns of A.
+                // SAFETY: row i < R, column jj < n of C; rows rows[t] < k of B and columns of A.
                 unsafe {
                     let mut acc = *c.add(i * ldc + jj);
-                    for t in 0..u {
-                        acc += *a.add(i * lda + q + t) * *b.add((q + t) * ldb + jj);
+                    for &q in &rows[..u] {
+                        acc += *a.add(i * lda + q) * *b.add(q * ldb + jj);
                     }
                     *c.add(i * ldc + jj) = acc;
                 }
             }
         }
-        q += u;
+    };
+    // Rows q, q + s, q + 2 s, q + 3 s (s = k / 4) at a time: four long runs of consecutive rows of
+    // B, each read front to back, where four adjacent rows would be four short streams.
+    let s = k / U;
+    for q in 0..s {
+        group([q, q + s, q + 2 * s, q + 3 * s], U);
+    }
+    let rest = U * s;
+    if rest < k {
+        group([rest, rest + 1, rest + 2, rest + 3], k - rest);
     }
 }
