@@ -43,7 +43,7 @@ macro_rules! multiversion {
                 unsafe { ymm($($arg),*) };
                 return;
             }
-            let _ = level;
+            let _ = level; // read only on x86_64
             $body($($arg),*);
         }
     };

@@ -22,8 +22,9 @@
 //! never packed per call. Interleaved A/B (`products` bench, this EPYC): 16x256 forward 1.24x and
 //! forward + gradient 1.21x faster at 16 rows; `gemm_nt` up to 64 rows, 64x960 1.11x and 1.08x;
 //! `gemm_nn` up to 64 rows, 64x960 forward + gradient 0.88x (the columns of `B` sit `ldb` floats
-//! apart, and the strips' cache lines collide in L1), so it stops at one panel. A tile of `Cᵀ` reaches `C` through two 8 × 8 register transposes
-//! (six floats per row of `C`); stored a float at a time it took a fifth of the tile's time.
+//! apart, and the strips' cache lines collide in L1), so it stops at one panel. A tile of `Cᵀ`
+//! reaches `C` through two 8 × 8 register transposes (six floats per row of `C`); stored a float at
+//! a time it took a fifth of the tile's time.
 //!
 //! Fewer than [`MIN_ROWS`] rows would leave most of a 6-row tile idle; those products read the
 //! weights once instead: `gemm_nt` as dot products (one row of `A` against eight rows of `W`, or two
@@ -378,9 +379,9 @@ unsafe fn packed<const TRANS: bool>(
 /// `C[m×n] += A[m×k] · R` as `Cᵀ = Rᵀ · Aᵀ`, `R = Wᵀ` (`TRANS`, `W` is `[n×k]`) or `B` (`[k×n]`):
 /// `Aᵀ` is `⌈m / 16⌉` 16-column panels per `k` block ([`pack_bt`] of `A`), and `Rᵀ` is the left
 /// operand six rows at a time, read in place and kept in L1 across the panels: rows of `W`
-/// ([`Rows`]) or columns of `B` ([`Cols`]); the last `n % 6` are packed, zero-padded. `R` is read once and never packed, where
-/// [`packed`] would copy (for `W`: transpose) all of it for every call. The tiles add into `C`
-/// through transposed stores.
+/// ([`Rows`]) or columns of `B` ([`Cols`]); the last `n % 6` are packed, zero-padded. `R` is read
+/// once and never packed, where [`packed`] would copy (for `W`: transpose) all of it for every
+/// call. The tiles add into `C` through transposed stores.
 ///
 /// # Safety
 /// AVX2 and FMA are available; the slices hold the shapes with their strides (checked by the
