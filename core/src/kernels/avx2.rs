@@ -19,12 +19,12 @@
 //! (`gemm_nt`, up to [`Blocking::transposed_rows`] rows: 128 on a 512 KiB L2) or `Cᵀ = Bᵀ · Aᵀ`
 //! (`gemm_nn`, up to 16 rows) ([`transposed`]): `Aᵀ` is packed into 16-column panels, and the rows
 //! of `W` (columns of `B`) are the left operand read in place, so the weights are read once and
-//! never packed per call. Interleaved A/B (`products` bench, this EPYC): 16x256 forward 1.24x and
-//! forward + gradient 1.21x faster at 16 rows; `gemm_nt` up to 64 rows, 64x960 1.11x and 1.08x;
-//! `gemm_nn` up to 64 rows, 64x960 forward + gradient 0.88x (the columns of `B` sit `ldb` floats
-//! apart, and the strips' cache lines collide in L1), so it stops at one panel. A tile of `Cᵀ`
-//! reaches `C` through two 8 × 8 register transposes (six floats per row of `C`); stored a float at
-//! a time it took a fifth of the tile's time.
+//! never packed per call. Interleaved A/B (`fixtures/bench_ab_products.py`, this EPYC): 16x256
+//! forward 1.22x and forward + gradient 1.21x faster at 16 rows; `gemm_nt` up to 128 rows, 64x960
+//! forward 1.10x; `gemm_nn` up to 64 rows, 64x960 forward + gradient 0.88x (the columns of `B`
+//! sit `ldb` floats apart, and the strips' cache lines collide in L1), so it stops at one panel. A
+//! tile of `Cᵀ` reaches `C` through two 8 × 8 register transposes (six floats per row of `C`);
+//! stored a float at a time it took a fifth of the tile's time.
 //!
 //! Fewer than [`MIN_ROWS`] rows would leave most of a 6-row tile idle; those products read the
 //! weights once instead: `gemm_nt` as dot products (one row of `A` against eight rows of `W`, or two
@@ -32,8 +32,8 @@
 //! `gemm_nn` by streaming four rows of `B` at a time into every row of `C`. Those rows are `n / 8`
 //! (`k / 4`) apart, not adjacent, so that each of the eight (four) memory streams runs through
 //! consecutive rows instead of ending after one: these products are bound by memory bandwidth, and a
-//! core gets far more of it from several long streams. A/B (`products`, 15 rounds, this EPYC): 1x512
-//! forward 1.20x, forward + gradient 1.39x faster.
+//! core gets far more of it from several long streams. A/B (`fixtures/bench_ab_products.py`, 15
+//! rounds, this EPYC): 1x512 forward 1.24x, forward + gradient 1.38x faster.
 
 use core::arch::x86_64::{
     __m128, __m128i, __m256, _mm_add_ps, _mm_castps_si128, _mm_castsi128_ps, _mm_loadl_epi64, _mm_loadu_ps,
