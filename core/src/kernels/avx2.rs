@@ -468,8 +468,7 @@ pub(super) fn gemm<const TRANS: bool>(
     let GemmDims { m, n, k } = dims;
     // `Bᵀ`'s columns read in place are `ldb` floats apart: past one panel of rows the strips'
     // cache lines collide in L1 (A/B: 64x960 forward + gradient 0.88x), so `gemm_nn` stops at 16.
-    let most = if TRANS { blocking().transposed_rows } else { NR };
-    if (MIN_ROWS..=most).contains(&m) {
+    if m >= MIN_ROWS && (m <= NR || TRANS && m <= blocking().transposed_rows) {
         // SAFETY: as below; m <= transposed_rows (the scratch holds that many rows of panels).
         unsafe { transposed::<TRANS>(dims, a, lda, r, ldr, c, ldc, scratch) };
         return;
