@@ -50,11 +50,13 @@ fn hsum4(v0: __m512, v1: __m512, v2: __m512, v3: __m512) -> __m128 {
     _mm512_castps512_ps128(_mm512_permutexvar_ps(idx, s))
 }
 
-/// `C[MR×NR] += A[MR×kc] W[NR×kc]ᵀ` for one register tile.
+/// `C[MR×NR] += A[MR×kc] W[NR×kc]ᵀ` for one register tile; column `j` of the tile is
+/// `c[i ldc + j cs]`.
 ///
 /// # Safety
 /// AVX-512 F is available; rows `0..MR` of `a` (stride `lda`) and `0..NR` of `w` (stride `ldw`)
-/// have `kc` readable floats; `c` has `MR` rows (stride `ldc`) of `NR` writable floats.
+/// have `kc` readable floats; `c` has `MR` rows (stride `ldc`) with `NR` writable floats `cs`
+/// apart.
 #[inline(never)] // its own function: LLVM then allocates the 29 vector registers without spills
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
@@ -66,6 +68,7 @@ unsafe fn nt_tile<const MR: usize, const NR: usize>(
     ldw: usize,
     c: *mut f32,
     ldc: usize,
+    cs: usize,
 ) {
     let mut acc = [[_mm512_setzero_ps(); NR]; MR];
     let full = kc / 16;
@@ -105,14 +108,14 @@ unsafe fn nt_tile<const MR: usize, const NR: usize>(
     for (i, row) in acc.iter().enumerate() {
         // SAFETY: row i of c has NR writable floats (contract).
         let ci = unsafe { c.add(i * ldc) };
-        if NR == 4 {
+        if NR == 4 && cs == 1 {
             let s = hsum4(row[0], row[1], row[2], row[3]);
-            // SAFETY: 4 = NR floats.
+            // SAFETY: 4 = NR consecutive floats.
             unsafe { _mm_storeu_ps(ci, _mm_add_ps(_mm_loadu_ps(ci), s)) };
         } else {
             for (j, v) in row.iter().enumerate() {
-                // SAFETY: j < NR.
-                unsafe { *ci.add(j) += _mm512_reduce_add_ps(*v) };
+                // SAFETY: j < NR, so j cs is one of the tile's columns.
+                unsafe { *ci.add(j * cs) += _mm512_reduce_add_ps(*v) };
             }
         }
     }
@@ -121,7 +124,7 @@ unsafe fn nt_tile<const MR: usize, const NR: usize>(
 /// Runs the `(mr, nr)` instantiation of [`nt_tile`].
 ///
 /// # Safety
-/// As [`nt_tile`] with `MR = mr`, `NR = nr`, `1 <= mr <= 6`, `1 <= nr <= 8`.
+/// As [`nt_tile`] with `MR = mr`, `NR = nr`, `1 <= mr <= 6`, `1 <= nr <= 4`, `cs = 1`.
 #[inline]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
@@ -140,13 +143,13 @@ unsafe fn nt_dispatch(
         ($($m:literal, $n:literal);* $(;)?) => {
             match (mr, nr) {
                 // SAFETY: forwarded contract.
-                $(($m, $n) => unsafe { nt_tile::<$m, $n>(kc, a, lda, w, ldw, c, ldc) },)*
+                $(($m, $n) => unsafe { nt_tile::<$m, $n>(kc, a, lda, w, ldw, c, ldc, 1) },)*
                 _ => {}
             }
         };
     }
     go!(6,4; 6,3; 6,2; 6,1; 5,4; 5,3; 5,2; 5,1; 4,4; 4,3; 4,2; 4,1; 3,4; 3,3; 3,2; 3,1; 2,4; 2,3; 2,2; 2,1;
-        1,8; 1,7; 1,6; 1,5; 1,4; 1,3; 1,2; 1,1);
+        1,4; 1,3; 1,2; 1,1);
 }
 
 /// `C[m×n] += A[m×k] Wᵀ` (bounds checked by the caller).
@@ -156,12 +159,35 @@ pub(super) fn gemm_nt(dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: usi
     unsafe { gemm_nt_impl(dims, a, lda, w, ldw, c, ldc) }
 }
 
+/// `c[1×n] += a[1×kc] Wᵀ` for one row of `A` (a GEMV): tiles of `DOT_ROW_NW` rows of `W`, tile
+/// `t` taking rows `t, t + s, .., t + 7 s` (`s = n / 8`), so that the kernel reads eight long runs
+/// of consecutive rows front to back where eight adjacent rows would be eight short streams; the
+/// last `n % 8` rows one by one.
+///
+/// # Safety
+/// AVX-512 F; `a` has `kc` readable floats, `w` `n` rows (stride `ldw`) of `kc`, `c` `n` writable
+/// floats.
+#[target_feature(enable = "avx512f")]
+unsafe fn dot_row(n: usize, kc: usize, a: *const f32, w: *const f32, ldw: usize, c: *mut f32) {
+    const NW: usize = DOT_ROW_NW;
+    let s = n / NW;
+    for t in 0..s {
+        // SAFETY: rows t + u s < NW s <= n of W and entries t + u s of c, u < NW (the contract).
+        unsafe { nt_tile::<1, NW>(kc, a, 0, w.add(t * ldw), s * ldw, c.add(t), 0, s) };
+    }
+    for j in NW * s..n {
+        // SAFETY: row j < n of W, entry j of c.
+        unsafe { nt_tile::<1, 1>(kc, a, 0, w.add(j * ldw), ldw, c.add(j), 0, 1) };
+    }
+}
+
+/// Rows of `W` per [`dot_row`] tile: eight FMA chains in flight.
+const DOT_ROW_NW: usize = 8;
+
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
 unsafe fn gemm_nt_impl(dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: usize, c: &mut [f32], ldc: usize) {
     let GemmDims { m, n, k } = dims;
-    // One row of A: a GEMV, 8 rows of W at a time to keep 8 FMA chains in flight.
-    let (mr_full, nr_full) = if m == 1 { (1, 8) } else { (NT_MR, NT_NR) };
     let (nt_kc, nt_nb) = dot_blocks(cache_sizes());
     // Split k into equal blocks of at most nt_kc (multiples of 16 but the last).
     let blocks = k.div_ceil(nt_kc);
@@ -170,15 +196,21 @@ unsafe fn gemm_nt_impl(dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: us
     let mut kb = 0;
     while kb < k {
         let kc = kc_step.min(k - kb);
+        if m == 1 {
+            // SAFETY: row 0 of A and all n rows of W from column kb (kb + kc <= k), row 0 of C.
+            unsafe { dot_row(n, kc, pa.add(kb), pw.add(kb), ldw, pc) };
+            kb += kc;
+            continue;
+        }
         let mut nb = 0;
         while nb < n {
             let ne = (nb + nt_nb).min(n);
             let mut i = 0;
             while i < m {
-                let mr = mr_full.min(m - i);
+                let mr = NT_MR.min(m - i);
                 let mut j = nb;
                 while j < ne {
-                    let nr = nr_full.min(ne - j);
+                    let nr = NT_NR.min(ne - j);
                     // SAFETY: i + mr <= m rows of A from column kb (kb + kc <= k <= lda), j + nr <= n
                     // rows of W likewise, and rows i..i+mr, columns j..j+nr of C: all inside the
                     // slices the caller checked against (m, n, k) and the strides.
@@ -801,8 +833,8 @@ unsafe fn packed_transposed(
 /// stay in L1; the product is bound by reading `B`).
 const NN_STREAM_MAX_M: usize = 4;
 
-/// `C[R×n] += A[R×k] B` for `R <= NN_STREAM_MAX_M` rows: four rows of `B` at a time, each read
-/// once, multiplied into every row of `C` (which stays in L1).
+/// `C[R×n] += A[R×k] B` for `R <= NN_STREAM_MAX_M` rows: four rows of `B` at a time, `k / 4`
+/// apart, each read once and multiplied into every row of `C` (which stays in L1).
 ///
 /// # Safety
 /// AVX-512 F; `a` has `R` rows (stride `lda`) of `k` floats, `b` `k` rows (stride `ldb`) of `n`,
@@ -820,15 +852,14 @@ unsafe fn nn_stream<const R: usize>(
     ldc: usize,
 ) {
     const U: usize = 4;
-    let mut q = 0;
-    while q < k {
-        let u = U.min(k - q);
-        // x[i][t] = A[i][q + t] broadcast (zero past u, so the padded rows of B are never read).
+    // Adds `Σ_t A[i][rows[t]] B[rows[t]]` (t < u) into every row `i` of C.
+    let group = |rows: [usize; U], u: usize| {
+        // x[i][t] = A[i][rows[t]] broadcast (zero past u, so no row of B past k is ever read).
         let mut x = [[_mm512_setzero_ps(); U]; R];
         for (i, xi) in x.iter_mut().enumerate() {
             for (t, xt) in xi.iter_mut().enumerate().take(u) {
-                // SAFETY: row i < R of A, column q + t < k.
-                *xt = _mm512_set1_ps(unsafe { *a.add(i * lda + q + t) });
+                // SAFETY: row i < R of A, column rows[t] < k.
+                *xt = _mm512_set1_ps(unsafe { *a.add(i * lda + rows[t]) });
             }
         }
         let mut j = 0;
@@ -836,8 +867,8 @@ unsafe fn nn_stream<const R: usize>(
             let mk = lane_mask(n - j);
             let mut bv = [_mm512_setzero_ps(); U];
             for (t, bt) in bv.iter_mut().enumerate().take(u) {
-                // SAFETY: row q + t < k of B, columns j .. j + 16 (masked to n).
-                *bt = unsafe { _mm512_maskz_loadu_ps(mk, b.add((q + t) * ldb + j)) };
+                // SAFETY: row rows[t] < k of B, columns j .. j + 16 (masked to n).
+                *bt = unsafe { _mm512_maskz_loadu_ps(mk, b.add(rows[t] * ldb + j)) };
             }
             for (i, xi) in x.iter().enumerate() {
                 // SAFETY: row i < R of C, columns j .. j + 16 (masked to n).
@@ -852,7 +883,16 @@ unsafe fn nn_stream<const R: usize>(
             }
             j += 16;
         }
-        q += u;
+    };
+    // Rows q, q + s, q + 2 s, q + 3 s (s = k / 4) at a time: four long runs of consecutive rows of
+    // B, each read front to back, where four adjacent rows would be four short streams.
+    let s = k / U;
+    for q in 0..s {
+        group([q, q + s, q + 2 * s, q + 3 * s], U);
+    }
+    let rest = U * s;
+    if rest < k {
+        group([rest, rest + 1, rest + 2, rest + 3], k - rest);
     }
 }
 
