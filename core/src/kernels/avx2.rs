@@ -42,7 +42,7 @@ use core::arch::x86_64::{
     _mm256_shuffle_ps, _mm256_storeu_ps, _mm256_unpackhi_ps, _mm256_unpacklo_ps,
 };
 
-use super::blocking::Blocking;
+use super::blocking::{Blocking, spread_groups};
 use super::dims::GemmDims;
 use super::portable;
 
@@ -670,14 +670,5 @@ unsafe fn nn_stream<const R: usize>(
             }
         }
     };
-    // Rows q, q + s, q + 2 s, q + 3 s (s = k / 4) at a time: four long runs of consecutive rows of
-    // B, each read front to back, where four adjacent rows would be four short streams.
-    let s = k / U;
-    for q in 0..s {
-        group([q, q + s, q + 2 * s, q + 3 * s], U);
-    }
-    let rest = U * s;
-    if rest < k {
-        group([rest, rest + 1, rest + 2, rest + 3], k - rest);
-    }
+    spread_groups::<U>(k, group);
 }

@@ -12,7 +12,7 @@ use core::arch::x86_64::{
     _mm512_unpacklo_ps,
 };
 
-use super::blocking::Blocking;
+use super::blocking::{Blocking, spread_groups};
 use super::detect::{CacheSizes, cache_sizes};
 use super::dims::GemmDims;
 
@@ -884,16 +884,7 @@ unsafe fn nn_stream<const R: usize>(
             j += 16;
         }
     };
-    // Rows q, q + s, q + 2 s, q + 3 s (s = k / 4) at a time: four long runs of consecutive rows of
-    // B, each read front to back, where four adjacent rows would be four short streams.
-    let s = k / U;
-    for q in 0..s {
-        group([q, q + s, q + 2 * s, q + 3 * s], U);
-    }
-    let rest = U * s;
-    if rest < k {
-        group([rest, rest + 1, rest + 2, rest + 3], k - rest);
-    }
+    spread_groups::<U>(k, group);
 }
 
 /// `C[m×n] += A[m×k] B`: streamed for a few rows, else on the packed engine (bounds and scratch

@@ -86,9 +86,27 @@ impl Blocking {
     }
 }
 
+/// Calls `group(rows, u)` on groups of `U` of the indices `0..k` in the order that reads `U` long
+/// runs at once: group `q < s = k / U` is `[q, q + s, .., q + (U - 1) s]` (`u = U`), so a kernel that
+/// reads row `rows[t]` of a matrix per group walks `U` runs of consecutive rows front to back, where
+/// `U` adjacent rows per group would be `U` short streams. The last `k % U` indices come in one
+/// group `[U s, U s + 1, ..]` with `u = k % U` (the entries from `u` on are not indices to use).
+/// Every index of `0..k` is in exactly one group, at a position below its `u`.
+#[inline]
+pub(super) fn spread_groups<const U: usize>(k: usize, mut group: impl FnMut([usize; U], usize)) {
+    let s = k / U;
+    for q in 0..s {
+        group(core::array::from_fn(|t| q + t * s), U);
+    }
+    let rest = U * s;
+    if rest < k {
+        group(core::array::from_fn(|t| rest + t), k - rest);
+    }
+}
+
 #[cfg(test)]
 mod tests {
-    use super::{Blocking, CacheSizes};
+    use super::{Blocking, CacheSizes, spread_groups};
 
     #[test]
     fn the_tuned_skylake_constants_follow_from_its_caches() {
@@ -117,6 +135,26 @@ mod tests {
             let rows = b.row_block(m, 6);
             assert!(rows <= m.min(60).div_ceil(6) * 6 && rows.is_multiple_of(6), "{m}: {rows}");
             assert!(m.div_ceil(60) * rows >= m, "{m}: {rows}");
+        }
+    }
+
+    #[test]
+    fn spread_groups_cover_every_index_once_in_long_runs() {
+        for k in 0..40usize {
+            let mut seen = [0u8; 40];
+            let mut groups = 0;
+            spread_groups::<4>(k, |rows, u| {
+                groups += 1;
+                for &r in &rows[..u] {
+                    seen[r] += 1;
+                }
+                // Full groups take one index from each quarter of 0..4 (k / 4).
+                if u == 4 {
+                    assert_eq!(rows.map(|r| r / (k / 4)), [0, 1, 2, 3], "k {k}: {rows:?}");
+                }
+            });
+            assert!(seen[..k].iter().all(|&n| n == 1), "k {k}: {seen:?}");
+            assert_eq!(groups, k / 4 + usize::from(k % 4 != 0));
         }
     }
 }
