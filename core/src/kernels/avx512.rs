@@ -887,7 +887,70 @@ unsafe fn nn_stream<const R: usize>(
     spread_groups::<U>(k, group);
 }
 
-/// `C[m×n] += A[m×k] B`: streamed for a few rows, else on the packed engine (bounds and scratch
+/// Rows of `A` up to which `gemm_nn` keeps the whole `C` strip of a column tile in registers
+/// ([`nn_rows`]) instead of packing `B` (at 16 rows the engine's packing of `B`, used by two tiles
+/// only, costs more than reading `B` in place once).
+const NN_ROWS_MAX_M: usize = 16;
+
+/// `C[H×n] += A[H×k] B` for a few rows, `A` and `B` read in place: per `k` block of `kc` steps and
+/// per column tile of `16 NV` columns, `C`'s `H × 16 NV` tile stays in registers while every step
+/// broadcasts `H` entries of `A` (whose block stays in L1) and loads `NV` vectors of one row of `B`;
+/// each row of `B` is read once per block, front to back, one tile at a time.
+///
+/// # Safety
+/// AVX-512 F; `a` has `H` rows (stride `lda`) of `k` readable floats, `b` `k` rows (stride `ldb`)
+/// of `n`, `c` `H` rows (stride `ldc`) of `n` writable floats.
+#[inline(never)] // its own function: LLVM keeps the H·NV accumulators in registers
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn nn_rows<const H: usize, const NV: usize>(
+    kc: usize,
+    n: usize,
+    k: usize,
+    a: *const f32,
+    lda: usize,
+    b: *const f32,
+    ldb: usize,
+    c: *mut f32,
+    ldc: usize,
+) {
+    let mut kb = 0;
+    while kb < k {
+        let kcb = kc.min(k - kb);
+        let mut j = 0;
+        while j < n {
+            let mk: [__mmask16; NV] = core::array::from_fn(|v| lane_mask(n.saturating_sub(j + 16 * v)));
+            let mut acc = [[_mm512_setzero_ps(); NV]; H];
+            for q in kb..kb + kcb {
+                let mut bv = [_mm512_setzero_ps(); NV];
+                for (v, bt) in bv.iter_mut().enumerate() {
+                    // SAFETY: row q < k of B, columns j + 16 v .. + 16 (masked to n).
+                    *bt = unsafe { _mm512_maskz_loadu_ps(mk[v], b.add(q * ldb + j + 16 * v)) };
+                }
+                for (i, row) in acc.iter_mut().enumerate() {
+                    // SAFETY: row i < H of A, column q < k.
+                    let x = _mm512_set1_ps(unsafe { *a.add(i * lda + q) });
+                    for (r, bt) in row.iter_mut().zip(&bv) {
+                        *r = _mm512_fmadd_ps(x, *bt, *r);
+                    }
+                }
+            }
+            for (i, row) in acc.iter().enumerate() {
+                for (v, r) in row.iter().enumerate() {
+                    // SAFETY: row i < H of C, columns j + 16 v .. + 16 (masked to n).
+                    unsafe {
+                        let p = c.add(i * ldc + j + 16 * v);
+                        _mm512_mask_storeu_ps(p, mk[v], _mm512_add_ps(_mm512_maskz_loadu_ps(mk[v], p), *r));
+                    }
+                }
+            }
+            j += 16 * NV;
+        }
+        kb += kcb;
+    }
+}
+
+/// `C[m×n] += A[m×k] B`: streamed for a few rows, held in registers up to 16, else on the packed engine (bounds and scratch
 /// checked by the caller).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn gemm_nn(
@@ -918,6 +981,24 @@ pub(super) fn gemm_nn(
             }
             i += NN_STREAM_MAX_M;
         }
+        return;
+    }
+    if m <= NN_ROWS_MAX_M {
+        let kc = blocking().kc;
+        let (pa, pb, pc) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+        // Two vectors per row below 9 rows, so that at least 10 FMA chains are in flight.
+        macro_rules! go {
+            ($($h:literal => $nv:literal),*; _ => $last:literal) => {
+                // SAFETY (every arm): AVX-512 F present (this path's precondition); all m rows of
+                // A and C and all of B lie in the checked slices.
+                match m {
+                    $($h => unsafe { nn_rows::<$h, $nv>(kc, n, k, pa, lda, pb, ldb, pc, ldc) },)*
+                    // m = NN_ROWS_MAX_M, the only value left.
+                    _ => unsafe { nn_rows::<$last, 1>(kc, n, k, pa, lda, pb, ldb, pc, ldc) },
+                }
+            };
+        }
+        go!(5 => 2, 6 => 2, 7 => 2, 8 => 2, 9 => 1, 10 => 1, 11 => 1, 12 => 1, 13 => 1, 14 => 1, 15 => 1; _ => 16);
         return;
     }
     // SAFETY: this path is only chosen when AVX-512 F is present; slices and scratch checked.
