@@ -570,16 +570,16 @@ unsafe fn pack_r_copy(kc: usize, nr: usize, src: *const f32, ld: usize, rp: *mut
     }
 }
 
-/// `rp[q * PK_NR + s] = src[s * ld + q]` for `q < kc`, `s < nr` (zero for `nr <= s < PK_NR`): a
-/// panel of `R = Sᵀ` from the row-major `S[cols×k]`.
+/// `rp[q * PW + s] = src[s * ld + q]` for `q < kc`, `s < nr` (zero for `nr <= s < PW`): a panel
+/// `PW` (16 or [`PK_NR`]) columns wide of `R = Sᵀ` from the row-major `S[cols×k]`.
 ///
 /// # Safety
-/// AVX-512 F; `src` has `nr <= PK_NR` rows (stride `ld`) of `kc` readable floats; `rp` has
-/// `kc * PK_NR` writable floats.
+/// AVX-512 F; `src` has `nr <= PW` rows (stride `ld`) of `kc` readable floats; `rp` has `kc * PW`
+/// writable floats.
 #[inline]
 #[target_feature(enable = "avx512f")]
-unsafe fn pack_r_trans(kc: usize, nr: usize, src: *const f32, ld: usize, rp: *mut f32) {
-    for half in 0..2 {
+unsafe fn pack_r_trans<const PW: usize>(kc: usize, nr: usize, src: *const f32, ld: usize, rp: *mut f32) {
+    for half in 0..PW / 16 {
         let rows = nr.saturating_sub(16 * half).min(16);
         let mut q0 = 0;
         while q0 < kc {
@@ -596,7 +596,7 @@ unsafe fn pack_r_trans(kc: usize, nr: usize, src: *const f32, ld: usize, rp: *mu
             for (tt, vt) in t.iter().enumerate() {
                 if tt < cols {
                     // SAFETY: row q0 + tt < kc of the panel, its 16 floats of this half.
-                    unsafe { _mm512_storeu_ps(rp.add((q0 + tt) * PK_NR + 16 * half), *vt) };
+                    unsafe { _mm512_storeu_ps(rp.add((q0 + tt) * PW + 16 * half), *vt) };
                 }
             }
             q0 += 16;
@@ -688,7 +688,7 @@ unsafe fn packed_direct<const TRANS: bool>(
                 // SAFETY: columns jr..jr+nr, k range kb..kb+kc of R lie in the checked B.
                 unsafe {
                     if TRANS {
-                        pack_r_trans(kc, nr, pb.add(jr * ldb + kb), ldb, rp);
+                        pack_r_trans::<PK_NR>(kc, nr, pb.add(jr * ldb + kb), ldb, rp);
                     } else {
                         pack_r_copy(kc, nr, pb.add(kb * ldb + jr), ldb, rp);
                     }
@@ -769,7 +769,7 @@ unsafe fn packed_transposed(
             while ir < m {
                 // SAFETY: rows ir..ir+32 (at most m) of A, columns kb..kb+kc; panel ir / 32 of
                 // the m.div_ceil(32) panels in rpk.
-                unsafe { pack_r_trans(kc, PK_NR.min(m - ir), pa.add(ir * lda + kb), lda, rpk.add(ir * kcb)) };
+                unsafe { pack_r_trans::<PK_NR>(kc, PK_NR.min(m - ir), pa.add(ir * lda + kb), lda, rpk.add(ir * kcb)) };
                 ir += PK_NR;
             }
             let mut i = 0;
@@ -887,10 +887,103 @@ unsafe fn nn_stream<const R: usize>(
     spread_groups::<U>(k, group);
 }
 
-/// Rows of `A` up to which `gemm_nn` keeps the whole `C` strip of a column tile in registers
-/// ([`nn_rows`]) instead of packing `B` (at 16 rows the engine's packing of `B`, used by two tiles
-/// only, costs more than reading `B` in place once).
-const NN_ROWS_MAX_M: usize = 16;
+/// Rows of `A` from which (and up to [`ROWS_MAX_M`]) a product keeps its output tile in
+/// registers and reads the weights in place ([`nt_rows`], [`nn_rows`]); fewer rows stream the
+/// weights ([`dot_row`], [`gemm_nt`]'s dot kernel, [`nn_stream`]).
+const ROWS_MIN_M: usize = NN_STREAM_MAX_M + 1;
+
+/// `C[m×n] += A[m×k] Wᵀ` for `m <= 16` rows as `Cᵀ = W · Aᵀ`, one `H × 16` tile of `Cᵀ` in
+/// registers at a time: per `k` block of `kc` steps, `Aᵀ` is packed 16 columns wide into `at` (it
+/// then stays in L1) and every step loads one vector of it and broadcasts `H` entries of `W`, read
+/// in place, one per row; the tile is transposed into `C` at the end of the block. `W` is read once
+/// per block, `H` rows at a time.
+///
+/// # Safety
+/// AVX-512 F; `a` has `m <= 16` rows (stride `lda`) of `k` readable floats, `w` `n` rows (stride
+/// `ldw`) of `k`, `c` `m` rows (stride `ldc`) of `n` writable floats; `at` has `16 kc` writable
+/// floats.
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn nt_rows(
+    kc: usize,
+    dims: GemmDims,
+    a: *const f32,
+    lda: usize,
+    w: *const f32,
+    ldw: usize,
+    c: *mut f32,
+    ldc: usize,
+    at: *mut f32,
+) {
+    let GemmDims { m, n, k } = dims;
+    let mut kb = 0;
+    while kb < k {
+        let kcb = kc.min(k - kb);
+        // SAFETY: rows 0..m <= 16 of A, columns kb..kb+kcb; 16 kcb <= 16 kc floats of at.
+        unsafe { pack_r_trans::<16>(kcb, m, a.add(kb), lda, at) };
+        let mut j = 0;
+        while j < n {
+            let h = (n - j).min(16);
+            macro_rules! go {
+                ($($h:literal)*) => {
+                    // SAFETY (every arm): rows j..j+h <= n of W from column kb (kb + kcb <= k),
+                    // the packed block of Aᵀ, rows 0..m and columns j..j+h of C.
+                    match h {
+                        $($h => unsafe { nt_rows_tile::<$h>(kcb, m, w.add(j * ldw + kb), ldw, at, c.add(j), ldc) },)*
+                        // h = 16, the only value left.
+                        _ => unsafe { nt_rows_tile::<16>(kcb, m, w.add(j * ldw + kb), ldw, at, c.add(j), ldc) },
+                    }
+                };
+            }
+            go!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15);
+            j += h;
+        }
+        kb += kcb;
+    }
+}
+
+/// `C[m×H] += (W[H×kc] · Aᵀ[kc×m])ᵀ` for one tile of [`nt_rows`]: `H` accumulators of 16 lanes
+/// (lane `s` of accumulator `r` is `C[s][r]`), transposed into `C` by one 16×16 transpose.
+///
+/// # Safety
+/// AVX-512 F; `w` has `H <= 16` rows (stride `ldw`) of `kc` readable floats, `at` `16 kc` (the
+/// packed `Aᵀ`), `c` `m <= 16` rows (stride `ldc`) of `H` writable floats.
+#[inline(never)] // its own function: LLVM keeps the H accumulators in registers
+#[target_feature(enable = "avx512f")]
+unsafe fn nt_rows_tile<const H: usize>(
+    kc: usize,
+    m: usize,
+    w: *const f32,
+    ldw: usize,
+    at: *const f32,
+    c: *mut f32,
+    ldc: usize,
+) {
+    let mut acc = [_mm512_setzero_ps(); 16];
+    for q in 0..kc {
+        // SAFETY: row q < kc of the packed Aᵀ (16 floats).
+        let av = unsafe { _mm512_loadu_ps(at.add(q * 16)) };
+        for (r, acc_r) in acc.iter_mut().enumerate().take(H) {
+            // SAFETY: row r < H of W, column q < kc.
+            let x = _mm512_set1_ps(unsafe { *w.add(r * ldw + q) });
+            *acc_r = _mm512_fmadd_ps(x, av, *acc_r);
+        }
+    }
+    let t = transpose16(&acc);
+    let mk = lane_mask(H);
+    for (s, ts) in t.iter().enumerate().take(m) {
+        // SAFETY: row s < m of C, its H columns (masked).
+        unsafe {
+            let p = c.add(s * ldc);
+            _mm512_mask_storeu_ps(p, mk, _mm512_add_ps(_mm512_maskz_loadu_ps(mk, p), *ts));
+        }
+    }
+}
+
+/// Rows of `A` up to which both products keep their output tile in registers ([`nt_rows`],
+/// [`nn_rows`]) instead of running on the packed engine (at 16 rows the engine's packing of the
+/// weights, used by two tiles only, costs more than reading them in place once).
+const ROWS_MAX_M: usize = 16;
 
 /// `C[H×n] += A[H×k] B` for a few rows, `A` and `B` read in place: per `k` block of `kc` steps and
 /// per column tile of `16 NV` columns, `C`'s `H × 16 NV` tile stays in registers while every step
@@ -983,7 +1076,7 @@ pub(super) fn gemm_nn(
         }
         return;
     }
-    if m <= NN_ROWS_MAX_M {
+    if m <= ROWS_MAX_M {
         let kc = blocking().kc;
         let (pa, pb, pc) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
         // Two vectors per row below 9 rows, so that at least 10 FMA chains are in flight.
@@ -993,7 +1086,7 @@ pub(super) fn gemm_nn(
                 // A and C and all of B lie in the checked slices.
                 match m {
                     $($h => unsafe { nn_rows::<$h, $nv>(kc, n, k, pa, lda, pb, ldb, pc, ldc) },)*
-                    // m = NN_ROWS_MAX_M, the only value left.
+                    // m = ROWS_MAX_M, the only value left.
                     _ => unsafe { nn_rows::<$last, 1>(kc, n, k, pa, lda, pb, ldb, pc, ldc) },
                 }
             };
@@ -1014,6 +1107,8 @@ pub(super) enum NtPath {
     Direct,
     /// `Cᵀ = W · Aᵀ`, `A` and `C` transposed.
     Transposed,
+    /// `Cᵀ = W · Aᵀ` one register tile at a time, `W` read in place ([`nt_rows`]; at most 16 rows).
+    Rows,
 }
 
 /// The cheapest [`NtPath`] for a shape, by a cycle model of this engine: tiles run at one
@@ -1022,7 +1117,12 @@ pub(super) enum NtPath {
 /// ports); the dot kernel runs at about half the tile rate. Transposing all of `W` for `Direct`
 /// measured about twice the model's cost (`n·k / 2`): with `/ 4`, 16×256×256 ran `Direct` at 24–33%
 /// of peak against 30–40% for `Dot`, in alternating runs.
+/// From [`ROWS_MIN_M`] to [`ROWS_MAX_M`] rows it is [`NtPath::Rows`] (measured: 84–95% of peak at
+/// 16×256×256 against 70–84% for `Dot`).
 pub(super) fn nt_path(m: usize, n: usize, k: usize) -> NtPath {
+    if (ROWS_MIN_M..=ROWS_MAX_M).contains(&m) {
+        return NtPath::Rows;
+    }
     let tiles = |rows: usize| rows * n * k / 32;
     let dot = 2 * tiles(m);
     let direct = tiles(m) + n * k / 2;
@@ -1056,6 +1156,11 @@ pub(super) fn gemm_nt_packed(
         NtPath::Transposed => unsafe { packed_transposed(blocking(), dims, a, lda, w, ldw, c, ldc, scratch) },
         NtPath::Direct => unsafe { packed_direct::<true>(blocking(), dims, a, lda, w, ldw, c, ldc, scratch) },
         NtPath::Dot => gemm_nt(dims, a, lda, w, ldw, c, ldc),
+        // SAFETY: as above; m <= 16 (the path's domain), and the scratch's packed_scratch_len >=
+        // 32 kc floats hold the 16 kc of Aᵀ.
+        NtPath::Rows => unsafe {
+            nt_rows(blocking().kc, dims, a.as_ptr(), lda, w.as_ptr(), ldw, c.as_mut_ptr(), ldc, scratch.as_mut_ptr());
+        },
     }
 }
 
@@ -1116,7 +1221,8 @@ mod tests {
                     }
                 }
             };
-            for path in [NtPath::Direct, NtPath::Transposed, NtPath::Dot] {
+            let rows = (m <= 16).then_some(NtPath::Rows);
+            for path in [NtPath::Direct, NtPath::Transposed, NtPath::Dot].into_iter().chain(rows) {
                 let mut c = c0.clone();
                 gemm_nt_packed(path, dims, &a, lda, &w, ldw, &mut c, ldc, &mut scratch);
                 check(&c, &|p, j| f64::from(w[j * ldw + p]), "nt");
