@@ -1117,8 +1117,8 @@ pub(super) enum NtPath {
 /// ports); the dot kernel runs at about half the tile rate. Transposing all of `W` for `Direct`
 /// measured about twice the model's cost (`n·k / 2`): with `/ 4`, 16×256×256 ran `Direct` at 24–33%
 /// of peak against 30–40% for `Dot`, in alternating runs.
-/// From [`ROWS_MIN_M`] to [`ROWS_MAX_M`] rows it is [`NtPath::Rows`] (measured: 84–95% of peak at
-/// 16×256×256 against 70–84% for `Dot`).
+/// From [`ROWS_MIN_M`] to [`ROWS_MAX_M`] rows it is [`NtPath::Rows`] (measured in the products
+/// bench on a Zen 4 EPYC: 84–90% of peak at 16×256×256 against 70–84% for `Dot`).
 pub(super) fn nt_path(m: usize, n: usize, k: usize) -> NtPath {
     if (ROWS_MIN_M..=ROWS_MAX_M).contains(&m) {
         return NtPath::Rows;

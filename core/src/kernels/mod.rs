@@ -156,8 +156,10 @@ impl core::error::Error for KernelUnavailable {}
 /// or `Wᵀ` packed into 32-column panels that stay in L1, the next panel prefetched while one is
 /// used): `gemm_nn` directly, `gemm_nt` either as `C = A Wᵀ` with `W` transposed while packed or
 /// as `Cᵀ = W Aᵀ` (for fewer rows than columns: only `A` and `C` are transposed), chosen by a cost
-/// model; one or a few rows of `A` use a dot-product (`gemm_nt`) or a row-streaming (`gemm_nn`)
-/// kernel that reads the weights once. The AVX2 path is the same kind of engine with 6×16 tiles
+/// model; up to 4 rows of `A` use a dot-product (`gemm_nt`) or a row-streaming (`gemm_nn`) kernel
+/// that reads the weights once as long streams, and 5 to 16 rows keep their output tile in
+/// registers while reading the weights in place (`gemm_nt` as `Cᵀ = W Aᵀ` with `Aᵀ` packed, one
+/// tile transposed into `C` at a time). The AVX2 path is the same kind of engine with 6×16 tiles
 /// (`gemm_nt` transposing `W` while packing) and, for fewer than 6 rows, its own 8-lane dot-product
 /// (`gemm_nt`) and row-streaming (`gemm_nn`) kernels.
 ///
