@@ -92,6 +92,7 @@ impl Blocking {
 /// `U` adjacent rows per group would be `U` short streams. The last `k % U` indices come in one
 /// group `[U s, U s + 1, ..]` with `u = k % U` (the entries from `u` on are not indices to use).
 /// Every index of `0..k` is in exactly one group, at a position below its `u`.
+#[cfg(target_arch = "x86_64")] // used by the SIMD engines only
 #[inline]
 pub(super) fn spread_groups<const U: usize>(k: usize, mut group: impl FnMut([usize; U], usize)) {
     let s = k / U;
@@ -106,7 +107,7 @@ pub(super) fn spread_groups<const U: usize>(k: usize, mut group: impl FnMut([usi
 
 #[cfg(test)]
 mod tests {
-    use super::{Blocking, CacheSizes, spread_groups};
+    use super::{Blocking, CacheSizes};
 
     #[test]
     fn the_tuned_skylake_constants_follow_from_its_caches() {
@@ -138,8 +139,10 @@ mod tests {
         }
     }
 
+    #[cfg(target_arch = "x86_64")]
     #[test]
     fn spread_groups_cover_every_index_once_in_long_runs() {
+        use super::spread_groups;
         for k in 0..40usize {
             let mut seen = [0u8; 40];
             let mut groups = 0;
