@@ -892,6 +892,11 @@ unsafe fn nn_stream<const R: usize>(
 /// weights ([`dot_row`], [`gemm_nt`]'s dot kernel, [`nn_stream`]).
 const ROWS_MIN_M: usize = NN_STREAM_MAX_M + 1;
 
+/// Rows of `A` up to which both products keep their output tile in registers ([`nt_rows`],
+/// [`nn_rows`]) instead of running on the packed engine (at 16 rows the engine's packing of the
+/// weights, used by two tiles only, costs more than reading them in place once).
+const ROWS_MAX_M: usize = 16;
+
 /// `C[m×n] += A[m×k] Wᵀ` for `m <= 16` rows as `Cᵀ = W · Aᵀ`, one `H × 16` tile of `Cᵀ` in
 /// registers at a time: per `k` block of `kc` steps, `Aᵀ` is packed 16 columns wide into `at` (it
 /// then stays in L1) and every step loads one vector of it and broadcasts `H` entries of `W`, read
@@ -980,11 +985,6 @@ unsafe fn nt_rows_tile<const H: usize>(
     }
 }
 
-/// Rows of `A` up to which both products keep their output tile in registers ([`nt_rows`],
-/// [`nn_rows`]) instead of running on the packed engine (at 16 rows the engine's packing of the
-/// weights, used by two tiles only, costs more than reading them in place once).
-const ROWS_MAX_M: usize = 16;
-
 /// `C[H×n] += A[H×k] B` for a few rows, `A` and `B` read in place: per `k` block of `kc` steps and
 /// per column tile of `16 NV` columns, `C`'s `H × 16 NV` tile stays in registers while every step
 /// broadcasts `H` entries of `A` (whose block stays in L1) and loads `NV` vectors of one row of `B`;
@@ -1043,8 +1043,8 @@ unsafe fn nn_rows<const H: usize, const NV: usize>(
     }
 }
 
-/// `C[m×n] += A[m×k] B`: streamed for a few rows, held in registers up to 16, else on the packed engine (bounds and scratch
-/// checked by the caller).
+/// `C[m×n] += A[m×k] B`: streamed for a few rows, held in registers up to 16, else on the packed
+/// engine (bounds and scratch checked by the caller).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn gemm_nn(
     dims: GemmDims,
