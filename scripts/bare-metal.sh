@@ -5,12 +5,112 @@
 #      what it runs), and a live control shows that the check does catch a reachable panic;
 #   3. the firmware runs on QEMU's mps2-an386 board with -icount shift=0: it checks the detector and the
 #      monitor against the host bit for bit and prints their cost per step in instructions.
-# Installs what it needs when missing: the rustup target, and qemu-system-arm through apt-get (as root).
+# Adds the rustup target when missing, and never removes or upgrades a system package. QEMU
+# (qemu-system-arm) is used when on PATH; when it is missing, step 3 is skipped with a one-line reason,
+# unless CI=true or VLAC_INSTALL_SYSTEM=1 asks for it:
+#   - as root, when apt's plan (printed first) for
+#     `apt-get install --no-install-recommends --no-remove qemu-system-arm` only adds packages, that runs;
+#   - otherwise (not root, or apt would upgrade or remove a package: on Debian 12 with backports'
+#     qemu-utils it removes qemu-utils) the same packages are downloaded with `apt-get download` and
+#     unpacked under target/qemu (about 80 MB), where a wrapper runs them: nothing is installed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 target=thumbv7em-none-eabihf
 symbol=vla_bare_metal_error_a_panic_path_is_reachable
+qemu_dir=target/qemu
+
+# apt's plan for installing qemu-system-arm without recommends (a simulation: it changes nothing).
+apt_plan() {
+  apt-get -s install --no-install-recommends qemu-system-arm
+}
+
+# The lines of an apt plan that touch an installed package: a removal, or an "Inst" of a package that is
+# installed already (apt writes its installed version in brackets: an upgrade or a downgrade).
+plan_changes() {
+  grep -E '^(Remv |Inst [^ ]+ \[)' <<<"$1" || true
+}
+
+# Installs qemu-system-arm through apt (as root) after printing apt's plan, which must only add packages.
+# Returns 1, saying why, when the plan changes an installed package: the caller then unpacks a copy.
+install_system_qemu() {
+  local plan changes
+  plan=$(apt_plan)
+  echo "apt's plan (apt-get -s install --no-install-recommends qemu-system-arm):"
+  grep -E '^(Inst|Remv) ' <<<"$plan" | sed 's/^/  /'
+  changes=$(plan_changes "$plan")
+  if [[ -n $changes ]]; then
+    echo "refusing to install qemu-system-arm system-wide: apt would change installed packages:"
+    sed 's/^/  /' <<<"$changes"
+    return 1
+  fi
+  DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends --no-remove qemu-system-arm
+}
+
+# Writes $qemu_dir/bin/qemu-system-arm: runs the binary unpacked under the absolute root $1 with the
+# libraries unpacked beside it (every directory there that holds a shared object).
+write_qemu_wrapper() {
+  local root=$1 libs
+  libs=$(find "$root" -name '*.so*' -printf '%h\n' | sort -u | paste -sd:)
+  {
+    echo '#!/bin/sh'
+    echo '# qemu-system-arm as scripts/bare-metal.sh unpacked it, with the libraries it brought along.'
+    echo "LD_LIBRARY_PATH=\"$libs\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}\" exec \"$root/usr/bin/qemu-system-arm\" \"\$@\""
+  } >"$qemu_dir/bin/qemu-system-arm"
+  chmod +x "$qemu_dir/bin/qemu-system-arm"
+}
+
+# Downloads the packages apt's plan would install (`apt-get download`, no root needed) and unpacks them
+# under $qemu_dir/root with a wrapper in $qemu_dir/bin: no package is installed, removed or upgraded.
+unpack_private_qemu() {
+  local plan packages deb
+  plan=$(apt_plan)
+  # "Inst name (version ...)", or "Inst name [installed] (version ...)" for an upgrade.
+  packages=$(awk '/^Inst /{ v = ($3 ~ /^\[/) ? $4 : $3; print $2 "=" substr(v, 2) }' <<<"$plan")
+  if [[ -z $packages ]]; then
+    echo "error: apt's plan for qemu-system-arm installs nothing, so there is nothing to unpack:" >&2
+    echo "$plan" >&2
+    exit 1
+  fi
+  echo "downloading into $qemu_dir/debs and unpacking into $qemu_dir/root (nothing is installed):" $packages
+  rm -rf "$qemu_dir"
+  mkdir -p "$qemu_dir/debs" "$qemu_dir/root" "$qemu_dir/bin"
+  # shellcheck disable=SC2086  # one word per package
+  (cd "$qemu_dir/debs" && apt-get download $packages)
+  for deb in "$qemu_dir"/debs/*.deb; do
+    dpkg-deb -x "$deb" "$qemu_dir/root"
+  done
+  write_qemu_wrapper "$(cd "$qemu_dir/root" && pwd)"
+}
+
+# Finds qemu-system-arm (on PATH, or unpacked by an earlier run) and puts it on PATH. When it is missing:
+# provides it if CI=true or VLAC_INSTALL_SYSTEM=1 (system-wide as root when apt only adds packages, else
+# unpacked under $qemu_dir); otherwise sets qemu_skip to the reason.
+provide_qemu() {
+  if ! command -v qemu-system-arm >/dev/null && [[ -x $qemu_dir/bin/qemu-system-arm ]]; then
+    PATH=$(cd "$qemu_dir/bin" && pwd):$PATH
+  fi
+  if command -v qemu-system-arm >/dev/null; then
+    return
+  fi
+  if [[ ${CI:-} != true && ${VLAC_INSTALL_SYSTEM:-} != 1 ]]; then
+    qemu_skip="qemu-system-arm is not installed; VLAC_INSTALL_SYSTEM=1 provides it"
+    return
+  fi
+  if ! command -v apt-get >/dev/null; then
+    qemu_skip="qemu-system-arm is not installed and there is no apt-get to provide it"
+    return
+  fi
+  if [[ $(id -u) -eq 0 ]]; then
+    echo "qemu-system-arm is missing: apt-get update, then apt's plan"
+    apt-get update
+    if install_system_qemu; then
+      return
+    fi
+  fi
+  unpack_private_qemu
+  PATH=$(cd "$qemu_dir/bin" && pwd):$PATH
+}
 
 echo "== Rust target $target"
 if ! command -v rustup >/dev/null; then
@@ -24,17 +124,12 @@ if ! rustup target add "$target"; then
 fi
 
 echo "== QEMU (qemu-system-arm)"
-if ! command -v qemu-system-arm >/dev/null; then
-  if [[ $(id -u) -ne 0 ]] || ! command -v apt-get >/dev/null; then
-    echo "error: qemu-system-arm is missing and cannot be installed here (needs root and apt-get);" \
-      "install the package qemu-system-arm" >&2
-    exit 1
-  fi
-  echo "qemu-system-arm is missing: running 'apt-get update' and 'apt-get install -y qemu-system-arm'"
-  apt-get update
-  DEBIAN_FRONTEND=noninteractive apt-get install -y qemu-system-arm
+# Why the firmware cannot run on QEMU here, when it cannot; the builds and the link checks run anyway.
+qemu_skip=
+provide_qemu
+if [[ -z $qemu_skip ]]; then
+  qemu-system-arm --version | head -n 1
 fi
-qemu-system-arm --version | head -n 1
 
 # A target directory of its own: these builds use other RUSTFLAGS than the workspace's host builds.
 echo "== vla-corrector-core and vla-corrector-ffi for $target, -D warnings"
@@ -49,7 +144,11 @@ RUSTFLAGS="-D warnings" cargo build --locked --release --features panic-never
 echo "== Firmware on QEMU mps2-an386 (Cortex-M4F), -icount shift=0"
 # The runner is .cargo/config.toml's; QEMU exits with the firmware's semihosting status. `timeout` signals
 # its whole process group, QEMU included.
-RUSTFLAGS="-D warnings" timeout 300 cargo run --locked --release --features panic-never
+if [[ -n $qemu_skip ]]; then
+  echo "skip: the firmware run on QEMU ($qemu_skip)"
+else
+  RUSTFLAGS="-D warnings" timeout 300 cargo run --locked --release --features panic-never
+fi
 
 echo "== Live control: the same build with overflow checks in the firmware's own code must fail to link"
 # Writes nothing that the run above used: a failed link leaves cargo's fingerprint of the good build.

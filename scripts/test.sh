@@ -8,7 +8,9 @@
 #   4. every Rust test: unit, golden replays, property tests (PROPTEST_CASES, default 10,000 each),
 #      README examples, the C ABI end to end (header, allocator- and panic-free static library,
 #      C replay program, README's C example),
-#   5. the core and the C ABI for a bare-metal target, and a firmware run on QEMU (scripts/bare-metal.sh).
+#   5. the core and the C ABI for a bare-metal target, and a firmware run on QEMU (scripts/bare-metal.sh;
+#      skipped, saying so, when qemu-system-arm is missing, unless CI=true or VLAC_INSTALL_SYSTEM=1 asks
+#      the script to provide it: it never removes or upgrades a system package).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
