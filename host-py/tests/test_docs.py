@@ -219,7 +219,9 @@ def program_problem(words: list[str], built: bool) -> str | None:
     if program in BUILTINS:
         return None
     if "/" not in program:
-        return None if shutil.which(program) else f"{program!r} is not on the PATH"
+        # /usr/sbin and /sbin too: a user's PATH may lack them, and `ip` lives there (run as root).
+        path = os.pathsep.join([os.environ.get("PATH", ""), "/usr/sbin", "/sbin"])
+        return None if shutil.which(program, path=path) else f"{program!r} is not on the PATH"
     if program.startswith(".venv/bin/"):
         name = program.removeprefix(".venv/bin/")
         if name in _entry_points() or re.fullmatch(r"python(3(\.\d+)?)?|pip3?", name) or (ROOT / program).exists():
