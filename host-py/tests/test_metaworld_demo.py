@@ -1,5 +1,6 @@
 """The README's main command at smoke size: ``vlac metaworld demo`` with the models shipped in the
-package, one task, two paired episodes, all three variants, printed as the report's table."""
+package, one task, two paired episodes on held-out seeds, all three variants, printed as the report's
+table with the paired statistics and the verdict line, and no traceback anywhere in the output."""
 
 import os
 import re
@@ -38,3 +39,6 @@ def test_the_main_command_prints_the_three_variants(tmp_path: Path) -> None:
     rows = re.findall(r"^\| (\d+) \| (open_loop|truncation|truncation_ogg) \| [^|]+ \| (\d+) \|", out.stdout, re.M)
     assert [(v, n) for _, v, n in rows] == [("open_loop", "2"), ("truncation", "2"), ("truncation_ogg", "2")]
     assert f"H = {Shipped.load().provenance['horizon']}" in out.stdout
+    assert "held-out seeds 4000000..4000001" in out.stdout and "Paired against open loop" in out.stdout
+    assert out.stdout.rstrip().splitlines()[-1].startswith("Verdict (95 % paired intervals): truncation ")
+    assert "Traceback" not in out.stdout + out.stderr, out.stderr[-3000:]

@@ -193,7 +193,7 @@ def test_the_report_has_its_tables_and_plots(smoke, tmp_path):
     workdir, cfg, _ = smoke
     report = run_report(workdir, cfg, workers=1, progress=False, docs=tmp_path / "docs", command="smoke")
     for name in ("results.md", "summary.csv", "per_task.csv", "summary.json", "pareto.png", "efficiency_gain.png",
-                 "scores.png", "interrupts_phase.png", "eta_sweep.png", "disturbances.png"):
+                 "scores.png", "interrupts_phase.png", "eta_sweep.png", "disturbances.png", "paired.csv"):
         assert (report.path / name).is_file() and (tmp_path / "docs" / name).is_file(), name
     text = (report.path / "results.md").read_text()
     assert "Produced by `smoke`" in text and "| 10 | open_loop |" in text and "| 50 | 48.72 |" in text
@@ -206,9 +206,28 @@ def test_the_report_has_its_tables_and_plots(smoke, tmp_path):
     monitored = sum(r["episodes"] for r in rows if r["variant"] != "open_loop")
     assert summary["diagnosis"]["pairs"] == monitored  # every monitored episode has its open-loop twin
     variants = ("open_loop", "truncation", "truncation_ogg")
+    oracle = ("oracle_trigger", "oracle_trigger_ogg")
     assert {(r["disturbance"], r["horizon"], r["variant"]) for r in rows} == {
         (None, h, v) for h in cfg.eval.horizons for v in variants} | {
-        (d, h, v) for d in cfg.eval.disturbances for h in cfg.eval.disturbance_horizons for v in variants}
+        (d, h, v) for d in cfg.eval.disturbances for h in cfg.eval.disturbance_horizons for v in variants + oracle}
+    # every non-baseline row has its paired comparison, and the evidence sections are there
+    assert {(p["disturbance"], p["horizon"], p["variant"]) for p in summary["paired"]} == {
+        (r["disturbance"], r["horizon"], r["variant"]) for r in rows if r["variant"] != "open_loop"}
+    assert all(p["diff_lo"] <= p["diff"] <= p["diff_hi"] for p in summary["paired"])
+    for section in ("## Paired comparisons against open loop", "## Detection", "### Upper bound: the oracle trigger"):
+        assert section in text, section
+    assert {r["variant"] for r in summary["detection"]["rows"]} == {"truncation", "truncation_ogg"}
+
+
+def test_episodes_end_at_the_success_and_the_oracle_interrupts_at_the_jump(smoke):
+    workdir, cfg, first = smoke
+    episodes = [json.loads(line) for line in (first.path / "episodes.jsonl").read_text().splitlines()]
+    for e in episodes:
+        assert e["steps"] == (e["success_step"] if e["success"] else cfg.eval.episode_length), e["cell"]
+        if e["variant"].startswith("oracle"):
+            # the muted detector never fires: the one Interrupt is the oracle's, at the jump's step
+            want = [] if e["disturbed_at"] is None else [e["disturbed_at"]]
+            assert e["interrupt_steps"] == want, e["cell"]
 
 
 def test_a_shipped_run_drives_the_demo(smoke, tmp_path):
@@ -222,13 +241,19 @@ def test_a_shipped_run_drives_the_demo(smoke, tmp_path):
     root = ship(policy.path, corrector.path, provenance, cfg.eval.preset, tmp_path / "shipped")
     shipped = Shipped.load(root)
     assert shipped.preset == cfg.eval.preset
-    rows = run_demo(episodes=1, workers=1, progress=False, shipped=shipped)
+    rows, paired = run_demo(episodes=1, workers=1, progress=False, shipped=shipped)
     assert [r["variant"] for r in rows] == ["open_loop", "truncation", "truncation_ogg"]
-    # the demo's episodes are the sweep's (same seeds, models and settings)
-    sweep = [json.loads(line) for line in (run_eval(workdir, cfg, progress=False).path / "episodes.jsonl")
-             .read_text().splitlines()]
+    assert [(p["variant"], p["pairs"]) for p in paired] == [("truncation", 1), ("truncation_ogg", 1)]
+    # the demo's episodes are the held-out report's (same held-out seeds, models and settings)
+    from vla_corrector.experiments.metaworld.heldout import HeldoutParams, run_heldout
+
+    params = HeldoutParams(tasks=cfg.collect.tasks, horizons=(10,), episodes=1, block=1, disturbances=(),
+                           episode_length=cfg.eval.episode_length)
+    held = run_heldout(tmp_path / "heldout", params, workers=1, progress=False, models=shipped)
+    assert "## Paired comparisons against open loop" in (held.path / "results.md").read_text()
+    heldout = [json.loads(line) for line in (held.path / "episodes.jsonl").read_text().splitlines()]
     for row in rows:
-        (same,) = [e for e in sweep if e["horizon"] == 10 and e["variant"] == row["variant"] and not e["disturbance"]]
+        (same,) = [e for e in heldout if e["variant"] == row["variant"]]
         assert row["success_rate"] == float(same["success"]) and row["mean_calls"] == same["calls"]
     (root / "corrector" / "config.json").unlink()
     with pytest.raises(FileNotFoundError, match="incomplete"):

@@ -27,7 +27,7 @@ from vla_corrector.experiments.metaworld.tasks import DEFAULT_TASKS, resolve_tas
 
 __all__ = ["add_arguments", "run", "main", "add_cli", "build_parser"]
 
-_HELP = "MetaWorld reproduction pipeline (issue 8): cached stages"
+_HELP = "MetaWorld reproduction pipeline: cached stages"
 _DESCRIPTION = __doc__.split("\n\n")[0] + "\n\n" + __doc__.split("\n\n")[1]
 
 
@@ -197,13 +197,63 @@ def _pipeline_args(p: argparse.ArgumentParser, *, eval_args: bool) -> None:
                        help=f"the disturbance suite's tasks (those of --tasks among them run) [{','.join(ep.disturbance_tasks)}]")
         g.add_argument("--disturbance-horizons", type=_ints, default=ep.disturbance_horizons,
                        help=f"the disturbance suite's horizons [{','.join(map(str, ep.disturbance_horizons))}]")
-        g.add_argument("--workers", type=int, default=2, help="local worker processes [2]")
-        g.add_argument("--ray", metavar="ADDRESS", default=None,
-                       help="run the cells on the Ray cluster at ADDRESS ('local': start one here)")
+        g.add_argument("--seed-offset", type=_count0, default=ep.seed_offset,
+                       help="first evaluation seed: EVAL_SEEDS.start + this (another block of held-out seeds) "
+                       f"[{ep.seed_offset}]")
+        g.add_argument("--oracle", action="store_true",
+                       help="also run the oracle-trigger variants (an Interrupt exactly at the disturbance, detector "
+                       "muted; plain and guided) on the disturbance suite's cells")
+        _episode_args(g, ep.full_length, ep.shift, ep.near, ep.moved)
+        _worker_args(g)
     if eval_args:
         p.add_argument("--docs", default=None, help="also copy results.md and the plots into this folder (e.g. docs)")
     p.add_argument("--smoke", action="store_true",
                    help="the CI smoke pipeline (one task, tiny sizes; overrides the sizes above)")
+
+
+def _count0(text: str) -> int:
+    """An integer >= 0 (argparse type)."""
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
+
+
+def _count1(text: str) -> int:
+    """An integer >= 1 (argparse type)."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def _metres(text: str) -> float:
+    """A finite distance > 0 in metres (argparse type)."""
+    value = float(text)
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a distance > 0 in metres, got {text}")
+    return value
+
+
+def _episode_args(g: Any, full_length: bool, shift: float, near: float, moved: float) -> None:
+    """How episodes end and the disturbance suite's magnitude and phase thresholds."""
+    g.add_argument("--full-length", action="store_true", default=full_length,
+                   help="run every episode its full length (default: it ends at the success, as MetaWorld and the "
+                   "paper count)")
+    g.add_argument("--jump-min", type=_metres, default=shift,
+                   help=f"the disturbances' least jump of the object or goal in the table plane, metres [{shift}]")
+    g.add_argument("--phase-near", type=_metres, default=near,
+                   help=f"finger-centre to object distance of the disturbances' phases ('about to grasp', "
+                   f"'holding'), metres [{near}]")
+    g.add_argument("--phase-moved", type=_metres, default=moved,
+                   help=f"object displacement that counts as 'has it' for goal-after-grasp, metres [{moved}]")
+
+
+def _worker_args(g: Any) -> None:
+    g.add_argument("--workers", type=_count1, default=2, help="local worker processes [2]")
+    g.add_argument("--ray", metavar="ADDRESS", default=None,
+                   help="run the cells on the Ray cluster at ADDRESS ('local': start one here; a cluster: "
+                   "`ray start --head` prints its address)")
 
 
 def _collect_config(args: argparse.Namespace) -> Any:
@@ -244,7 +294,10 @@ def _pipeline_config(args: argparse.Namespace) -> Any:
                                            episode_length=args.episode_length,
                                            disturbances=tuple(args.disturbances),
                                            disturbance_horizons=tuple(args.disturbance_horizons),
-                                           disturbance_tasks=resolve_tasks(args.disturbance_tasks)))
+                                           disturbance_tasks=resolve_tasks(args.disturbance_tasks),
+                                           seed_offset=args.seed_offset, oracle=args.oracle,
+                                           full_length=args.full_length, shift=args.jump_min, near=args.phase_near,
+                                           moved=args.phase_moved))
     return cfg
 
 
@@ -330,18 +383,80 @@ def _run_fit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _task_name(text: str) -> str:
+    """One MetaWorld task name (argparse type): ``push`` or ``push-v3``."""
+    try:
+        tasks = resolve_tasks(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from e
+    if len(tasks) != 1:
+        raise argparse.ArgumentTypeError(f"expected one task, got {text!r} ({len(tasks)} tasks)")
+    return tasks[0]
+
+
 def _demo_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--task", default=None, help="task (default: the shipped models' task)")
-    p.add_argument("--episodes", type=int, default=4, help="paired episodes per variant [4]")
-    p.add_argument("--horizon", type=int, default=None, help="action horizon H (default: the shipped one)")
-    p.add_argument("--workers", type=int, default=2, help="local worker processes [2]")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from vla_corrector.experiments.metaworld.demo import DEMO_EPISODES
+
+    p.add_argument("--task", type=_task_name, default=None, help="task (default: the shipped models' task)")
+    p.add_argument("--episodes", type=_count1, default=DEMO_EPISODES,
+                   help=f"paired episodes per variant (held-out seeds) [{DEMO_EPISODES}]")
+    p.add_argument("--horizon", type=_count1, default=None,
+                   help="action horizon H, at most the shipped policy's chunk size (default: the shipped one)")
+    p.add_argument("--seed-offset", type=_count0, default=0,
+                   help="first seed: HELDOUT_SEEDS.start + this (another block of held-out seeds) [0]")
+    p.add_argument("--workers", type=_count1, default=2, help="local worker processes [2]")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (also off when not on a terminal)")
 
 
 def _run_demo(args: argparse.Namespace) -> int:
     from vla_corrector.experiments.metaworld.demo import main_demo
 
-    return main_demo(args.task, args.episodes, args.horizon, args.workers, not args.no_progress)
+    return main_demo(args.task, args.episodes, args.horizon, args.workers, _progress(args), args.seed_offset)
+
+
+def _progress(args: argparse.Namespace) -> bool:
+    """Progress bars only on a terminal, and not with ``--no-progress``."""
+    return not args.no_progress and sys.stderr.isatty()
+
+
+def _heldout_args(p: argparse.ArgumentParser) -> None:
+    from vla_corrector.experiments.metaworld.heldout import HeldoutParams
+
+    h = HeldoutParams()
+    p.add_argument("--workdir", required=True, help="work directory (finished cells are kept and reused)")
+    p.add_argument("--tasks", default=",".join(t.removesuffix("-v3") for t in h.tasks),
+                   help=f"comma-separated tasks [{','.join(h.tasks)}]")
+    p.add_argument("--horizons", type=_ints, default=h.horizons, help=f"action horizons H [{','.join(map(str, h.horizons))}]")
+    p.add_argument("--episodes", type=_count1, default=h.episodes,
+                   help=f"paired episodes per task, horizon, disturbance and variant [{h.episodes}]")
+    p.add_argument("--seed-offset", type=_count0, default=h.seed_offset,
+                   help=f"first seed: HELDOUT_SEEDS.start + this [{h.seed_offset}]")
+    p.add_argument("--disturbances", type=_names, default=h.disturbances,
+                   help=f"the suite's disturbances, or 'none' [{','.join(h.disturbances)}]")
+    p.add_argument("--no-oracle", action="store_true", help="leave out the oracle-trigger variants")
+    p.add_argument("--block", type=_count1, default=h.block, help=f"episodes per cell (a unit of work) [{h.block}]")
+    p.add_argument("--episode-length", type=_count1, default=h.episode_length,
+                   help=f"the most steps of an episode [{h.episode_length}]")
+    _episode_args(p, h.full_length, h.shift, h.near, h.moved)
+    _worker_args(p)
+    p.add_argument("--docs", default=None, help="also copy results.md, the tables and plots into this folder")
+    p.add_argument("--smoke", action="store_true", help="the CI smoke run (one task, 2 pairs, 60-step episodes)")
+    p.add_argument("--force", action="store_true", help="rerun even if a finished run is cached")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (also off when not on a terminal)")
+
+
+def _run_heldout(args: argparse.Namespace) -> int:
+    from vla_corrector.experiments.metaworld.heldout import SMOKE, HeldoutParams, run_heldout
+
+    params = SMOKE if args.smoke else HeldoutParams(
+        tasks=resolve_tasks(args.tasks), horizons=tuple(args.horizons), episodes=args.episodes,
+        seed_offset=args.seed_offset, disturbances=tuple(args.disturbances), oracle=not args.no_oracle,
+        block=args.block, episode_length=args.episode_length, full_length=args.full_length, shift=args.jump_min,
+        near=args.phase_near, moved=args.phase_moved)
+    res = run_heldout(args.workdir, params, workers=args.workers, ray_address=args.ray, progress=_progress(args),
+                      force=args.force, docs=args.docs, command=_command_line())
+    print(f"heldout: {'cached' if res.cached else 'done'} -> {res.path / 'results.md'}")
+    return 0
 
 
 def _ship_args(p: argparse.ArgumentParser) -> None:
@@ -393,8 +508,10 @@ _STAGES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callabl
     "tune": ("a detector preset for this setting: the options that detect the most disturbances within an "
              "alarm budget, on tuning-seed episodes",
              _tune_args, _run_tune),
-    "demo": ("VLA-Corrector vs open loop on one task with the shipped policy and corrector (prints the table)",
-             _demo_args, _run_demo),
+    "demo": ("VLA-Corrector vs open loop on one task with the shipped policy and corrector, paired episodes on "
+             "held-out seeds (prints the table and the paired statistics)", _demo_args, _run_demo),
+    "heldout": ("the report of the shipped models on held-out seeds: paired statistics, detection metrics and the "
+                "oracle-trigger bound, per task and disturbance (docs/heldout)", _heldout_args, _run_heldout),
     "ship": ("copy a pipeline run's policy and corrector into the package as the demo's defaults",
              _ship_args, _run_ship),
 }

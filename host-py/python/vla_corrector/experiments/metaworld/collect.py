@@ -9,6 +9,10 @@ state with evaluation or detector tuning):
   ``i`` of every variant and horizon uses ``EVAL_SEEDS.start + i``).
 * :data:`TUNE_SEEDS` ``[2_000_000, 3_000_000)``: detector / OGG tuning (so a tuned preset is never
   scored on the seeds it was tuned on).
+* :data:`ROLLOUT_SEEDS` ``[3_000_000, 4_000_000)``: the policy's own rollouts (corrector training data).
+* :data:`HELDOUT_SEEDS` ``[4_000_000, 5_000_000)``: the held-out evaluation of the shipped models
+  (``demo``, ``report --shipped``): the shipped run was chosen on the sweep's evaluation seeds, so
+  only these are seeds no stage trained, tuned or selected on.
 
 Demo length: each episode is recorded from reset until the expert's first success plus
 ``tail_steps`` (default 50 = one policy chunk), capped at ``max_steps`` (300).  The experts succeed
@@ -65,6 +69,9 @@ __all__ = [
     "COLLECT_SEEDS",
     "EVAL_SEEDS",
     "TUNE_SEEDS",
+    "ROLLOUT_SEEDS",
+    "HELDOUT_SEEDS",
+    "SEED_RANGES",
     "REPO_ID",
     "FPS",
     "CollectConfig",
@@ -115,6 +122,12 @@ EVAL_SEEDS: Final = SeedRange("eval", 1_000_000, 2_000_000)
 TUNE_SEEDS: Final = SeedRange("tune", 2_000_000, 3_000_000)
 #: The policy's own rollouts, for the corrector's training data (``rollouts`` stage).
 ROLLOUT_SEEDS: Final = SeedRange("rollout", 3_000_000, 4_000_000)
+#: Held-out evaluation of shipped models (``demo``, ``report --shipped``): no stage trains, tunes,
+#: selects or ships on these (the shipped models were chosen on :data:`EVAL_SEEDS`' sweep).
+HELDOUT_SEEDS: Final = SeedRange("heldout", 4_000_000, 5_000_000)
+
+#: Every reserved range; pairwise disjoint (a test checks it).
+SEED_RANGES: Final = (COLLECT_SEEDS, EVAL_SEEDS, TUNE_SEEDS, ROLLOUT_SEEDS, HELDOUT_SEEDS)
 
 
 @dataclass(frozen=True)

@@ -2,11 +2,13 @@
 
 The package ships a trained tiny SmolVLA and its corrector (:data:`SHIPPED`, written by
 :func:`ship` from a finished pipeline run), with the detector preset that run was evaluated with.
-The demo runs paired episodes (the evaluation seeds, the same initial states for every variant) of
-open loop, truncation and truncation + OGG at one horizon, in local worker processes, and prints the
-table of the ``report`` stage::
+The demo runs paired episodes (held-out seeds, :data:`~.collect.HELDOUT_SEEDS`: the same initial
+states for every variant, none seen by any stage that made or chose the models) of open loop,
+truncation and truncation + OGG at one horizon, in local worker processes; episodes end at the
+success. It prints the table of the ``report`` stage, the paired comparisons with open loop (wins,
+losses, 95 % intervals) and a last line saying what those intervals support::
 
-    vlac metaworld demo                        # the shipped default task, 4 episodes per variant
+    vlac metaworld demo                        # the shipped default task, 20 paired episodes per variant
     vlac metaworld demo --task pick-place --episodes 10 --horizon 30
 
 Nothing is downloaded: the policy's tiny VLM is rebuilt offline from ``spec.json``.
@@ -17,16 +19,18 @@ from __future__ import annotations
 import json
 import shutil
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
-from vla_corrector.experiments.metaworld.collect import EVAL_SEEDS
+from vla_corrector.experiments.metaworld.collect import HELDOUT_SEEDS
 from vla_corrector.experiments.metaworld.evaluate import VARIANTS, EvalCell, raise_on_failures, run_cells
+from vla_corrector.experiments.metaworld.paired import paired_rows, paired_table
 from vla_corrector.experiments.metaworld.report import aggregate, markdown_table
 from vla_corrector.experiments.metaworld.tasks import resolve_tasks
 
-__all__ = ["SHIPPED", "Shipped", "ship", "run_demo"]
+__all__ = ["SHIPPED", "DEMO_EPISODES", "Shipped", "ship", "demo_cells", "run_demo", "verdict"]
 
 #: Where the shipped models live inside the package.
 SHIPPED = Path(__file__).parent / "shipped"
@@ -80,47 +84,89 @@ def ship(policy_dir: Path, corrector_dir: Path, provenance: dict[str, Any], pres
     return root
 
 
+#: Paired episodes per variant of the demo: enough that one seed cannot carry the comparison.
+DEMO_EPISODES: Final = 20
+
+
+def demo_cells(models: Shipped, task: str, episodes: int, horizon: int, seed_offset: int = 0) -> list[EvalCell]:
+    """The demo's cells: every variant on ``episodes`` held-out seeds (one cell per episode), checked
+    before any work: ``ValueError`` for ``episodes < 1`` or a horizon outside ``1 ..`` the shipped
+    policy's chunk size."""
+    prov = models.provenance
+    if episodes < 1:
+        raise ValueError(f"episodes: expected >= 1, got {episodes}")
+    chunk = int(json.loads((models.root / "policy" / "spec.json").read_text())["chunk_size"])
+    if not 1 <= horizon <= chunk:
+        raise ValueError(f"horizon: expected 1 to {chunk} (the shipped policy's chunk size), got {horizon}")
+    seeds = HELDOUT_SEEDS.seeds(episodes, seed_offset)
+    return [EvalCell(task=task, horizon=horizon, variant=v, seeds=(s,), policy_dir=str(models.root / "policy"),
+                     corrector_dir=str(models.root / "corrector"), preset=None if v == "open_loop" else models.preset,
+                     eta=float(prov["eta"]), image_size=int(prov["image_size"]),
+                     episode_length=int(prov["episode_length"]), mesh_faces=prov.get("mesh_faces"))
+            for v in VARIANTS for s in seeds]
+
+
 def run_demo(
     task: str | None = None,
-    episodes: int = 4,
+    episodes: int = DEMO_EPISODES,
     horizon: int | None = None,
     *,
     workers: int = 2,
     progress: bool = True,
     shipped: Shipped | None = None,
-) -> list[dict[str, Any]]:
-    """Runs the three variants on ``task`` (default: the shipped one) for ``episodes`` paired episodes at
-    ``horizon`` and returns the report's rows (one per variant)."""
+    seed_offset: int = 0,
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Runs the three variants on ``task`` (default: the shipped one) for ``episodes`` paired episodes on
+    held-out seeds at ``horizon``; returns the report's rows (one per variant) and the paired
+    comparisons against open loop (:func:`~.paired.paired_rows`)."""
     models = shipped or Shipped.load()
     prov = models.provenance
     name = resolve_tasks(task)[0] if task else str(prov["task"])
     h = int(horizon if horizon is not None else prov["horizon"])
-    if episodes < 1:
-        raise ValueError(f"episodes: expected >= 1, got {episodes}")
-    seeds = tuple(EVAL_SEEDS.seeds(episodes, 0))
-    cells = [EvalCell(task=name, horizon=h, variant=v, seeds=(s,), policy_dir=str(models.root / "policy"),
-                      corrector_dir=str(models.root / "corrector"), preset=None if v == "open_loop" else models.preset,
-                      eta=float(prov["eta"]),
-                      image_size=int(prov["image_size"]), episode_length=int(prov["episode_length"]),
-                      mesh_faces=prov.get("mesh_faces"))
-             for v in VARIANTS for s in seeds]
+    cells = demo_cells(models, name, episodes, h, seed_offset)
+    if workers < 1:
+        raise ValueError(f"workers: expected >= 1, got {workers}")
     results = run_cells(cells, workers=workers, progress=progress)
     raise_on_failures(results, "demo", "episode")
-    return aggregate([e for r in results for e in r.episodes])
+    runs = [e for r in results for e in r.episodes]
+    return aggregate(runs), paired_rows(runs, by_task=False)
 
 
-def main_demo(task: str | None, episodes: int, horizon: int | None, workers: int, progress: bool) -> int:
-    """The ``demo`` stage's command: runs :func:`run_demo` and prints the table."""
+def verdict(paired: Sequence[Mapping[str, Any]]) -> str:
+    """The demo's last line: what the paired intervals support, per variant."""
+    parts = []
+    for r in paired:
+        lo, hi = 100 * r["diff_lo"], 100 * r["diff_hi"]
+        if lo > 0:
+            parts.append(f"{r['variant']} gains {100 * r['diff']:+.1f} points [{lo:+.1f}, {hi:+.1f}]")
+        elif hi < 0:
+            parts.append(f"{r['variant']} loses {100 * r['diff']:+.1f} points [{lo:+.1f}, {hi:+.1f}]")
+        else:
+            parts.append(f"{r['variant']} shows no significant change ({100 * r['diff']:+.1f} points [{lo:+.1f}, "
+                         f"{hi:+.1f}], {r['wins']} won / {r['losses']} lost)")
+    return "Verdict (95 % paired intervals): " + "; ".join(parts) + "."
+
+
+def main_demo(task: str | None, episodes: int, horizon: int | None, workers: int, progress: bool,
+              seed_offset: int = 0) -> int:
+    """The ``demo`` stage's command: runs :func:`run_demo` and prints the table, the paired statistics
+    and a last line that says whether the shipped models gain anything here."""
     models = Shipped.load()
     prov = models.provenance
     began = time.perf_counter()
     name = resolve_tasks(task)[0] if task else str(prov["task"])
-    rows = run_demo(name, episodes, horizon, workers=workers, progress=progress, shipped=models)
-    print(f"\nVLA-Corrector vs open loop on {name} at H = {rows[0]['horizon']}: "
-          f"{episodes} paired episode(s) per variant, {prov['episode_length']} steps each, "
-          f"detector {Path(models.preset).name}, eta {prov['eta']} ({time.perf_counter() - began:.0f} s)\n")
+    rows, paired = run_demo(name, episodes, horizon, workers=workers, progress=progress, shipped=models,
+                            seed_offset=seed_offset)
+    first = HELDOUT_SEEDS.start + seed_offset
+    print(f"\nVLA-Corrector vs open loop on {name} at H = {rows[0]['horizon']}: {episodes} paired episode(s) per "
+          f"variant on held-out seeds {first}..{first + episodes - 1}, ending at the success (at most "
+          f"{prov['episode_length']} steps), detector {Path(models.preset).name}, eta {prov['eta']} "
+          f"({time.perf_counter() - began:.0f} s)\n")
     print(markdown_table(rows))
+    print("\nPaired against open loop (the same seeds):\n")
+    print(paired_table(paired))
     run = ", ".join(f"{stage} {key}" for stage, key in prov.get("run", {}).items()) or "unknown"
-    print(f"\nShipped policy and corrector: {models.root} (from the pipeline run {run}; the full sweep: "
-          "docs/results.md)")
+    print(f"\nShipped policy and corrector: {models.root} (from the pipeline run {run}; held-out evaluation: "
+          "docs/heldout/results.md)")
+    print(verdict(paired))
     return 0

@@ -8,7 +8,16 @@ ablation):
 
 - ``open_loop``: a fixed horizon ``H``, no monitor (the baseline);
 - ``truncation``: the monitor truncates a stale chunk on an Interrupt; the replan is unguided;
-- ``truncation_ogg``: the same, and the replan after each Interrupt is guided by OGG (``eta``).
+- ``truncation_ogg``: the same, and the replan after each Interrupt is guided by OGG (``eta``);
+- ``oracle_trigger`` and ``oracle_trigger_ogg`` (disturbed cells only; the upper bound of detection):
+  the detector runs muted (it scores every step but never fires), and one Interrupt comes exactly when
+  the disturbance happens (:meth:`~vla_corrector.AdaptiveHorizonExecutor.interrupt` after the step the
+  jump came before, so the replan sees the first observation after it), then the same replan as the
+  two above, plain or guided.
+
+Episodes end at the success (the paper's and MetaWorld's protocol), or after ``episode_length`` steps;
+``full_length=True`` runs every episode its full length (the earlier mode: calls after the success
+counted, the detector sees the arm standing still).
 
 Pairing: episode ``i`` of every variant and horizon starts from the same initial state (the env seed
 ``EVAL_SEEDS.start + offset + i``) with the same policy noise stream (``torch.manual_seed`` of that seed
@@ -23,6 +32,8 @@ silently missing.
 from __future__ import annotations
 
 import functools
+import json
+import math
 import os
 import time
 import traceback
@@ -34,11 +45,24 @@ from typing import Any, Final, TypeVar
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["VARIANTS", "EvalCell", "CellResult", "config_from_dict", "detector_config", "policy_state_layout",
-           "preset_identity", "run_cell", "run_episode", "run_cells", "process_map", "raise_on_failures", "trace_key"]
+__all__ = ["VARIANTS", "ORACLE_VARIANTS", "ALL_VARIANTS", "GUIDED_VARIANTS", "EvalCell", "make_executor", "muted", "CellResult", "config_from_dict", "detector_config", "policy_state_layout",
+           "preset_identity", "run_cell", "run_episode", "run_cells", "run_cached_cells", "process_map", "raise_on_failures", "trace_key"]
 
 #: The variants of the ablation, in report order.
 VARIANTS: Final = ("open_loop", "truncation", "truncation_ogg")
+
+#: The upper-bound variants: an Interrupt exactly at the disturbance, detector muted (disturbed cells only).
+ORACLE_VARIANTS: Final = ("oracle_trigger", "oracle_trigger_ogg")
+
+#: Every variant a cell can run, in report order.
+ALL_VARIANTS: Final = (*VARIANTS, *ORACLE_VARIANTS)
+
+#: The variants whose replans are guided by OGG.
+GUIDED_VARIANTS: Final = ("truncation_ogg", "oracle_trigger_ogg")
+
+#: The ``patience`` of the muted detector of the oracle variants: no episode is this long, so the
+#: counter never reaches it (the jump and hard rules are off too).
+MUTED_PATIENCE: Final = 1_000_000_000
 
 
 @dataclass(frozen=True)
@@ -56,10 +80,13 @@ class EvalCell:
         preset: ``None`` for ``open_loop`` (no detector; so its cells do not depend on the preset); else
             the detector preset, ``"paper"`` or ``"reference_eval"``, or a path to a JSON file of
             ``DetectorConfig`` keywords.
-        eta: OGG strength (``truncation_ogg`` only).
+        eta: OGG strength (:data:`GUIDED_VARIANTS` only).
         image_size, episode_length, mesh_faces: the env's (as the policy was trained).
         disturbance: one of :data:`~.disturb.KINDS` (None: undisturbed), fired once per episode by
             task phase (:class:`~.disturb.Disturbance`).
+        full_length: run every episode ``episode_length`` steps (False: it ends at the success).
+        shift, near, moved: the disturbance's least jump and phase thresholds, metres
+            (:class:`~.disturb.Disturbance`; the suite's defaults).
     """
 
     task: str
@@ -74,10 +101,20 @@ class EvalCell:
     episode_length: int = 300
     disturbance: str | None = None
     mesh_faces: int | None = None
+    full_length: bool = False
+    shift: float = 0.05
+    near: float = 0.05
+    moved: float = 0.02
 
     def __post_init__(self) -> None:
-        if self.variant not in VARIANTS:
-            raise ValueError(f"variant: expected one of {VARIANTS}, got {self.variant!r}")
+        if self.variant not in ALL_VARIANTS:
+            raise ValueError(f"variant: expected one of {ALL_VARIANTS}, got {self.variant!r}")
+        if self.variant in ORACLE_VARIANTS and self.disturbance is None:
+            raise ValueError(f"variant: {self.variant} needs a disturbance (its Interrupt comes at the jump)")
+        for name in ("shift", "near", "moved"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: expected a finite distance > 0 in metres, got {value!r}")
         if self.horizon < 1:
             raise ValueError(f"horizon: expected >= 1, got {self.horizon}")
         if not self.seeds:
@@ -95,10 +132,15 @@ class EvalCell:
 
     @property
     def key(self) -> str:
-        """A readable, unique name: ``task/H10/truncation_ogg/eta1/seeds1000000-1000009``."""
-        eta = f"/eta{self.eta:g}" if self.variant == "truncation_ogg" else ""
+        """A readable, unique name: ``task/H10/truncation_ogg/eta1/seeds1000000-1000009`` (with
+        ``/full`` for full-length episodes and the disturbance's options where they are not the
+        defaults)."""
+        eta = f"/eta{self.eta:g}" if self.variant in GUIDED_VARIANTS else ""
         dist = f"/{self.disturbance}" if self.disturbance else ""
-        return f"{self.task}/H{self.horizon}/{self.variant}{eta}{dist}/seeds{self.seeds[0]}-{self.seeds[-1]}"
+        if self.disturbance and (self.shift, self.near, self.moved) != (0.05, 0.05, 0.02):
+            dist += f"-shift{self.shift:g}-near{self.near:g}-moved{self.moved:g}"
+        full = "/full" if self.full_length else ""
+        return f"{self.task}/H{self.horizon}/{self.variant}{eta}{dist}{full}/seeds{self.seeds[0]}-{self.seeds[-1]}"
 
 
 @dataclass
@@ -184,6 +226,38 @@ def policy_state_layout(adapter: Any) -> str:
     return state_layout_for_dim(int(feature.shape[0]))
 
 
+def muted(config: Any) -> Any:
+    """``config`` with its detector muted: every score is still computed and smoothed, but no rule can
+    fire (``patience`` :data:`MUTED_PATIENCE`, no jump or hard rule). The oracle variants' monitor."""
+    from vla_corrector.experiments.metaworld.tune import config_to_dict
+
+    options = config_to_dict(config) | {"patience": MUTED_PATIENCE, "jump_trigger": None, "hard_retrigger": None}
+    return config_from_dict(options)
+
+
+def make_executor(cell: EvalCell, adapter: Any, corrector: Any) -> Any:
+    """The :class:`~vla_corrector.AdaptiveHorizonExecutor` of ``cell``'s variant."""
+    import vla_corrector as vc
+
+    if cell.horizon > adapter.chunk_size:
+        raise ValueError(f"horizon {cell.horizon} exceeds the policy's chunk size {adapter.chunk_size}")
+    if cell.variant == "open_loop":
+        return vc.AdaptiveHorizonExecutor(adapter, horizon=cell.horizon)
+    if corrector is None:
+        raise ValueError(f"variant {cell.variant} needs a corrector")
+    ogg = vc.OggSchedule(eta=cell.eta) if cell.variant in GUIDED_VARIANTS else None
+    config = detector_config(str(cell.preset))
+    if cell.variant in ORACLE_VARIANTS:
+        config = muted(config)
+    return vc.AdaptiveHorizonExecutor(adapter, horizon=cell.horizon, corrector=corrector, config=config, ogg=ogg)
+
+
+#: The per-step columns of an episode's trace: the executor's, then the task phase after the step
+#: (finger-centre to object and object to goal distances, metres).
+TRACE_COLUMNS: Final = ("score", "smoothed", "t_on", "t_off", "interrupt", "calls", "guided")
+PHASE_COLUMNS: Final = ("gripper_obj_dist", "obj_goal_dist")
+
+
 def run_episode(
     cell: EvalCell,
     seed: int,
@@ -191,36 +265,41 @@ def run_episode(
     adapter: Any,
     corrector: Any,
 ) -> tuple[dict[str, Any], dict[str, npt.NDArray[Any]]]:
-    """One full-length episode of ``cell`` from env seed ``seed``: ``(result, trace columns)``.
+    """One episode of ``cell`` from env seed ``seed``: ``(result, trace columns)``. It ends at the
+    first success (or after ``episode_length`` steps; always the latter with ``cell.full_length``).
 
     With ``cell.disturbance``, its :class:`~.disturb.Disturbance` runs before every step and fires
-    once, at the task phase (the same jump for every variant and horizon of ``seed``)."""
+    once, at the task phase (the same jump for every variant and horizon of ``seed``). The oracle
+    variants call ``executor.interrupt()`` after the step the jump came before, so their replan is made
+    on the first observation whose state and frame both show the jump."""
     import torch
 
-    import vla_corrector as vc
     from vla_corrector.experiments.metaworld.disturb import Disturbance
 
-    if cell.horizon > adapter.chunk_size:
-        raise ValueError(f"horizon {cell.horizon} exceeds the policy's chunk size {adapter.chunk_size}")
-    if cell.variant == "open_loop":
-        executor = vc.AdaptiveHorizonExecutor(adapter, horizon=cell.horizon)
-    else:
-        if corrector is None:
-            raise ValueError(f"variant {cell.variant} needs a corrector")
-        ogg = vc.OggSchedule(eta=cell.eta) if cell.variant == "truncation_ogg" else None
-        executor = vc.AdaptiveHorizonExecutor(adapter, horizon=cell.horizon, corrector=corrector,
-                                              config=detector_config(str(cell.preset)), ogg=ogg)
-    disturb = Disturbance(cell.disturbance, seed) if cell.disturbance is not None else None
+    executor = make_executor(cell, adapter, corrector)
+    disturb = (Disturbance(cell.disturbance, seed, near=cell.near, moved=cell.moved, shift=cell.shift)
+               if cell.disturbance is not None else None)
+    oracle = cell.variant in ORACLE_VARIANTS
     torch.manual_seed(seed)
     obs, _ = env.reset(seed)
     frames = env.timing.frames
     began = time.perf_counter()
     truncated = False
-    while not truncated:
+    phase: dict[str, list[float]] = {name: [] for name in PHASE_COLUMNS}
+    interrupted = False
+    while not truncated and (cell.full_length or not env.ever_succeeded):
         if disturb is not None:
             disturb(env, env.steps)
         action = executor.select_action(obs)
         obs, _, _, truncated, _ = env.step(action)
+        signals = env.phase()
+        phase["gripper_obj_dist"].append(signals.gripper_obj_dist)
+        phase["obj_goal_dist"].append(signals.obj_goal_dist)
+        if oracle and not interrupted and disturb is not None and disturb.fired_at is not None:
+            # The jump came before this step's action; the observation after it is the first whose
+            # state shows the moved object or goal: the oracle's replan is made on it.
+            executor.interrupt()
+            interrupted = True
     wall = time.perf_counter() - began
     summary = executor.summary(success=env.ever_succeeded)
     trace = executor.trace.to_numpy()
@@ -230,17 +309,24 @@ def run_episode(
         "task": cell.task,
         "horizon": cell.horizon,
         "variant": cell.variant,
-        "eta": cell.eta if cell.variant == "truncation_ogg" else None,
+        "eta": cell.eta if cell.variant in GUIDED_VARIANTS else None,
         "preset": cell.preset,
         "disturbance": cell.disturbance,
         "disturbed_at": disturb.fired_at if disturb is not None else None,
+        "jump_m": (float(np.linalg.norm(np.subtract(disturb.after, disturb.before)[:2]))
+                   if disturb is not None and disturb.fired_at is not None else None),
+        "shift": cell.shift if disturb is not None else None,
+        "near": cell.near if disturb is not None else None,
+        "moved": cell.moved if disturb is not None else None,
         "seed": seed,
         "success": bool(env.ever_succeeded),
         "success_step": env.success_step,
+        "full_length": cell.full_length,
         "steps": summary.steps,
         "calls": summary.calls,
         "guided_calls": summary.guided_calls,
         "interrupts": summary.interrupts,
+        "interrupt_steps": list(summary.interrupt_steps),
         "recoveries": summary.recoveries,
         "recovery_rate": summary.recovery_rate,
         "realized_horizons": list(summary.realized_horizons),
@@ -251,7 +337,8 @@ def run_episode(
         "ms_per_guided_call": float(np.median(guided["policy_ms"] + guided["guidance_ms"])) if len(guided) else None,
         "wall_s": wall,
     }
-    columns = {name: trace[name] for name in ("score", "smoothed", "t_on", "t_off", "interrupt", "calls", "guided")}
+    columns = {name: trace[name] for name in TRACE_COLUMNS}
+    columns |= {name: np.asarray(values, dtype=np.float32) for name, values in phase.items()}
     return result, columns
 
 
@@ -418,3 +505,55 @@ def cell_to_dict(cell: EvalCell) -> dict[str, Any]:
     out = omit_added_defaults(asdict(cell))
     out["seeds"] = list(cell.seeds)
     return out
+
+
+def run_cached_cells(cells: Sequence[EvalCell], cell_dir: Path, upstream: Sequence[str], out: Path, *, workers: int,
+                     ray_address: str | None, progress: bool, stage: str) -> dict[str, Any]:
+    """Runs the ``cells`` not yet in ``cell_dir`` (one JSON file per finished cell, named by the cell
+    and the ``upstream`` keys of the models it ran, so an interrupted run resumes where it stopped) and
+    writes ``episodes.jsonl`` (one line per episode, with its ``cell`` key), ``traces.npz`` (every trace
+    column, :func:`trace_key`) and ``cells.json`` (every cell's status) to ``out``. ``RuntimeError``
+    naming the first failed cell after the retries; returns ``{"cells", "episodes", "ran"}``."""
+    from vla_corrector.experiments.metaworld.stages import fingerprint
+
+    cell_dir.mkdir(parents=True, exist_ok=True)
+
+    def cell_file(cell: EvalCell) -> Path:
+        ident = {k: v for k, v in cell_to_dict(cell).items() if k not in ("policy_dir", "corrector_dir")}
+        ident["preset"] = preset_identity(cell.preset)
+        return cell_dir / f"{fingerprint({'cell': ident, 'upstream': list(upstream)})}.json"
+
+    def store(result: CellResult) -> None:
+        if result.error is None:
+            payload = {"cell": cell_to_dict(result.cell), "episodes": result.episodes, "seconds": result.seconds,
+                       "attempts": result.attempts,
+                       "traces": [{k: v.tolist() for k, v in t.items()} for t in result.traces]}
+            cell_file(result.cell).write_text(json.dumps(payload))
+
+    todo = [c for c in cells if not cell_file(c).is_file()]
+    fresh = {r.cell: r for r in run_cells(todo, workers=workers, ray_address=ray_address, progress=progress,
+                                          on_result=store)}
+    statuses, episodes, traces = [], [], {}
+    for cell in cells:
+        result = fresh.get(cell)
+        if result is not None and result.error is not None:
+            statuses.append({"cell": cell.key, "status": "failed", "error": result.error, "attempts": result.attempts})
+            continue
+        payload = json.loads(cell_file(cell).read_text())
+        statuses.append({"cell": cell.key, "status": "done", "seconds": payload["seconds"],
+                         "attempts": payload["attempts"], "reused": result is None})
+        for ep, tr in zip(payload["episodes"], payload["traces"], strict=True):
+            record = ep | {"cell": cell.key}
+            episodes.append(record)
+            for col, values in tr.items():
+                traces[trace_key(record, col)] = np.asarray(values)
+    with open(out / "episodes.jsonl", "w") as f:
+        for ep in episodes:
+            f.write(json.dumps(ep) + "\n")
+    np.savez_compressed(out / "traces.npz", **traces)  # type: ignore[arg-type]  # numpy types **kwds as allow_pickle
+    (out / "cells.json").write_text(json.dumps(statuses, indent=1))
+    failed = [s for s in statuses if s["status"] == "failed"]
+    if failed:
+        raise RuntimeError(f"{stage}: {len(failed)} of {len(cells)} cells failed after retries; first: "
+                           f"{failed[0]['cell']}\n{failed[0]['error']}")
+    return {"cells": len(cells), "episodes": len(episodes), "ran": len(todo)}

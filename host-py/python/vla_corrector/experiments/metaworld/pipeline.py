@@ -19,7 +19,6 @@ depends on it. :class:`PipelineConfig` holds every parameter with its default.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -28,15 +27,13 @@ from typing import Any
 from vla_corrector.experiments.metaworld.disturb import DISTURBABLE_TASKS, KINDS, TASKS_OF
 from vla_corrector.experiments.metaworld.collect import EVAL_SEEDS, CollectConfig, open_dataset, run_collect
 from vla_corrector.experiments.metaworld.evaluate import (
+    ORACLE_VARIANTS,
     VARIANTS,
-    CellResult,
     EvalCell,
-    cell_to_dict,
     preset_identity,
-    run_cells,
-    trace_key,
+    run_cached_cells,
 )
-from vla_corrector.experiments.metaworld.stages import StageResult, fingerprint, omit_added_defaults, run_stage
+from vla_corrector.experiments.metaworld.stages import StageResult, omit_added_defaults, run_stage
 
 __all__ = [
     "PolicyParams",
@@ -97,7 +94,9 @@ class EvalParams:
     """``eval``: the sweep. ``episodes`` per (task, horizon, variant), in cells of ``block`` episodes;
     ``etas`` for OGG at ``eta_horizon`` (the first is used at every horizon). The disturbance suite runs
     each of ``disturbances`` on the tasks of ``disturbance_tasks`` that are in the task set, at
-    ``disturbance_horizons``, every variant, the same paired seeds."""
+    ``disturbance_horizons``, every variant (and, with ``oracle``, the oracle-trigger variants), the
+    same paired seeds. Episodes end at the success unless ``full_length``; ``shift``, ``near`` and
+    ``moved`` are the disturbances' least jump and phase thresholds (:class:`~.disturb.Disturbance`)."""
 
     horizons: tuple[int, ...] = (10, 20, 30, 40, 50)
     variants: tuple[str, ...] = VARIANTS
@@ -111,6 +110,11 @@ class EvalParams:
     disturbances: tuple[str, ...] = KINDS
     disturbance_tasks: tuple[str, ...] = DISTURBABLE_TASKS
     disturbance_horizons: tuple[int, ...] = (10, 30, 50)
+    oracle: bool = False
+    full_length: bool = False
+    shift: float = 0.05
+    near: float = 0.05
+    moved: float = 0.02
 
 
 @dataclass(frozen=True)
@@ -248,10 +252,12 @@ def eval_cells(cfg: PipelineConfig, policy_dir: Path, corrector_dir: Path, tasks
     for disturbance in e.disturbances:
         for task in (t for t in task_set if t in e.disturbance_tasks and t in TASKS_OF[disturbance]):
             for horizon in e.disturbance_horizons:
-                runs.extend((task, horizon, variant, e.etas[0], disturbance) for variant in e.variants)
+                variants = (*e.variants, *ORACLE_VARIANTS) if e.oracle else e.variants
+                runs.extend((task, horizon, variant, e.etas[0], disturbance) for variant in variants)
     return [EvalCell(task=task, horizon=horizon, variant=variant, seeds=block, policy_dir=str(policy_dir),
                      corrector_dir=str(corrector_dir), preset=None if variant == "open_loop" else e.preset, eta=eta,
-                     disturbance=disturbance, **cfg.cell_env())
+                     disturbance=disturbance, full_length=e.full_length, shift=e.shift, near=e.near, moved=e.moved,
+                     **cfg.cell_env())
             for task, horizon, variant, eta, disturbance in runs for block in blocks]
 
 
@@ -267,59 +273,18 @@ def run_eval(
     """The cached ``eval`` stage: ``episodes.jsonl`` (one line per episode), ``traces.npz`` (per-step
     score, thresholds and events of every episode) and ``cells.json`` (every cell with its status).
     Finished cells are kept in ``<workdir>/eval-cells/`` across interrupted runs."""
-    import numpy as np
-
     workdir = Path(workdir)
     policy = run_train_policy(workdir, cfg, progress=progress)
     corrector = run_train_corrector(workdir, cfg, progress=progress)
     upstream = {"train-policy": policy, "train-corrector": corrector}
     cell_dir = workdir / "eval-cells"
-    cell_dir.mkdir(parents=True, exist_ok=True)
-
-    def cell_file(cell: EvalCell) -> Path:
-        ident = {k: v for k, v in cell_to_dict(cell).items() if k not in ("policy_dir", "corrector_dir")}
-        ident["preset"] = preset_identity(cell.preset)
-        return cell_dir / f"{fingerprint({'cell': ident, 'upstream': [policy.key, corrector.key]})}.json"
-
-    def store(result: CellResult) -> None:
-        if result.error is None:
-            payload = {"cell": cell_to_dict(result.cell), "episodes": result.episodes, "seconds": result.seconds,
-                       "attempts": result.attempts,
-                       "traces": [{k: v.tolist() for k, v in t.items()} for t in result.traces]}
-            cell_file(result.cell).write_text(json.dumps(payload))
 
     def work(out: Path) -> dict[str, Any]:
         cells = eval_cells(cfg, policy.path, corrector.path)
-        todo = [c for c in cells if not cell_file(c).is_file()]
         began = time.perf_counter()
-        fresh = {r.cell: r for r in run_cells(todo, workers=workers, ray_address=ray_address, progress=progress,
-                                              on_result=store)}
-        statuses, episodes, traces = [], [], {}
-        for cell in cells:
-            result = fresh.get(cell)
-            if result is not None and result.error is not None:
-                statuses.append({"cell": cell.key, "status": "failed", "error": result.error,
-                                 "attempts": result.attempts})
-                continue
-            payload = json.loads(cell_file(cell).read_text())
-            statuses.append({"cell": cell.key, "status": "done", "seconds": payload["seconds"],
-                             "attempts": payload["attempts"], "reused": result is None})
-            for ep, tr in zip(payload["episodes"], payload["traces"], strict=True):
-                record = ep | {"cell": cell.key}
-                episodes.append(record)
-                for col, values in tr.items():
-                    traces[trace_key(record, col)] = np.asarray(values)
-        with open(out / "episodes.jsonl", "w") as f:
-            for ep in episodes:
-                f.write(json.dumps(ep) + "\n")
-        np.savez_compressed(out / "traces.npz", **traces)  # type: ignore[arg-type]  # numpy types **kwds as allow_pickle
-        (out / "cells.json").write_text(json.dumps(statuses, indent=1))
-        failed = [s for s in statuses if s["status"] == "failed"]
-        if failed:
-            raise RuntimeError(f"eval: {len(failed)} of {len(cells)} cells failed after retries; first: "
-                               f"{failed[0]['cell']}\n{failed[0]['error']}")
-        return {"cells": len(cells), "episodes": len(episodes), "ran": len(todo),
-                "seconds": time.perf_counter() - began}
+        ran = run_cached_cells(cells, cell_dir, [policy.key, corrector.key], out, workers=workers,
+                               ray_address=ray_address, progress=progress, stage="eval")
+        return ran | {"seconds": time.perf_counter() - began}
 
     params = asdict(cfg.eval) | {"tasks": list(cfg.collect.tasks), "preset": preset_identity(cfg.eval.preset)}
     return run_stage(workdir, "eval", params, work, upstream=upstream, force=force)
@@ -327,14 +292,15 @@ def run_eval(
 
 def smoke_config(tasks: tuple[str, ...] = ("push-v3",)) -> PipelineConfig:
     """A pipeline that runs end to end in minutes (the CI smoke run): one task, a few demos, a short
-    training, two horizons, one paired episode per variant, and both disturbances at one horizon."""
+    training, two horizons, one paired episode per variant, and both disturbances at one horizon with the
+    oracle-trigger variants."""
     return PipelineConfig(
         collect=CollectConfig(tasks=tasks, episodes=3, image_size=32, max_steps=150, tail_steps=20),
         policy=PolicyParams(chunk_size=20, num_steps=4, vision_width=32, text_width=32, steps=40, batch_size=16,
                             warmup=5),
         corrector=CorrectorParams(k=5, widths=(64, 64), action_embed_dim=16, epochs=3, batch_size=64),
         eval=EvalParams(horizons=(10, 20), episodes=1, block=1, etas=(1.0,), eta_horizon=20, episode_length=60,
-                        disturbance_horizons=(20,)),
+                        disturbance_horizons=(20,), oracle=True),
     )
 
 

@@ -36,7 +36,10 @@ import numpy as np
 
 from vla_corrector.experiments.metaworld.disturb import DETECTION_STEPS
 from vla_corrector.experiments.metaworld.env import STATE_NAMES
-from vla_corrector.experiments.metaworld.evaluate import VARIANTS, trace_key
+from vla_corrector.experiments.metaworld.evaluate import ALL_VARIANTS, VARIANTS, trace_key
+from vla_corrector.experiments.metaworld.detection import detection_summary
+from vla_corrector.experiments.metaworld.paired import paired_rows
+from vla_corrector.experiments.metaworld.sections import detection_section, limits_section, oracle_section, paired_section
 from vla_corrector.experiments.metaworld.stages import StageResult, cpu_model, run_stage
 
 __all__ = ["aggregate", "markdown_table", "run_report", "tune_run", "PAPER"]
@@ -109,7 +112,7 @@ def aggregate(episodes: Sequence[Mapping[str, Any]], by_task: bool = False) -> l
         key = (e.get("disturbance") or "", e["task"] if by_task else "all", e["horizon"], e["variant"], e["eta"])
         groups[key].append(e)
     rows = []
-    order = {v: i for i, v in enumerate(VARIANTS)}
+    order = {v: i for i, v in enumerate(ALL_VARIANTS)}
     for (dist, task, horizon, variant, eta), eps in sorted(
             groups.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2], order[kv[0][3]], kv[0][4] or 0)):
         rows.append({"disturbance": dist or None, "task": task, "horizon": horizon, "variant": variant, "eta": eta}
@@ -495,10 +498,16 @@ def build_report(eval_dir: Path, out: Path, stage_times: Mapping[str, Any], comm
     all_rows = aggregate(episodes)
     per_task = aggregate(episodes, by_task=True)
     diagnosis = diagnose(episodes, traces, policy_loss, fit)
+    paired = paired_rows(episodes)
+    detection = detection_summary(episodes, traces)
     _write_csv(out / "summary.csv", all_rows)
+    if paired:
+        _write_csv(out / "paired.csv", paired)
     _write_csv(out / "per_task.csv", per_task)
     (out / "summary.json").write_text(json.dumps({"rows": all_rows, "per_task": per_task, "stages": stage_times,
-                                                  "diagnosis": diagnosis}, indent=1, default=str))
+                                                  "diagnosis": diagnosis, "paired": paired,
+                                                  "detection": {k: v for k, v in detection.items() if k != "samples"}},
+                                                 indent=1, default=str))
     rows = [r for r in all_rows if r["disturbance"] is None]
     disturbed = [r for r in all_rows if r["disturbance"] is not None]
     plain = [e for e in episodes if e.get("disturbance") is None]
@@ -525,15 +534,22 @@ preset: {_preset_line(episodes)}.
 horizon, `(succ/calls) / (succ_base/calls_base) - 1` (`-` when the baseline never succeeds); recovery is
 the share of interrupts followed within 10 steps by `e < T_off`.
 
-Every episode runs its full length, so the calls above include those made after a success. The paper's
-episodes end earlier: its open-loop calls (20.41, 7.97 and 5.15 at H = 10, 30 and 50) are no one
-episode length divided by H. The same episodes with each one's calls counted up to its success:
+Episodes end at the success unless the sweep ran them full length (`--full-length`); then the calls
+above include those made after it. The same episodes with each one's calls counted up to its success:
 
 {to_success_table(rows)}
 
 ## What changes the outcome here
 
 {_diagnosis_text(diagnosis)}
+
+## Paired comparisons against open loop
+
+{paired_section(episodes, paired)}
+
+## Detection
+
+{detection_section(episodes, traces, out, detection)}
 
 ## The paper's numbers (SPEC section 6: pi0.5 on MetaWorld, chunk 50)
 
@@ -579,6 +595,12 @@ it; `goal-after-grasp`: the goal jumps once the object is held or pushed; `vla_c
 {sections}
 
 ![disturbance suite](disturbances.png)
+
+### Upper bound: the oracle trigger
+
+{oracle_section(episodes, paired) or 'Not run (the sweep\'s `--oracle` is off).'}
+
+{limits_section(paired, detection)}
 """
     (out / "results.md").write_text(text)
     return {"rows": len(rows), "episodes": len(episodes), "tasks": tasks}
@@ -620,9 +642,9 @@ def run_report(workdir: str | Path, cfg: Any, *, workers: int = 2, ray_address: 
                             policy_loss, fit, cfg.collect.state)
 
     # version 2: the diagnosis section and the `fit` stage; 3: a tune run's preset described, its time listed;
-    # 4: the policy's state layout named.
+    # 4: the policy's state layout named; 5: paired statistics, detection metrics, the oracle bound.
     result = run_stage(workdir, "report", {"command": command}, work, upstream={"eval": evaluated, "fit": runs["fit"]},
-                       version="4", force=force)
+                       version="5", force=force)
     if docs is not None:
         target = Path(docs)
         target.mkdir(parents=True, exist_ok=True)

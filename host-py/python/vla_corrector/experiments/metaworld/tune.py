@@ -253,6 +253,13 @@ def _plot(candidates: Sequence[Candidate], chosen: Candidate, base: Candidate, b
     fig.savefig(path, dpi=120)
 
 
+def tune_seeds(params: TuneParams) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """The seeds of the undisturbed and of the disturbed tuning episodes: consecutive blocks of
+    :data:`~.collect.TUNE_SEEDS`, disjoint from each other and from every other stage's."""
+    return (tuple(TUNE_SEEDS.seeds(params.episodes, 0)),
+            tuple(TUNE_SEEDS.seeds(params.disturbed_episodes, params.episodes)))
+
+
 def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int = 2, progress: bool = True,
              force: bool = False) -> StageResult:
     """The cached ``tune`` stage (after ``train-corrector``): ``preset.json``, ``candidates.json``,
@@ -268,15 +275,15 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
         base_options = config_to_dict(base)
         observe = out / "observe.json"
         observe.write_text(json.dumps(base_options | {"floor": OBSERVE_FLOOR}, indent=1) + "\n")
-        plain = tuple(TUNE_SEEDS.seeds(params.episodes, 0))
-        shaken = tuple(TUNE_SEEDS.seeds(params.disturbed_episodes, params.episodes))
+        plain, shaken = tune_seeds(params)
         runs = [(task, None, plain) for task in cfg.collect.tasks]
         if shaken:
             runs += [(task, kind, shaken) for kind in cfg.eval.disturbances for task in cfg.collect.tasks
                      if task in cfg.eval.disturbance_tasks and task in TASKS_OF[kind]]
         cells = [EvalCell(task=task, horizon=params.horizon, variant="truncation", seeds=seeds,
                           policy_dir=str(policy.path), corrector_dir=str(corrector.path), preset=str(observe),
-                          disturbance=kind, **cfg.cell_env())
+                          # full length: the calibration replays equal-length score streams
+                          disturbance=kind, full_length=True, **cfg.cell_env())
                  for task, kind, seeds in runs]
         began = time.perf_counter()
         results = run_cells(cells, workers=workers, progress=progress)

@@ -1,0 +1,211 @@
+"""``vlac metaworld report --shipped``: the held-out evaluation of the shipped models.
+
+The shipped policy, corrector and detector preset (:mod:`.demo`) were chosen on the pipeline sweep's
+evaluation seeds, so their honest numbers come from seeds nothing saw: :data:`~.collect.HELDOUT_SEEDS`
+(from ``--seed-offset``). Per task and disturbance (undisturbed, ``object-at-grasp``,
+``goal-after-grasp``) at each horizon: open loop, truncation, truncation + OGG and, on the disturbed
+cells, the two oracle-trigger bounds; paired episodes ending at the success. ``results.md`` has the
+outcome tables, the paired statistics, the detection metrics, the oracle bound and what limits the
+gain (:mod:`.sections`), every number read from the run::
+
+    vlac metaworld report --shipped --workdir /tmp/heldout --docs docs/heldout          # the full run
+    vlac metaworld report --shipped --smoke --workdir /tmp/heldout-smoke                 # CI's smoke
+
+Finished cells are kept in ``<workdir>/heldout-cells/``, so an interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from vla_corrector.experiments.metaworld.collect import HELDOUT_SEEDS
+from vla_corrector.experiments.metaworld.disturb import KINDS, TASKS_OF
+from vla_corrector.experiments.metaworld.evaluate import ORACLE_VARIANTS, VARIANTS, EvalCell, run_cached_cells
+
+__all__ = ["HeldoutParams", "SMOKE", "heldout_cells", "run_heldout"]
+
+#: The tasks of the held-out run: the three whose objects the disturbance suite can move.
+TASKS = ("push-wall-v3", "push-v3", "pick-place-v3")
+
+
+@dataclass(frozen=True)
+class HeldoutParams:
+    """What the held-out run evaluates (every field is in its stage key).
+
+    Attributes:
+        tasks: MetaWorld tasks.
+        horizons: action horizons ``H``.
+        episodes: paired episodes per (task, horizon, disturbance, variant).
+        seed_offset: the first seed is ``HELDOUT_SEEDS.start + seed_offset``.
+        disturbances: the suite's kinds run on every task that has them (besides undisturbed).
+        oracle: also run the oracle-trigger variants on the disturbed cells.
+        block: episodes per cell (a unit of work).
+        episode_length: the most steps of an episode (it ends at the success unless ``full_length``).
+        full_length: run every episode ``episode_length`` steps.
+        shift, near, moved: the disturbances' least jump and phase thresholds, metres.
+    """
+
+    tasks: tuple[str, ...] = TASKS
+    horizons: tuple[int, ...] = (50,)
+    episodes: int = 30
+    seed_offset: int = 0
+    disturbances: tuple[str, ...] = KINDS
+    oracle: bool = True
+    block: int = 5
+    episode_length: int = 300
+    full_length: bool = False
+    shift: float = 0.05
+    near: float = 0.05
+    moved: float = 0.02
+    variants: tuple[str, ...] = VARIANTS
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1 or self.block < 1:
+            raise ValueError(f"episodes / block: expected >= 1, got {self.episodes} / {self.block}")
+        for kind in self.disturbances:
+            if kind not in KINDS:
+                raise ValueError(f"disturbances: expected kinds of {KINDS}, got {kind!r}")
+        HELDOUT_SEEDS.seeds(self.episodes, self.seed_offset)  # ValueError when they leave the range
+
+
+#: CI's smoke run: one task, 2 pairs, both disturbances with the oracle, short episodes.
+SMOKE = HeldoutParams(tasks=("push-v3",), horizons=(50,), episodes=2, block=2, episode_length=60)
+
+
+def heldout_cells(models: Any, params: HeldoutParams) -> list[EvalCell]:
+    """The cells of ``params`` on the shipped ``models`` (:class:`~.demo.Shipped`)."""
+    prov = models.provenance
+    seeds = HELDOUT_SEEDS.seeds(params.episodes, params.seed_offset)
+    blocks = [tuple(seeds[i:i + params.block]) for i in range(0, len(seeds), params.block)]
+    runs: list[tuple[str, int, str, str | None]] = []
+    for task in params.tasks:
+        for horizon in params.horizons:
+            runs += [(task, horizon, v, None) for v in params.variants]
+            for kind in params.disturbances:
+                if task in TASKS_OF[kind]:
+                    extra = ORACLE_VARIANTS if params.oracle else ()
+                    runs += [(task, horizon, v, kind) for v in (*params.variants, *extra)]
+    return [EvalCell(task=task, horizon=h, variant=v, seeds=block, policy_dir=str(models.root / "policy"),
+                     corrector_dir=str(models.root / "corrector"), preset=None if v == "open_loop" else models.preset,
+                     eta=float(prov["eta"]), image_size=int(prov["image_size"]), episode_length=params.episode_length,
+                     mesh_faces=prov.get("mesh_faces"), disturbance=kind, full_length=params.full_length,
+                     shift=params.shift, near=params.near, moved=params.moved)
+            for task, h, v, kind in runs for block in blocks]
+
+
+def _models_key(models: Any) -> str:
+    """A fingerprint of the shipped files (so other models are another run)."""
+    digest = hashlib.sha256()
+    for path in sorted(p for p in Path(models.root).rglob("*") if p.is_file()):
+        digest.update(str(path.relative_to(models.root)).encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def run_heldout(workdir: str | Path, params: HeldoutParams, *, workers: int = 2, ray_address: str | None = None,
+                progress: bool = True, force: bool = False, docs: str | Path | None = None,
+                command: str = "vlac metaworld report --shipped", models: Any = None) -> Any:
+    """The cached ``heldout`` stage: runs the cells (resuming), writes ``results.md``, ``paired.csv``,
+    ``summary.json`` and the plots; with ``docs``, copies them there."""
+    from vla_corrector.experiments.metaworld.demo import Shipped
+    from vla_corrector.experiments.metaworld.stages import run_stage
+
+    models = models or Shipped.load()
+    workdir = Path(workdir)
+    key = _models_key(models)
+
+    def work(out: Path) -> dict[str, Any]:
+        cells = heldout_cells(models, params)
+        began = time.perf_counter()
+        ran = run_cached_cells(cells, workdir / "heldout-cells", [key], out, workers=workers,
+                               ray_address=ray_address, progress=progress, stage="heldout")
+        seconds = time.perf_counter() - began
+        build_heldout_report(out, params, models, command, seconds)
+        return ran | {"seconds": seconds}
+
+    result = run_stage(workdir, "heldout", asdict(params), work, upstream={"models": key}, force=force)
+    if docs is not None:
+        target = Path(docs)
+        target.mkdir(parents=True, exist_ok=True)
+        for path in result.path.iterdir():
+            if path.suffix in (".md", ".png", ".csv", ".json") and path.name not in ("done.json", "cells.json"):
+                shutil.copy2(path, target / path.name)
+    return result
+
+
+def build_heldout_report(out: Path, params: HeldoutParams, models: Any, command: str, seconds: float) -> None:
+    """``results.md`` and its data from the run in ``out`` (``episodes.jsonl``, ``traces.npz``)."""
+    import numpy as np
+
+    from vla_corrector.experiments.metaworld.detection import detection_summary
+    from vla_corrector.experiments.metaworld.paired import paired_rows
+    from vla_corrector.experiments.metaworld.report import _write_csv, aggregate, markdown_table
+    from vla_corrector.experiments.metaworld.sections import (
+        detection_section,
+        limits_section,
+        oracle_section,
+        paired_section,
+    )
+    from vla_corrector.experiments.metaworld.stages import cpu_model
+
+    episodes = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines() if line.strip()]
+    with np.load(out / "traces.npz") as npz:
+        traces = {k: npz[k] for k in npz.files}
+    rows = aggregate(episodes)
+    paired = paired_rows(episodes)
+    detection = detection_summary(episodes, traces)
+    _write_csv(out / "summary.csv", aggregate(episodes, by_task=True))
+    _write_csv(out / "paired.csv", paired)
+    (out / "summary.json").write_text(json.dumps(
+        {"params": asdict(params), "rows": rows, "paired": paired,
+         "detection": {k: v for k, v in detection.items() if k != "samples"}}, indent=1, default=str))
+    prov = models.provenance
+    seeds = HELDOUT_SEEDS.seeds(params.episodes, params.seed_offset)
+    outcome = "\n\n".join(
+        f"### {kind or 'undisturbed'}\n\n" + markdown_table([r for r in rows if (r["disturbance"] or "") == kind])
+        for kind in ("", *params.disturbances) if any((r["disturbance"] or "") == kind for r in rows))
+    limits = limits_section(paired, detection)
+    text = f"""# Held-out evaluation of the shipped models
+
+Produced by `{command}` in {seconds:.0f} s of wall time on {cpu_model()} ({os.cpu_count()} CPUs), written
+{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; every number below is read from that run.
+
+- **Models**: the shipped tiny SmolVLA, corrector and detector preset (`{Path(models.preset).name}`), from the
+  pipeline run {', '.join(f'{k} `{v}`' for k, v in prov.get('run', {}).items())}, eta {prov['eta']}.
+- **Seeds**: {len(seeds)} held-out seeds per cell, {seeds[0]} to {seeds[-1]} (`HELDOUT_SEEDS`, offset
+  {params.seed_offset}): no stage trained, tuned, selected or shipped on them.
+- **Episodes** {'run their full length' if params.full_length else 'end at the success'}, at most
+  {params.episode_length} steps; calls are counted to the success.
+- **Disturbances**: {', '.join(params.disturbances) or 'none'}, each once per episode at its task phase
+  (least jump {params.shift} m, near {params.near} m, moved {params.moved} m).
+
+## What limits the gain
+
+{limits or 'No oracle cells in this run.'}
+
+## Paired comparisons against open loop
+
+{paired_section(episodes, paired)}
+
+## Outcomes (all tasks pooled per disturbance)
+
+{outcome}
+
+## Upper bound: the oracle trigger
+
+{oracle_section(episodes, paired) or 'Not run (`oracle` off).'}
+
+## Detection
+
+{detection_section(episodes, traces, out, detection)}
+
+Every metric per task: `summary.csv`; every paired comparison: `paired.csv`.
+"""
+    (out / "results.md").write_text(text)
