@@ -13,6 +13,15 @@ prescribes and LeRobot's ``lerobot/envs/metaworld.py`` does:
   and reflections off in the renderer's scene flags, and multi-sample anti-aliasing off (both cost
   most of the frame time on Mesa's llvmpipe).  corner2 frames come out upside down *and* mirrored:
   they are flipped on both axes (``np.flip(frame, (0, 1))``), as LeRobot does.
+* Every episode is a pure function of its seed, whatever ran before in the same env object:
+  :meth:`MetaWorldEnv.reset` first puts back the model fields a disturbance or a task's reset can move
+  (bodies, geoms, sites, ..., :data:`RESTORED_MODEL_PREFIXES`) and the physics state as they were when
+  the env was built, so MetaWorld's reset starts where a fresh env's first reset does; after it, one
+  ``mj_forward`` makes the frame-0 kinematics those of the model the reset left.  (MetaWorld's
+  ``reset()`` runs the task's ``reset_model()`` twice, the second time after ``mj_resetData``, and
+  push / pick-place / pick-place-wall / plate-slide / peg-unplug-side set ``model.site("goal").pos``
+  after their last ``mj_forward``: frame 0 drew the marker where the *first* call put it, 0.06-0.16 m
+  from the goal, and in push-v3 at the height the previous episode had left the puck at.)
 * Episodes run for exactly :attr:`EnvConfig.episode_length` steps (300 by default).  There is no early
   stop on success: :meth:`MetaWorldEnv.step` never returns ``terminated=True``; it returns
   ``truncated=True`` on the last step and refuses further steps.  Success is recorded as
@@ -80,6 +89,7 @@ __all__ = [
     "check_mesh_faces",
     "state_layout_for_dim",
     "LEROBOT_CORNER2_POS",
+    "RESTORED_MODEL_PREFIXES",
     "EnvConfig",
     "PhaseSignals",
     "Observation",
@@ -131,6 +141,14 @@ def state_layout_for_dim(dim: int) -> str:
             return name
     sizes = {name: len(ix) for name, ix in STATE_LAYOUTS.items()}
     raise ValueError(f"state: no MetaWorld state layout has {dim} dims (layouts: {sizes})")
+
+
+#: Prefixes of the ``MjModel`` arrays :meth:`MetaWorldEnv.reset` restores to their values at construction
+#: (about 30 kB: every body, joint, dof, geom, site, camera, light, material, equality, actuator and tendon
+#: field and ``qpos0``; not the meshes, textures and BVH).  Tasks' resets move bodies and the goal site
+#: (``model.body("puck_goal").pos``, ``model.site("goal").pos``) and so does the disturbance suite.
+RESTORED_MODEL_PREFIXES: Final = ("body_", "jnt_", "dof_", "geom_", "site_", "cam_", "light_", "mat_", "eq_",
+                                  "actuator_", "tendon_", "qpos0", "qpos_spring")
 #: The corner2 camera position LeRobot's MetaWorld env sets (``env.model.cam_pos[2]``).
 LEROBOT_CORNER2_POS: Final = (0.75, 0.075, 0.7)
 
@@ -414,6 +432,18 @@ class MetaWorldEnv:
         self.clipped_components = 0
         self.max_clip_excess = 0.0
         self.timing = _Timing()
+        # What reset() puts back before every MetaWorld reset: the model fields and the physics state as
+        # built (after the camera move above), so no episode sees what an earlier one left.
+        self._model0: dict[str, npt.NDArray[Any]] = {
+            name: np.array(value, copy=True)
+            for name in dir(model)
+            if name.startswith(RESTORED_MODEL_PREFIXES)
+            and isinstance(value := getattr(model, name), np.ndarray)
+            and value.flags.writeable
+        }
+        self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        self._state0 = np.empty(mujoco.mj_stateSize(model, self._state_spec))
+        mujoco.mj_getState(model, env.data, self._state0, self._state_spec)
 
     # ------------------------------------------------------------------ properties
 
@@ -499,15 +529,23 @@ class MetaWorldEnv:
     def reset(self, seed: int) -> tuple[Observation, dict[str, Any]]:
         """Start an episode whose initial state is a pure function of ``seed``.
 
-        Calls ``env.seed(seed)`` then ``env.reset()`` (MetaWorld ignores a seed passed to reset) and
-        clears the success and clipping counters.  Returns ``(observation, info)``; ``info`` has
-        ``seed``, ``rand_vec`` (the initial placement) and ``is_success=False``.
+        Restores the model fields and the physics state the env was built with (whatever an earlier
+        episode or a disturbance changed), calls ``env.seed(seed)`` then ``env.reset()`` (MetaWorld
+        ignores a seed passed to reset), runs ``mj_forward`` (so frame 0 shows the goal marker where the
+        reset put it; the physics state is kept, so the steps are those without it) and clears the
+        success and clipping counters.  The result is bit for bit that of a freshly built env's
+        ``reset(seed)``.  Returns ``(observation, info)``; ``info`` has ``seed``, ``rand_vec`` (the
+        initial placement) and ``is_success=False``.
         """
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed: expected a non-negative int, got {seed!r}")
         self._seed = int(seed)
+        self._restore_as_built()
         self._env.seed(self._seed)
         raw, _ = self._env.reset()
+        # Tasks set the goal marker (model.site("goal").pos) after their last mj_forward: compute the
+        # kinematics of the model as reset left it, so frame 0 draws this episode's goal.
+        self._forward_keeping_state()
         self._raw_obs = np.asarray(raw, dtype=np.float64)
         self._steps = 0
         self._done = False
@@ -519,6 +557,28 @@ class MetaWorldEnv:
         obs = self._observation()
         info = {"seed": self._seed, "rand_vec": self.rand_vec.tolist(), "is_success": False}
         return obs, info
+
+    def _restore_as_built(self) -> None:
+        """Put the model fields of :data:`RESTORED_MODEL_PREFIXES` and the physics state (MuJoCo's
+        ``mjSTATE_INTEGRATION``: time, qpos, qvel, act, warm start, controls, applied forces, mocap) back
+        to their values at construction, and recompute what derives from them: what a fresh env's first
+        reset starts from."""
+        model, data = self._env.model, self._env.data
+        for name, value in self._model0.items():
+            np.copyto(getattr(model, name), value)
+        self._mujoco.mj_setState(model, data, self._state0, self._state_spec)
+        self._forward_keeping_state()
+
+    def _forward_keeping_state(self) -> None:
+        """``mj_forward`` (positions of bodies, sites, cameras ... from the model and qpos), then the
+        integration state put back as it was: ``mj_forward`` also overwrites the solver's warm start
+        (``qacc_warmstart``), which would move every later step by up to ~1e-4."""
+        mujoco = self._mujoco
+        model, data = self._env.model, self._env.data
+        state = np.empty_like(self._state0)
+        mujoco.mj_getState(model, data, state, self._state_spec)
+        mujoco.mj_forward(model, data)
+        mujoco.mj_setState(model, data, state, self._state_spec)
 
     def step(
         self, action: npt.ArrayLike
