@@ -1,7 +1,8 @@
 """Detection measured as a detector is: delays, false alarms, the ROC of the smoothed score.
 
-Read from the monitored episodes of an evaluation (``truncation`` and ``truncation_ogg``: their
-detector runs; the oracle variants' is muted) and their per-step traces:
+Read from the monitored episodes of an evaluation (``truncation``, ``truncation_ogg`` and
+``oracle_latent``: their detector runs; the oracle-trigger variants' is muted) and their per-step
+traces:
 
 - per disturbed episode (the jump made at step ``j``): detected within :data:`FAST` and within
   :data:`~.disturb.DETECTION_STEPS` steps (an Interrupt at ``j <= t <= j + n``, as ``tune`` counts), the delay ``t - j`` of
@@ -35,8 +36,8 @@ __all__ = ["FAST", "CRITICAL", "MONITORED", "auroc", "roc_curve", "detection_sum
 FAST: Final = 10
 #: Distance that makes a step critical (fingers to object, object to goal), metres.
 CRITICAL: Final = 0.05
-#: The variants whose own detector fires.
-MONITORED: Final = ("truncation", "truncation_ogg")
+#: The variants whose own detector fires (on the policy's latents, and on privileged state).
+MONITORED: Final = ("truncation", "truncation_ogg", "oracle_latent")
 
 F64 = npt.NDArray[np.float64]
 

@@ -13,7 +13,10 @@ ablation):
   the detector runs muted (it scores every step but never fires), and one Interrupt comes exactly when
   the disturbance happens (:meth:`~vla_corrector.AdaptiveHorizonExecutor.interrupt` after the step the
   jump came before, so the replan sees the first observation after it), then the same replan as the
-  two above, plain or guided.
+  two above, plain or guided;
+- ``oracle_latent`` (the upper bound of the latents): truncation with the monitor on privileged state
+  (finger, object and goal positions) and a corrector trained on it (:mod:`.oracle_latent`), through
+  the same detector preset.
 
 Episodes end at the success (the paper's and MetaWorld's protocol), or after ``episode_length`` steps;
 ``full_length=True`` runs every episode its full length (the earlier mode: calls after the success
@@ -45,7 +48,7 @@ from typing import Any, Final, TypeVar
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["VARIANTS", "ORACLE_VARIANTS", "ALL_VARIANTS", "GUIDED_VARIANTS", "EvalCell", "make_executor", "muted", "CellResult", "config_from_dict", "detector_config", "policy_state_layout",
+__all__ = ["VARIANTS", "ORACLE_VARIANTS", "ORACLE_LATENT", "ALL_VARIANTS", "GUIDED_VARIANTS", "EvalCell", "make_executor", "muted", "CellResult", "config_from_dict", "detector_config", "policy_state_layout",
            "preset_identity", "run_cell", "run_episode", "run_cells", "run_cached_cells", "process_map", "raise_on_failures", "trace_key"]
 
 #: The variants of the ablation, in report order.
@@ -54,8 +57,12 @@ VARIANTS: Final = ("open_loop", "truncation", "truncation_ogg")
 #: The upper-bound variants: an Interrupt exactly at the disturbance, detector muted (disturbed cells only).
 ORACLE_VARIANTS: Final = ("oracle_trigger", "oracle_trigger_ogg")
 
+#: The oracle-latent bound: truncation with the monitor on privileged state (:mod:`.oracle_latent`; its
+#: cells' ``corrector_dir`` is the corrector trained on that state).
+ORACLE_LATENT: Final = "oracle_latent"
+
 #: Every variant a cell can run, in report order.
-ALL_VARIANTS: Final = (*VARIANTS, *ORACLE_VARIANTS)
+ALL_VARIANTS: Final = (*VARIANTS, ORACLE_LATENT, *ORACLE_VARIANTS)
 
 #: The variants whose replans are guided by OGG.
 GUIDED_VARIANTS: Final = ("truncation_ogg", "oracle_trigger_ogg")
@@ -235,8 +242,9 @@ def muted(config: Any) -> Any:
     return config_from_dict(options)
 
 
-def make_executor(cell: EvalCell, adapter: Any, corrector: Any) -> Any:
-    """The :class:`~vla_corrector.AdaptiveHorizonExecutor` of ``cell``'s variant."""
+def make_executor(cell: EvalCell, adapter: Any, corrector: Any, env: Any) -> Any:
+    """The :class:`~vla_corrector.AdaptiveHorizonExecutor` of ``cell``'s variant (``env``: where the
+    oracle-latent monitor reads its privileged state)."""
     import vla_corrector as vc
 
     if cell.horizon > adapter.chunk_size:
@@ -249,7 +257,12 @@ def make_executor(cell: EvalCell, adapter: Any, corrector: Any) -> Any:
     config = detector_config(str(cell.preset))
     if cell.variant in ORACLE_VARIANTS:
         config = muted(config)
-    return vc.AdaptiveHorizonExecutor(adapter, horizon=cell.horizon, corrector=corrector, config=config, ogg=ogg)
+    policy = adapter
+    if cell.variant == ORACLE_LATENT:
+        from vla_corrector.experiments.metaworld.oracle_latent import PrivilegedPolicy
+
+        policy = PrivilegedPolicy(adapter, env)
+    return vc.AdaptiveHorizonExecutor(policy, horizon=cell.horizon, corrector=corrector, config=config, ogg=ogg)
 
 
 #: The per-step columns of an episode's trace: the executor's, then the task phase after the step
@@ -276,7 +289,7 @@ def run_episode(
 
     from vla_corrector.experiments.metaworld.disturb import Disturbance
 
-    executor = make_executor(cell, adapter, corrector)
+    executor = make_executor(cell, adapter, corrector, env)
     disturb = (Disturbance(cell.disturbance, seed, near=cell.near, moved=cell.moved, shift=cell.shift)
                if cell.disturbance is not None else None)
     oracle = cell.variant in ORACLE_VARIANTS
@@ -521,6 +534,8 @@ def run_cached_cells(cells: Sequence[EvalCell], cell_dir: Path, upstream: Sequen
     def cell_file(cell: EvalCell) -> Path:
         ident = {k: v for k, v in cell_to_dict(cell).items() if k not in ("policy_dir", "corrector_dir")}
         ident["preset"] = preset_identity(cell.preset)
+        if cell.variant == ORACLE_LATENT:  # its own corrector: a stage run, named by its key
+            ident["oracle_corrector"] = Path(cell.corrector_dir).name
         return cell_dir / f"{fingerprint({'cell': ident, 'upstream': list(upstream)})}.json"
 
     def store(result: CellResult) -> None:

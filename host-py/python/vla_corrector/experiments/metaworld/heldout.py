@@ -22,12 +22,20 @@ import os
 import shutil
 import time
 from dataclasses import asdict, dataclass
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from vla_corrector.experiments.metaworld.collect import HELDOUT_SEEDS
 from vla_corrector.experiments.metaworld.disturb import KINDS, TASKS_OF
-from vla_corrector.experiments.metaworld.evaluate import ORACLE_VARIANTS, VARIANTS, EvalCell, run_cached_cells
+from vla_corrector.experiments.metaworld.evaluate import (
+    ALL_VARIANTS,
+    ORACLE_LATENT,
+    ORACLE_VARIANTS,
+    VARIANTS,
+    EvalCell,
+    run_cached_cells,
+)
 
 __all__ = ["HeldoutParams", "SMOKE", "heldout_cells", "run_heldout"]
 
@@ -46,6 +54,9 @@ class HeldoutParams:
         seed_offset: the first seed is ``HELDOUT_SEEDS.start + seed_offset``.
         disturbances: the suite's kinds run on every task that has them (besides undisturbed).
         oracle: also run the oracle-trigger variants on the disturbed cells.
+        oracle_latent: also run the oracle-latent variant (the monitor on privileged state, a corrector
+            trained on it: :mod:`.oracle_latent`) on every cell; ``oracle_episodes`` expert episodes per
+            task and ``oracle_epochs`` epochs train it.
         block: episodes per cell (a unit of work).
         episode_length: the most steps of an episode (it ends at the success unless ``full_length``).
         full_length: run every episode ``episode_length`` steps.
@@ -58,6 +69,9 @@ class HeldoutParams:
     seed_offset: int = 0
     disturbances: tuple[str, ...] = KINDS
     oracle: bool = True
+    oracle_latent: bool = True
+    oracle_episodes: int = 40
+    oracle_epochs: int = 40
     block: int = 5
     episode_length: int = 300
     full_length: bool = False
@@ -76,24 +90,30 @@ class HeldoutParams:
 
 
 #: CI's smoke run: one task, 2 pairs, both disturbances with the oracle, short episodes.
-SMOKE = HeldoutParams(tasks=("push-v3",), horizons=(50,), episodes=2, block=2, episode_length=60)
+SMOKE = HeldoutParams(tasks=("push-v3",), horizons=(50,), episodes=2, block=2, episode_length=60, oracle_episodes=4,
+                      oracle_epochs=2)
 
 
-def heldout_cells(models: Any, params: HeldoutParams) -> list[EvalCell]:
-    """The cells of ``params`` on the shipped ``models`` (:class:`~.demo.Shipped`)."""
+def heldout_cells(models: Any, params: HeldoutParams, oracle_corrector: Path | None = None) -> list[EvalCell]:
+    """The cells of ``params`` on the shipped ``models`` (:class:`~.demo.Shipped`); the oracle-latent
+    ones (with ``params.oracle_latent``) need the ``oracle_corrector`` folder."""
+    if params.oracle_latent and oracle_corrector is None:
+        raise ValueError("oracle_corrector: the oracle-latent cells need the corrector trained on privileged state")
     prov = models.provenance
     seeds = HELDOUT_SEEDS.seeds(params.episodes, params.seed_offset)
     blocks = [tuple(seeds[i:i + params.block]) for i in range(0, len(seeds), params.block)]
     runs: list[tuple[str, int, str, str | None]] = []
     for task in params.tasks:
         for horizon in params.horizons:
-            runs += [(task, horizon, v, None) for v in params.variants]
+            latent = (ORACLE_LATENT,) if params.oracle_latent else ()
+            runs += [(task, horizon, v, None) for v in (*params.variants, *latent)]
             for kind in params.disturbances:
                 if task in TASKS_OF[kind]:
                     extra = ORACLE_VARIANTS if params.oracle else ()
-                    runs += [(task, horizon, v, kind) for v in (*params.variants, *extra)]
+                    runs += [(task, horizon, v, kind) for v in (*params.variants, *latent, *extra)]
+    corrector = {v: str(models.root / "corrector") for v in ALL_VARIANTS} | {ORACLE_LATENT: str(oracle_corrector)}
     return [EvalCell(task=task, horizon=h, variant=v, seeds=block, policy_dir=str(models.root / "policy"),
-                     corrector_dir=str(models.root / "corrector"), preset=None if v == "open_loop" else models.preset,
+                     corrector_dir=corrector[v], preset=None if v == "open_loop" else models.preset,
                      eta=float(prov["eta"]), image_size=int(prov["image_size"]), episode_length=params.episode_length,
                      mesh_faces=prov.get("mesh_faces"), disturbance=kind, full_length=params.full_length,
                      shift=params.shift, near=params.near, moved=params.moved)
@@ -121,16 +141,26 @@ def run_heldout(workdir: str | Path, params: HeldoutParams, *, workers: int = 2,
     workdir = Path(workdir)
     key = _models_key(models)
 
+    oracle = None
+    if params.oracle_latent:
+        from vla_corrector.experiments.metaworld.oracle_latent import OracleParams, run_oracle_corrector
+
+        k = int(json.loads((models.root / "corrector" / "config.json").read_text())["k_step"])
+        oracle = run_oracle_corrector(workdir, params.tasks, models.root / "policy", k,
+                                      OracleParams(episodes=params.oracle_episodes, epochs=params.oracle_epochs),
+                                      progress=progress)
+
     def work(out: Path) -> dict[str, Any]:
-        cells = heldout_cells(models, params)
+        cells = heldout_cells(models, params, None if oracle is None else oracle.path)
         began = time.perf_counter()
         ran = run_cached_cells(cells, workdir / "heldout-cells", [key], out, workers=workers,
                                ray_address=ray_address, progress=progress, stage="heldout")
         seconds = time.perf_counter() - began
-        build_heldout_report(out, params, models, command, seconds)
+        build_heldout_report(out, params, models, command, seconds, None if oracle is None else oracle.summary)
         return ran | {"seconds": seconds}
 
-    result = run_stage(workdir, "heldout", asdict(params), work, upstream={"models": key}, force=force)
+    upstream: dict[str, Any] = {"models": key} | ({} if oracle is None else {"oracle-corrector": oracle})
+    result = run_stage(workdir, "heldout", asdict(params), work, upstream=upstream, force=force)
     if docs is not None:
         target = Path(docs)
         target.mkdir(parents=True, exist_ok=True)
@@ -140,7 +170,8 @@ def run_heldout(workdir: str | Path, params: HeldoutParams, *, workers: int = 2,
     return result
 
 
-def build_heldout_report(out: Path, params: HeldoutParams, models: Any, command: str, seconds: float) -> None:
+def build_heldout_report(out: Path, params: HeldoutParams, models: Any, command: str, seconds: float,
+                         oracle: Mapping[str, Any] | None = None) -> None:
     """``results.md`` and its data from the run in ``out`` (``episodes.jsonl``, ``traces.npz``)."""
     import numpy as np
 
@@ -185,6 +216,7 @@ Produced by `{command}` in {seconds:.0f} s of wall time on {cpu_model()} ({os.cp
   {params.episode_length} steps; calls are counted to the success.
 - **Disturbances**: {', '.join(params.disturbances) or 'none'}, each once per episode at its task phase
   (least jump {params.shift} m, near {params.near} m, moved {params.moved} m).
+- **Oracle latent**: {_oracle_line(oracle)}
 
 ## What limits the gain
 
@@ -209,3 +241,14 @@ Produced by `{command}` in {seconds:.0f} s of wall time on {cpu_model()} ({os.cp
 Every metric per task: `summary.csv`; every paired comparison: `paired.csv`.
 """
     (out / "results.md").write_text(text)
+
+
+def _oracle_line(summary: Mapping[str, Any] | None) -> str:
+    """What the oracle-latent corrector was trained on and how well it predicts."""
+    if summary is None:
+        return "not run."
+    cos = summary.get("best_val_cos")
+    return (f"the corrector on privileged state (finger, object and goal positions) trained on "
+            f"{summary['frames']} scripted-expert frames of the collection seeds, validation cosine "
+            f"{'-' if cos is None else f'{cos:.3f}'} (held-out episodes) against {summary['initial_val_cos']:.3f} "
+            "before training.")

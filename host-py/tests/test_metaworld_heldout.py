@@ -1,0 +1,76 @@
+"""``vlac metaworld heldout --smoke``: the shipped models' held-out report end to end at smoke size
+(every variant, both disturbances, the oracle-trigger and oracle-latent bounds, every statistic), and
+the oracle-latent monitor's pieces."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("metaworld", reason="the held-out report needs metaworld (requirements-lerobot.txt)")
+pytest.importorskip("lerobot", reason="the held-out report needs lerobot 0.6.1")
+
+from vla_corrector.experiments.metaworld.demo import Shipped  # noqa: E402
+from vla_corrector.experiments.metaworld.env import EnvConfig, MetaWorldEnv, rendering_available  # noqa: E402
+from vla_corrector.experiments.metaworld.heldout import SMOKE  # noqa: E402
+from vla_corrector.experiments.metaworld.oracle_latent import (  # noqa: E402
+    PRIVILEGED_DIM,
+    action_normalizer,
+    privileged_latent,
+)
+
+if not rendering_available()[0]:
+    pytest.skip(f"no OpenGL context for MetaWorld: {rendering_available()[1]}", allow_module_level=True)
+
+
+def test_the_smoke_report_has_every_variant_statistic_and_bound(tmp_path):
+    vlac = shutil.which("vlac", path=str(Path(sys.executable).parent))
+    assert vlac is not None
+    env = os.environ | {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "TMPDIR": str(tmp_path)}
+    out = subprocess.run([vlac, "metaworld", "heldout", "--smoke", "--workdir", str(tmp_path / "w"),
+                          "--docs", str(tmp_path / "docs")], env=env, capture_output=True, text=True, timeout=1800)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "Traceback" not in out.stdout + out.stderr
+    docs = tmp_path / "docs"
+    text = (docs / "results.md").read_text()
+    for section in ("## What limits the gain", "## Paired comparisons against open loop", "## Upper bound: the oracle trigger",
+                    "## Detection", "- **Oracle latent**: the corrector on privileged state"):
+        assert section in text, section
+    for name in ("paired.csv", "summary.csv", "summary.json", "roc.png", "score_hist.png"):
+        assert (docs / name).is_file(), name
+    summary = json.loads((docs / "summary.json").read_text())
+    variants = {(r["disturbance"], r["variant"]) for r in summary["rows"]}
+    monitored = ("truncation", "truncation_ogg", "oracle_latent")
+    assert variants == {(None, v) for v in ("open_loop", *monitored)} | {
+        (d, v) for d in SMOKE.disturbances for v in ("open_loop", *monitored, "oracle_trigger", "oracle_trigger_ogg")}
+    assert all(r["episodes"] == SMOKE.episodes for r in summary["rows"])
+    assert all(p["pairs"] == SMOKE.episodes for p in summary["paired"])
+    assert {r["variant"] for r in summary["detection"]["rows"]} == set(monitored)
+    seeds = {json.loads(line)["seed"] for line in (next((tmp_path / "w" / "heldout").glob("*/episodes.jsonl")))
+             .read_text().splitlines()}
+    assert seeds == {4_000_000, 4_000_001}
+
+
+def test_the_privileged_latent_and_the_action_normalization():
+    env = MetaWorldEnv(EnvConfig("push-v3", render=False, episode_length=20))
+    try:
+        env.reset(7)
+        z = privileged_latent(env)
+        phase = env.phase()
+        assert z.shape == (1, PRIVILEGED_DIM) and z.dtype == np.float32
+        np.testing.assert_array_equal(z[0, 6:], phase.goal_pos.astype(np.float32))
+    finally:
+        env.close()
+    # the normalization is the inverse of the adapter's to_env (the policy's MEAN_STD postprocessor)
+    from vla_corrector.experiments.metaworld.evaluate import _Loaded
+
+    root = Shipped.load().root
+    _, adapter, _ = _Loaded.get(str(root / "policy"), "")
+    mean, std = action_normalizer(root / "policy")
+    a = np.array([0.3, -0.5, 0.9, -1.0], np.float32)
+    np.testing.assert_allclose(adapter.to_env((a - mean) / std), a, rtol=1e-6, atol=1e-6)
