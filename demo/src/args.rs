@@ -44,7 +44,8 @@ Usage: vlac-episode [--preset NAME] [--disturb START:END] [--seed N] [--steps N]
                        neither, which on this world also fires on the noise alone
   --disturb START:END  the actions of steps START to END - 1 move the world in a way the predictor
                        does not know; integers with {first} <= START < END <= steps, since no Interrupt
-                       can fire during the detector's warm-up before step {first} (default {start}:{end})
+                       can fire during the detector's warm-up before step {first} (default {start}:{end};
+                       in an episode shorter than {end} steps, its last {len} steps, from step {first} on)
   --seed N             the seed of the world and its noise, 0 to 2^64 - 1 (default {seed})
   --steps N            the episode length, 1 to {MAX_STEPS} (default {steps})
   -h, --help           this text
@@ -53,6 +54,7 @@ A value follows its flag as the next argument or after '=' (--seed=3).
 ",
         start = d.disturbance.start,
         end = d.disturbance.end,
+        len = d.disturbance.len(),
         seed = d.seed,
         steps = d.steps,
     )
@@ -145,12 +147,13 @@ impl Given {
     /// The setup, with the defaults for what was not given, once the disturbance fits the episode.
     fn into_setup(self) -> Result<Setup, ArgError> {
         let d = Setup::DEFAULT;
-        let setup = Setup {
-            preset: self.preset.unwrap_or(d.preset),
-            disturbance: self.disturbance.unwrap_or(d.disturbance),
-            seed: self.seed.unwrap_or(d.seed),
-            steps: self.steps.unwrap_or(d.steps),
+        let preset = self.preset.unwrap_or(d.preset);
+        let steps = self.steps.unwrap_or(d.steps);
+        let disturbance = match self.disturbance {
+            Some(given) => given,
+            None => default_disturbance(steps, preset.first_trigger_step())?,
         };
+        let setup = Setup { preset, disturbance, seed: self.seed.unwrap_or(d.seed), steps };
         check_fit(&setup)?;
         Ok(setup)
     }
@@ -195,6 +198,26 @@ fn steps(value: &str) -> Result<usize, ArgError> {
 /// The unsigned integer `value` of flag `name`.
 fn number<T: std::str::FromStr>(name: &str, value: &str) -> Result<T, ArgError> {
     value.parse().map_err(|_| ArgError(format!("{name} {value:?}: expected a non-negative integer")))
+}
+
+/// The disturbance when `--disturb` is not given: the default one when it fits an episode of `steps`,
+/// else as many of its steps as fit at the end of the episode, none before `first` (the first step an
+/// Interrupt can fire at).
+///
+/// # Errors
+/// The episode ends before step `first`: no disturbance could be detected.
+fn default_disturbance(steps: usize, first: usize) -> Result<Range<usize>, ArgError> {
+    let default = Setup::DEFAULT.disturbance;
+    if default.end <= steps {
+        return Ok(default);
+    }
+    if steps <= first {
+        return Err(ArgError(format!(
+            "--steps {steps}: the episode ends before the detector's warm-up does (no Interrupt can fire before step {first}), so no disturbance can be detected; give --steps {} or more",
+            first + 1
+        )));
+    }
+    Ok(steps.saturating_sub(default.len()).max(first)..steps)
 }
 
 /// The disturbance starts after the warm-up and ends inside the episode.
@@ -264,9 +287,33 @@ mod tests {
 
     /// The disturbance ends inside the episode and starts after the warm-up.
     #[test]
+    fn the_default_disturbance_fits_a_short_episode() {
+        let setup = |line: &str| match parse_line(line) {
+            Ok(Command::Run(setup)) => setup,
+            other => panic!("{line}: {other:?}"),
+        };
+        assert_eq!(setup("--steps 75").disturbance, 60..75);
+        assert_eq!(setup("--steps 70").disturbance, 55..70);
+        // Never before the warm-up ends (step 17 for the default preset, reference_eval).
+        assert_eq!(setup("--steps 20").disturbance, 17..20);
+        assert_eq!(setup("--steps 18").disturbance, 17..18);
+        for steps in [1, 16, 17] {
+            let message = error(&format!("--steps {steps}"));
+            assert!(
+                message.contains(&format!("--steps {steps}: the episode ends before the detector's warm-up")),
+                "{message}"
+            );
+            assert!(message.contains("give --steps 18 or more"), "{message}");
+        }
+    }
+
+    #[test]
     fn a_disturbance_must_fit_the_episode() {
         assert!(error("--disturb 60:121").contains("END (121) is past the end of the episode (120 steps"));
-        assert!(error("--steps 70").contains("--disturb 60:75: END (75) is past the end of the episode (70 steps"));
+        assert!(
+            error("--steps 70 --disturb 60:75")
+                .contains("--disturb 60:75: END (75) is past the end of the episode (70 steps")
+        );
         assert!(error("--disturb 10:30").contains("START (10) must be at least 17"));
         assert!(parse_line("--disturb 17:120").is_ok());
     }

@@ -9,7 +9,13 @@ use vla_corrector_can::transport::socketcan::SocketCanBus;
 #[test]
 fn opening_a_missing_interface_is_a_typed_error() {
     match SocketCanBus::open("vlac-nonexistent0", Duration::from_millis(50)) {
-        Err(BusError::Open { target, .. }) => assert!(target.contains("vlac-nonexistent0")),
+        Err(e @ BusError::Open { .. }) => {
+            // The interface and the OS's own words ("No such device (os error 19)"), not Rust's debug
+            // form of the error number ("uncategorized error (os error Some(19))").
+            let text = e.to_string();
+            assert!(text.starts_with("cannot open socketcan vlac-nonexistent0: "), "{text}");
+            assert!(text.contains("(os error ") && !text.contains("Some("), "{text}");
+        }
         Err(other) => panic!("unexpected error {other:?}"),
         Ok(_) => panic!("an interface that cannot exist opened"),
     }

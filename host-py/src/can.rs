@@ -308,7 +308,11 @@ pub struct PyPiperLoop {
 }
 
 fn open_bus(transport: &str, channel: Option<&str>, port: u16) -> PyResult<AnyBus> {
-    let os = |e: BusError| PyOSError::new_err(format!("{transport}: {e}"));
+    // An open error names the transport and its target itself ("cannot open socketcan can0: ...").
+    let os = |e: BusError| match e {
+        BusError::Open { .. } => PyOSError::new_err(e.to_string()),
+        other => PyOSError::new_err(format!("{transport}: {other}")),
+    };
     match transport {
         "udp_multicast" => {
             let mut config = UdpMulticastConfig { port, ..UdpMulticastConfig::default() };

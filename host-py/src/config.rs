@@ -4,6 +4,8 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use vla_corrector_core::{CounterRule, DetectorConfig, HardRetrigger, HistoryMode};
 
+use crate::args;
+
 /// The detector window capacity of every detector and monitor made from Python.
 pub const CAPACITY: usize = 64;
 
@@ -64,23 +66,23 @@ impl PyDetectorConfig {
     ))]
     #[allow(clippy::too_many_arguments, clippy::fn_params_excessive_bools)]
     fn new(
-        window: i64,
-        lambda_on: f64,
-        lambda_off: f64,
-        mad_scale: f64,
-        mad_min: f64,
-        floor: f64,
-        min_scores: i64,
-        warmup_threshold: f64,
-        ewma_alpha: f64,
-        window_includes_current: bool,
-        clip_history_in_alert: bool,
+        #[pyo3(from_py_with = args::window)] window: i64,
+        #[pyo3(from_py_with = args::lambda_on)] lambda_on: f64,
+        #[pyo3(from_py_with = args::lambda_off)] lambda_off: f64,
+        #[pyo3(from_py_with = args::mad_scale)] mad_scale: f64,
+        #[pyo3(from_py_with = args::mad_min)] mad_min: f64,
+        #[pyo3(from_py_with = args::floor)] floor: f64,
+        #[pyo3(from_py_with = args::min_scores)] min_scores: i64,
+        #[pyo3(from_py_with = args::warmup_threshold)] warmup_threshold: f64,
+        #[pyo3(from_py_with = args::ewma_alpha)] ewma_alpha: f64,
+        #[pyo3(from_py_with = args::window_includes_current)] window_includes_current: bool,
+        #[pyo3(from_py_with = args::clip_history_in_alert)] clip_history_in_alert: bool,
         counter_rule: &str,
-        trigger_margin: f64,
-        patience: i64,
-        jump_trigger: Option<f64>,
-        reset_steps: i64,
-        cooldown: i64,
+        #[pyo3(from_py_with = args::trigger_margin)] trigger_margin: f64,
+        #[pyo3(from_py_with = args::patience)] patience: i64,
+        #[pyo3(from_py_with = args::jump_trigger)] jump_trigger: Option<f64>,
+        #[pyo3(from_py_with = args::reset_steps)] reset_steps: i64,
+        #[pyo3(from_py_with = args::cooldown)] cooldown: i64,
         hard_retrigger: Option<(f64, i64)>,
     ) -> PyResult<Self> {
         let history = match (window_includes_current, clip_history_in_alert) {

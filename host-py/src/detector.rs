@@ -4,7 +4,8 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use vla_corrector_core::{Detector, Score, Undefined};
 
-use crate::arrays::{Axis, borrow_f32, shape_str};
+use crate::args;
+use crate::arrays::{Axis, borrow_f32, non_finite, shape_str};
 use crate::config::{CAPACITY, PyDetectorConfig};
 use crate::report::PyReport;
 
@@ -34,7 +35,7 @@ impl PyDetector {
     ///
     /// A NaN, infinite or out-of-range score raises `ValueError` and leaves the detector unchanged.
     #[pyo3(signature = (score, /))]
-    fn step(&mut self, score: Option<f64>) -> PyResult<PyReport> {
+    fn step(&mut self, #[pyo3(from_py_with = args::score)] score: Option<f64>) -> PyResult<PyReport> {
         let score = score.map_or(Score::Undefined(Undefined::External), Score::Defined);
         let report = self.inner.step(score).map_err(|e| PyValueError::new_err(format!("score: {e}")))?;
         Ok(report.into())
@@ -53,8 +54,8 @@ impl PyDetector {
 }
 
 /// `E = 1 - dot(u, v) / (|u| |v|)` with `u = current - lagged` and `v = predicted`, over all numbers
-/// flattened, accumulated in f64 (SPEC section 2). `None` when `|u| |v|` is 0 or not finite (this
-/// includes NaN or infinite inputs).
+/// flattened, accumulated in f64 (SPEC section 2). `None` when `|u| |v|` is 0 (the score is undefined);
+/// a NaN or infinity in any input is a `ValueError` naming the input and the index.
 ///
 /// The three arrays are float32, C-contiguous and of one shape (any number of dimensions); they are
 /// read in place.
@@ -75,6 +76,11 @@ pub fn deviation_score(
     let (Ok(c), Ok(l), Ok(p)) = slices else {
         return Err(PyValueError::new_err(format!("arrays of shape {} must be C-contiguous", shape_str(&shape))));
     };
+    for (name, values) in [("current", c), ("lagged", l), ("predicted", p)] {
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(non_finite(name, i, values.get(i).copied(), &shape));
+        }
+    }
     let score = vla_corrector_core::deviation_score(c, l, p).map_err(|e| PyValueError::new_err(format!("{e}")))?;
     Ok(score.value())
 }

@@ -10,6 +10,7 @@
 #![deny(missing_docs, unsafe_code)]
 #![warn(clippy::pedantic)]
 
+mod args;
 mod arrays;
 mod can;
 mod config;

@@ -7,6 +7,7 @@ use pyo3::types::PyDict;
 use vla_corrector_core::corrector::{CorrectorError, CorrectorPredictor};
 use vla_corrector_core::{LagDims, Monitor, MonitorError, Predictor, StepError};
 
+use crate::args;
 use crate::arrays::{Axis, borrow_f32, latent_axes, non_finite, shape_str};
 use crate::config::{CAPACITY, PyDetectorConfig};
 use crate::corrector::{PyCorrector, SharedWeights, corrector_err};
@@ -111,10 +112,10 @@ impl PyMonitor {
     /// the detector `config` and the `predictor` (a `Corrector` or a callable).
     #[new]
     fn new(
-        k: usize,
-        tokens: usize,
-        dim: usize,
-        action: usize,
+        #[pyo3(from_py_with = args::k)] k: usize,
+        #[pyo3(from_py_with = args::tokens)] tokens: usize,
+        #[pyo3(from_py_with = args::dim)] dim: usize,
+        #[pyo3(from_py_with = args::action)] action: usize,
         config: &PyDetectorConfig,
         predictor: &Bound<'_, PyAny>,
     ) -> PyResult<Self> {

@@ -500,6 +500,7 @@ def test_wrong_shapes_from_the_policy_are_named():
         wrong_d.select_action({"t": 0, "z": np.zeros((5, 4), np.float32)})
     changing = CallablePolicy(lambda obs: np.zeros((obs, 2)))
     changing.predict_chunk(4, None)
+    changing.accept_shapes()  # as the executor does once a step succeeded
     with pytest.raises(ValueError, match=r"chunk_fn\(obs\): returned shape \(5, 2\), but shape \(4, 2\) before"):
         changing.predict_chunk(5, None)
 

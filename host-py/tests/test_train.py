@@ -342,7 +342,7 @@ def test_cli_user_errors_are_one_line_and_exit_2(tmp_path, capsys):
     assert "too few episodes" in user_error(capsys, "train-corrector", "--transitions", tmp_path / "one.npz", "--out", out,
                                             "--k", 1)
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
-    assert "not a readable .npz" in user_error(capsys, "train-corrector", "--transitions", tmp_path / "junk.npz", "--out", out)
+    assert "junk.npz is text starting 'not a zip', not an .npz archive" in user_error(capsys, "train-corrector", "--transitions", tmp_path / "junk.npz", "--out", out)
     assert "exactly one input" in user_error(capsys, "train-corrector", "--out", out)
     assert "needs --latents-module" in user_error(capsys, "train-corrector", "--dataset", tmp_path, "--out", out)
     assert "not a LeRobot dataset" in user_error(capsys, "train-corrector", "--dataset", tmp_path, "--latents-module",

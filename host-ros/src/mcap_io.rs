@@ -341,8 +341,14 @@ impl Recording {
 /// # Errors
 /// The file cannot be read, or does not start like an MCAP file.
 pub fn read_recording(path: &Path) -> Result<Recording, McapIoError> {
-    let bytes = std::fs::read(path)?;
-    read_recording_bytes(&bytes)
+    let shown = path.display();
+    let bytes = std::fs::read(path)
+        .map_err(|e| McapIoError::Io(std::io::Error::new(e.kind(), format!("cannot read {shown}: {e}"))))?;
+    read_recording_bytes(&bytes).map_err(|e| match e {
+        McapIoError::Format(why) => McapIoError::Format(format!("{shown}: {why}")),
+        McapIoError::Mcap(why) => McapIoError::Format(format!("{shown}: {why}")),
+        other => other,
+    })
 }
 
 /// [`read_recording`] on bytes in memory.

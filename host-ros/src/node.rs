@@ -159,11 +159,12 @@ pub fn topic_name(full: &str) -> Result<Name, NodeError> {
 /// Settings, corrector, DDS or recording setup failed, or the recording could not be written.
 #[allow(clippy::too_many_lines)]
 pub fn run(config: &NodeConfig, stop: &Arc<AtomicBool>) -> Result<Summary, NodeError> {
-    let (settings, model) = RunSettings::from_node(config).map_err(err("settings"))?;
+    // A `ReplayError` names its part itself ("settings: ...").
+    let (settings, model) = RunSettings::from_node(config).map_err(|e| NodeError(e.to_string()))?;
     let mut engine: Engine = settings.engine(model).map_err(err("monitor"))?;
     let mut recorder = match &config.record.path {
         Some(path) => {
-            let info = settings.to_info(&[]).map_err(err("settings"))?;
+            let info = settings.to_info(&[]).map_err(|e| NodeError(e.to_string()))?;
             Some(Recorder::create(path, &config.topics, &config.record, &info).map_err(err("recording"))?)
         }
         None => None,

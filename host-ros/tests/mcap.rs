@@ -330,3 +330,29 @@ fn corrupt_files_are_errors_or_truncations_never_panics() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A missing or foreign input file is named in the error, and the CLI does not repeat "settings:".
+#[test]
+fn a_bad_input_file_is_named() {
+    let dir = common::temp_dir("bad-input");
+    let missing = dir.join("missing.mcap");
+    let err = replay(&missing, &ReplayOptions::default()).unwrap_err().to_string();
+    assert!(err.contains(&format!("cannot read {}: ", missing.display())), "{err}");
+    let foreign = dir.join("foreign.mcap");
+    std::fs::write(&foreign, b"not an mcap file").unwrap();
+    let err = replay(&foreign, &ReplayOptions::default()).unwrap_err().to_string();
+    assert!(err.contains(&format!("{}: the file does not start with the MCAP magic", foreign.display())), "{err}");
+    let out = bin().arg("replay").arg(&missing).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains(&missing.display().to_string()), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The node's settings errors say "settings:" once (a `ReplayError` names its part itself).
+#[test]
+fn a_settings_error_of_the_node_says_settings_once() {
+    let config = vla_corrector_ros::config::NodeConfig::default();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let err = vla_corrector_ros::node::run(&config, &stop).unwrap_err().to_string();
+    assert!(err.contains("settings: ") && !err.contains("settings: settings:"), "{err}");
+}

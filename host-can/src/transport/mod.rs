@@ -249,11 +249,17 @@ impl BusError {
     }
 }
 
+/// The OS's text for an I/O error, `No such device (os error 19)`, or the kind's when there is no OS
+/// error number.
+fn os_text(kind: io::ErrorKind, os_code: Option<i32>) -> String {
+    os_code.map_or_else(|| kind.to_string(), |code| io::Error::from_raw_os_error(code).to_string())
+}
+
 impl fmt::Display for BusError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Self::Open { target, kind, os_code } => write!(f, "cannot open {target}: {kind} (os error {os_code:?})"),
-            Self::Io { op, kind, os_code } => write!(f, "{op} failed: {kind} (os error {os_code:?})"),
+            Self::Open { target, kind, os_code } => write!(f, "cannot open {target}: {}", os_text(*kind, *os_code)),
+            Self::Io { op, kind, os_code } => write!(f, "{op} failed: {}", os_text(*kind, *os_code)),
             Self::BusOff => write!(f, "the CAN controller is bus-off"),
             Self::TxQueueFull => write!(f, "the transmit queue is full"),
             Self::ErrorFrame(e) => write!(f, "error frame: class {:#05x}, data {:02x?}", e.class, e.data),

@@ -17,6 +17,8 @@ Everything is the Rust core ``vla-corrector-core``; arrays are float32, C-contig
 copied once where the GIL is released (monitor and corrector calls), and every bad input raises ``TypeError`` / ``ValueError`` naming the argument, changing no state.
 """
 
+import logging as _logging
+
 from vla_corrector._native import (
     DETECTOR_CAPACITY,
     Corrector,
@@ -66,3 +68,24 @@ __all__ = [
     "Report",
     "deviation_score",
 ]
+
+
+class _TorchcodecProbeFilter(_logging.Filter):
+    """Drops LeRobot's warning that torchcodec cannot be loaded, a ~60-line traceback of FFmpeg
+    libraries that LeRobot logs each time it picks a video backend (``get_safe_default_video_backend``,
+    when a dataset opens) and recovers from by decoding with pyav. Every other record passes."""
+
+    def filter(self, record: _logging.LogRecord) -> bool:
+        return "'torchcodec' is installed but cannot be loaded" not in record.getMessage()
+
+
+def _quiet_torchcodec_probe() -> None:
+    """Installs :class:`_TorchcodecProbeFilter` on LeRobot's logger ``lerobot.utils.import_utils``
+    (once; LeRobot need not be imported). ``import vla_corrector`` calls it, so every process that uses
+    the package, Ray workers included, is spared that traceback."""
+    logger = _logging.getLogger("lerobot.utils.import_utils")
+    if not any(isinstance(f, _TorchcodecProbeFilter) for f in logger.filters):
+        logger.addFilter(_TorchcodecProbeFilter())
+
+
+_quiet_torchcodec_probe()

@@ -306,7 +306,7 @@ def _add_train_arguments(p: argparse.ArgumentParser) -> None:
     run.add_argument("--overwrite", action="store_true", help="replace an existing model in --out")
     run.add_argument("--device", default="cpu", help="torch device (default: %(default)s)")
     run.add_argument("--threads", type=_positive_int, help="torch CPU threads (default: torch's; 1 is best on a shared 2-core machine)")
-    run.add_argument("--no-progress", action="store_true", help="no progress bars")
+    run.add_argument("--no-progress", action="store_true", help="no progress bars (shown only when stderr is a terminal)")
 
 
 def _open_lerobot_dataset(root_text: str, repo_id: str | None) -> Any:
@@ -324,6 +324,24 @@ def _open_lerobot_dataset(root_text: str, repo_id: str | None) -> Any:
         raise CliError(f"--dataset: cannot open {root}: {type(exc).__name__}: {exc}") from exc
 
 
+def _check_npz(path: str) -> None:
+    """``CliError`` unless ``path`` (``--transitions``) is a file that is a zip archive, as ``.npz`` files
+    are; otherwise the message says what the file is (numpy would try it as a pickle)."""
+    if not Path(path).is_file():
+        raise CliError(f"--transitions: no such file: {path}")
+    from vla_corrector.convert import describe_file
+
+    try:
+        kind = describe_file(path)
+    except OSError as exc:
+        raise CliError(f"--transitions: cannot read {path}: {exc}") from None
+    if kind != "a zip archive":
+        raise CliError(
+            f"--transitions: {path} is {kind}, not an .npz archive: expected the file of "
+            "`vlac train-corrector --extract-only` (numpy.savez with latents, actions, episode_index)"
+        )
+
+
 def _run_train(args: argparse.Namespace) -> int:
     if (args.transitions is None) == (args.dataset is None):
         raise CliError("give exactly one input: --transitions FILE.npz or --dataset ROOT")
@@ -334,8 +352,8 @@ def _run_train(args: argparse.Namespace) -> int:
                 raise CliError(f"{flag} needs --dataset")
     elif args.latents_module is None:
         raise CliError("--dataset needs --latents-module MODULE:FUNCTION (the function frame -> (L, D) latents)")
-    if args.transitions is not None and not Path(args.transitions).is_file():
-        raise CliError(f"--transitions: no such file: {args.transitions}")
+    if args.transitions is not None:
+        _check_npz(args.transitions)
     out: Path | None = None
     if args.extract_only is None:
         if args.out is None:
@@ -358,7 +376,8 @@ def _run_train(args: argparse.Namespace) -> int:
         device = torch.device(args.device)
     except RuntimeError as exc:
         raise CliError(f"--device: {exc}") from None
-    progress = not args.no_progress
+    # Progress bars on a terminal only: none written into a log.
+    progress = not args.no_progress and sys.stderr.isatty()
     try:
         if args.dataset is not None:
             latents_fn = _load_callable(args.latents_module, "--latents-module")

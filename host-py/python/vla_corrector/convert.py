@@ -36,6 +36,7 @@ from typing import Any, Mapping
 
 import json
 import struct
+import zipfile
 from typing import Sequence
 
 import torch
@@ -282,15 +283,77 @@ def check_tensors(sd: Mapping[str, torch.Tensor], cfg: Mapping[str, Any]) -> dic
     return out
 
 
+ZIP_MAGICS = (b"PK\x03\x04", b"PK\x05\x06")
+"""The first bytes of a zip archive (``torch.save``'s format since torch 1.6, and ``numpy.savez``'s)."""
+
+
+def describe_file(path: str | os.PathLike[str]) -> str:
+    """What the file at ``path`` is, from its first bytes, for an error message: ``"a zip archive"``,
+    ``"a pickle"``, ``"a numpy .npy array"``, ``"a safetensors file"``, ``"an empty file"``, ``"text
+    starting 'hello'"`` or ``"binary data starting 00 01 02 03"``. ``OSError`` when it cannot be read."""
+    with open(path, "rb") as f:
+        head = f.read(64)
+    if not head:
+        return "an empty file"
+    if head.startswith(ZIP_MAGICS):
+        return "a zip archive"
+    if head[0] == 0x80 and len(head) > 1 and 2 <= head[1] <= 5:
+        return "a pickle"
+    if head.startswith(b"\x93NUMPY"):
+        return "a numpy .npy array"
+    if len(head) > 8 and head[8:9] == b"{" and struct.unpack("<Q", head[:8])[0] > 0:
+        return "a safetensors file"
+    try:
+        text = head.decode("utf-8")
+    except UnicodeDecodeError:
+        text = "\0"  # a cut multi-byte character is rare beside binary data
+    if not all(c.isprintable() or c in "\n\r\t" for c in text):
+        return "binary data starting " + " ".join(f"{b:02x}" for b in head[:8])
+    first = text.splitlines()[0] if text.strip() else text
+    return f"text starting {first[:40]!r}"
+
+
+def _check_torch_zip(path: str | os.PathLike[str]) -> None:
+    """``ConversionError`` unless the zip archive at ``path`` is one of ``torch.save`` (it holds a
+    ``data.pkl``): an ``.npz`` or any other zip is named as what it is."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+    except zipfile.BadZipFile as e:
+        raise ConversionError(f"{path} is a damaged zip archive ({e}), not a torch checkpoint") from None
+    if not any(n == "data.pkl" or n.endswith("/data.pkl") for n in names):
+        shown = ", ".join(names[:5]) + (", ..." if len(names) > 5 else "")
+        raise ConversionError(
+            f"{path} is a zip archive of {shown or 'nothing'}, not a torch checkpoint (torch.save writes a "
+            "zip holding data.pkl)"
+        )
+
+
 def load_checkpoint(path: str | os.PathLike[str], unsafe_full_load: bool = False) -> Any:
+    """``torch.load`` of the checkpoint at ``path`` (``weights_only`` unless ``unsafe_full_load``).
+
+    ``FileNotFoundError`` (an ``OSError``) when there is no such file; ``ConversionError`` saying what
+    the file is when it is not a ``torch.save`` file (a zip archive or a legacy pickle), and when
+    ``torch.load`` fails on one (then, and only then, pointing at ``--unsafe-full-load``)."""
+    if not Path(path).is_file():
+        what = "is a folder, not a checkpoint file" if Path(path).is_dir() else "no such file"
+        raise FileNotFoundError(f"{path}: {what}")
+    kind = describe_file(path)
+    if kind not in ("a zip archive", "a pickle"):
+        raise ConversionError(
+            f"{path} is {kind}, not a torch checkpoint: expected the file of torch.save (a zip archive, or a "
+            "pickle from torch < 1.6) holding state_dict, model_cfg and train_cfg"
+        )
+    if kind == "a zip archive":
+        _check_torch_zip(path)
     try:
         return torch.load(str(path), map_location="cpu", weights_only=not unsafe_full_load)
     except Exception as e:  # noqa: BLE001
         if unsafe_full_load:
             raise
         raise ConversionError(
-            f"could not load {path} with torch.load(weights_only=True): {e}. If the file comes from a source you "
-            "trust and pickles other objects, rerun with --unsafe-full-load"
+            f"could not load {path} ({kind}) with torch.load(weights_only=True): {e}. If the file comes from a "
+            "source you trust and pickles other objects, rerun with --unsafe-full-load"
         ) from e
 
 

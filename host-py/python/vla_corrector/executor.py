@@ -210,6 +210,17 @@ def _positive_int(value: Any, what: str) -> int:
     return int(value)
 
 
+def _check_horizon_fits(horizon: int, policy: Any) -> None:
+    """``ValueError`` when the policy says its chunk size (a ``chunk_size`` attribute, as the LeRobot
+    adapters have) and ``horizon`` is larger: every call would return too few actions."""
+    chunk = getattr(policy, "chunk_size", None)
+    if isinstance(chunk, (int, np.integer)) and not isinstance(chunk, bool) and horizon > chunk:
+        raise ValueError(
+            f"horizon: H = {horizon} is more than the {chunk} actions per call of the policy {policy!r} "
+            f"(its chunk_size); use a horizon of 1..{chunk}"
+        )
+
+
 def _nan(value: float | None) -> float:
     return math.nan if value is None else float(value)
 
@@ -228,7 +239,8 @@ class AdaptiveHorizonExecutor:
         policy: a :class:`~vla_corrector.policy.ChunkPolicy`, or a plain callable ``chunk_fn(obs)`` /
             ``chunk_fn(obs, guide)`` wrapped in a :class:`~vla_corrector.policy.CallablePolicy` with
             ``latents=`` (``obs -> Z_t``, needed with a monitor) and optional ``to_env=``.
-        horizon: ``H >= 1``; every chunk must have at least ``H`` actions.
+        horizon: ``H >= 1``; every chunk must have at least ``H`` actions (checked at construction
+            against a policy's ``chunk_size`` when it has one, as the LeRobot adapters do).
         corrector: the :class:`~vla_corrector.Corrector`. Without ``monitor``, the monitor is built on the
             first step from the first latent's shape ``(L, D)``: ``Monitor(k, L, D, A, config,
             corrector)`` with ``k = corrector.k_step`` unless ``k`` is given and ``config`` defaulting to
@@ -316,6 +328,7 @@ class AdaptiveHorizonExecutor:
             self._policy = CallablePolicy(policy, latents, to_env)
         else:
             raise TypeError(f"policy: expected a ChunkPolicy or a callable, got {type(policy).__name__}")
+        _check_horizon_fits(self._horizon, self._policy)
 
         a_dim: int | None = None
         if action_dim is not None:
@@ -547,6 +560,8 @@ class AdaptiveHorizonExecutor:
             monitor_s = time.perf_counter() - began
 
         # The step happened: commit.
+        if isinstance(self._policy, CallablePolicy):
+            self._policy.accept_shapes()
         t = self._t
         self._next += 1
         position, chunk_index = self._next, self._chunk_index

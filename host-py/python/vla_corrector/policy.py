@@ -108,9 +108,10 @@ class CallablePolicy:
     - ``latents_fn(obs) -> Z_t`` (``(L, D)``); may be ``None`` for an open-loop executor, which never asks.
     - ``to_env(action) -> env action``; the identity (the float32 ``(Ad,)`` copy) by default.
 
-    Returned arrays go through ``np.asarray(..., float32)``; anything that is not 2-D (or whose shape
-    changes from one call to the next) raises ``TypeError`` / ``ValueError`` naming the function and
-    what it returned.
+    Returned arrays go through ``np.asarray(..., float32)``; anything that is not 2-D, or whose shape
+    differs from the one accepted before, raises ``TypeError`` / ``ValueError`` naming the function and
+    what it returned. A shape is accepted by :meth:`accept_shapes` (the executor calls it once a step has
+    succeeded, so a failed first step fixes no shape); :meth:`reset` forgets the accepted shapes.
 
     >>> import numpy as np
     >>> p = CallablePolicy(lambda obs: np.zeros((4, 2)), lambda obs: np.ones((3, 5)))
@@ -134,8 +135,11 @@ class CallablePolicy:
         self.latents_fn = latents_fn
         self.to_env_fn = to_env
         self._mode = _guide_mode(chunk_fn)
+        # The shapes accepted (by accept_shapes), and those returned since then.
         self._chunk_shape: tuple[int, ...] | None = None
         self._latent_shape: tuple[int, ...] | None = None
+        self._new_chunk_shape: tuple[int, ...] | None = None
+        self._new_latent_shape: tuple[int, ...] | None = None
 
     @property
     def supports_guidance(self) -> bool:
@@ -154,7 +158,7 @@ class CallablePolicy:
         else:
             raw = self.chunk_fn(obs)
         chunk = as_f32_2d(raw, "chunk_fn(obs)")
-        self._chunk_shape = _same_shape(self._chunk_shape, chunk.shape, "chunk_fn(obs)")
+        self._new_chunk_shape = _same_shape(self._chunk_shape, chunk.shape, "chunk_fn(obs)")
         return chunk
 
     def latents(self, obs: Any) -> F32:
@@ -162,15 +166,25 @@ class CallablePolicy:
         if self.latents_fn is None:
             raise TypeError("latents: this CallablePolicy has no latents_fn (pass latents_fn / latents=)")
         z = as_f32_2d(self.latents_fn(obs), "latents_fn(obs)")
-        self._latent_shape = _same_shape(self._latent_shape, z.shape, "latents_fn(obs)")
+        self._new_latent_shape = _same_shape(self._latent_shape, z.shape, "latents_fn(obs)")
         return z
 
     def to_env(self, action: F32) -> Any:
         """``to_env(action)``, or ``action`` itself without one."""
         return action if self.to_env_fn is None else self.to_env_fn(action)
 
+    def accept_shapes(self) -> None:
+        """The shapes returned since the last call become the rule for the calls after (the executor
+        calls this when a step has succeeded)."""
+        if self._new_chunk_shape is not None:
+            self._chunk_shape, self._new_chunk_shape = self._new_chunk_shape, None
+        if self._new_latent_shape is not None:
+            self._latent_shape, self._new_latent_shape = self._new_latent_shape, None
+
     def reset(self) -> None:
-        """Nothing to clear (the shapes seen so far stay the rule)."""
+        """Forgets the shapes accepted so far: the next episode may return others."""
+        self._chunk_shape = self._latent_shape = None
+        self._new_chunk_shape = self._new_latent_shape = None
 
     def __repr__(self) -> str:
         name = getattr(self.chunk_fn, "__qualname__", type(self.chunk_fn).__name__)

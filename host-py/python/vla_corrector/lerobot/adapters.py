@@ -88,6 +88,21 @@ def _update_in_place(chunk: torch.Tensor, update: Callable[[F32], float | None])
     return loss
 
 
+def _check_finite(key: str, value: Any) -> None:
+    """``ValueError`` when the observation value ``obs[key]`` (a tensor or an array) holds a NaN or an
+    infinity, naming the key, the first such index and the value."""
+    tensor = torch.as_tensor(value)
+    if not (tensor.is_floating_point() or tensor.is_complex()):
+        return
+    bad = (~torch.isfinite(tensor)).nonzero()
+    if bad.shape[0]:
+        index = tuple(int(i) for i in bad[0])
+        raise ValueError(
+            f"obs[{key!r}]: {float(tensor[index])} at index {list(index)} (of shape {tuple(tensor.shape)}); "
+            "an observation must hold finite values"
+        )
+
+
 class LeRobotChunkPolicy:
     """What every LeRobot adapter shares: preprocessing, latents, ``to_env``, ``reset``, checks.
 
@@ -157,7 +172,8 @@ class LeRobotChunkPolicy:
         ``(3, H, W)`` float in [0, 1], ``observation.state``, ``task``, as a ``LeRobotDataset`` frame or
         LeRobot's ``preprocess_observation`` of an env observation gives them; numpy arrays are taken
         as tensors as they are, no layout change) through the policy's preprocessor. Raises ``ValueError`` naming a missing camera,
-        state or task."""
+        state or task, a camera or state holding a NaN or infinity, and a state whose shape is not the
+        policy's ``input_features`` one, before the policy runs."""
         if not isinstance(obs, Mapping):
             raise TypeError(f"obs: expected a mapping (a LeRobot observation dict), got {type(obs).__name__}")
         missing = [k for k in self.image_keys if k not in obs]
@@ -171,8 +187,25 @@ class LeRobotChunkPolicy:
         if "task" not in obs:
             raise ValueError(f"obs is missing 'task', the language instruction (obs has {sorted(obs)})")
         raw = {k: torch.from_numpy(np.asarray(v)) if isinstance(v, np.ndarray) else v for k, v in obs.items()}
+        self._check_observation(raw)
         batch: dict[str, Any] = self.preprocessor(raw)
         return batch
+
+    def _check_observation(self, raw: Mapping[str, Any]) -> None:
+        """``ValueError`` naming the key of a camera or state that is not finite, or of a state whose
+        shape is not ``config.robot_state_feature.shape`` (a bad observation, before the policy sees it)."""
+        state = self.policy.config.robot_state_feature
+        if state is not None:
+            got = tuple(torch.as_tensor(raw["observation.state"]).shape)
+            want = tuple(int(n) for n in state.shape)
+            if got != want:
+                raise ValueError(
+                    f"obs['observation.state']: expected shape {want} (this {self.name} policy's input "
+                    f"feature observation.state), got shape {got}"
+                )
+        keys = [*self.image_keys, *(["observation.state"] if state is not None else [])]
+        for key in keys:
+            _check_finite(key, raw[key])
 
     def latents(self, obs: Mapping[str, Any]) -> F32:
         """``Z_t``, float32 ``(L, D)``: the policy's image tokens for ``obs`` (see

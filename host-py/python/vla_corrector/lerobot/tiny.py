@@ -17,9 +17,12 @@ std 1, min -1, max 1, q01 -1, q99 1 for every state/action dim, i.e. the identit
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+import io
+import sys
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,6 +49,24 @@ def _module(name: str) -> Any:
     """``importlib.import_module(name)`` (typed as ``Any``: LeRobot and transformers are used
     through their runtime API only)."""
     return importlib.import_module(name)
+
+
+_LAYER_NOTICE = "Reducing the number of VLM layers to "
+
+
+@contextlib.contextmanager
+def _without_layer_notice() -> Iterator[None]:
+    """Drops the line ``Reducing the number of VLM layers to N ...`` that LeRobot's SmolVLM prints
+    (``print``, to stdout) for every SmolVLA built with ``num_vlm_layers``, as the tiny ones are: once
+    per policy and per worker, it says what the caller asked for. Anything else printed meanwhile is
+    passed on to stdout."""
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(captured):
+            yield
+    finally:
+        rest = [line for line in captured.getvalue().splitlines(keepends=True) if not line.startswith(_LAYER_NOTICE)]
+        sys.stdout.write("".join(rest))
 
 
 @dataclass
@@ -265,7 +286,8 @@ def tiny_smolvla(
     )
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        policy = model_mod.SmolVLAPolicy(config)
+        with _without_layer_notice():
+            policy = model_mod.SmolVLAPolicy(config)
     policy.eval()
     stats = dataset_stats if dataset_stats is not None else default_stats(state_dim, action_dim)
     pre, post = proc_mod.make_smolvla_pre_post_processors(config, dict(stats))

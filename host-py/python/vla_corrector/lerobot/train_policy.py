@@ -215,7 +215,8 @@ def train_policy(
                         num_workers=0)
     history = PolicyHistory()
     began = time.perf_counter()
-    bar = tqdm(total=steps, desc="train-policy", unit="step", disable=not progress)
+    # disable=None: tqdm's own rule, a bar only on a terminal (none written into a log file).
+    bar = tqdm(total=steps, desc="train-policy", unit="step", disable=None if progress else True)
     step = 0
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed + 1)
