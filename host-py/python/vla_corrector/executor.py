@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -377,6 +378,8 @@ class AdaptiveHorizonExecutor:
         self._interrupt_horizons: list[int] = []
         self._pending_guidance: dict[str, Any] | None = None
         self._pending_replan = False
+        self._external_guidance = False
+        self._history: deque[tuple[F32, F32]] = deque()
         self._step = _Step()
         self._last_report: Report | None = None
         self._trace.clear()
@@ -533,6 +536,38 @@ class AdaptiveHorizonExecutor:
             step.guide_updates += guide.updates
             step.losses.extend(float(v) for v in guide.losses)
 
+    def interrupt(self) -> None:
+        """An Interrupt from outside the monitor (an oracle, or the host's own trigger such as a contact
+        or a goal change), made between two steps: the rest of the chunk is dropped (the realized
+        horizon ``h`` is the actions executed from it), the Interrupt is counted at the last executed
+        step, and the next :meth:`select_action` replans on its observation, guided when ``ogg`` is set.
+
+        The guided payload is the monitor's at that next step ``t``: ``Z_t``, and ``dZ_corr = dZ_exp -
+        (Z_t - Z_{t-k})`` with ``dZ_exp = M(Z_{t-k}, a_{t-k})`` recomputed from the last ``k + 1`` latents
+        and actions the executor keeps while ``ogg`` is set (steps ``t-k .. t-1``) (the monitor's own prediction, the same
+        corrector). Before ``t = k`` there is no ``Z_{t-k}``: that replan is unguided.
+        ``RuntimeError`` before the first step of an episode."""
+        if self._t == 0:
+            raise RuntimeError("interrupt(): no step executed yet in this episode")
+        position = self._next if self._queue is not None else self._realized[-1] if self._realized else 0
+        if self._queue is not None:
+            self._realized.append(self._next)
+            self._queue, self._next = None, 0
+        self._interrupt_steps.append(self._t - 1)
+        self._interrupt_horizons.append(position)
+        self._pending_replan = True
+        self._external_guidance = self._ogg is not None
+
+    def _external_payload(self, z: F32) -> dict[str, Any] | None:
+        """The OGG payload of :meth:`interrupt` at this step from the kept history (None before ``k``)."""
+        monitor, corrector = self._monitor, self._corrector
+        assert monitor is not None and corrector is not None
+        if len(self._history) < monitor.k:
+            return None
+        lagged, action = self._history[0]
+        expected = np.asarray(corrector.forward(lagged, action), dtype=np.float32).reshape(z.shape)
+        return {"latent": z, "target": (expected - (z - lagged)).astype(np.float32)}
+
     def select_action(self, obs: Any) -> Any:
         """One control step ``t`` on ``obs``; returns ``policy.to_env(a_t)``.
 
@@ -547,6 +582,11 @@ class AdaptiveHorizonExecutor:
             z = self._policy.latents(obs)
         latent_s = time.perf_counter() - began if self._monitored else 0.0
         monitor = self._ensure_monitor(z) if self._monitored else None
+        if self._external_guidance and monitor is not None:
+            payload = self._external_payload(np.ascontiguousarray(z, dtype=np.float32))
+            if payload is not None:
+                self._pending_guidance = payload
+            self._external_guidance = False
         if self._queue is None:
             self._call(obs)
         assert self._queue is not None
@@ -558,6 +598,10 @@ class AdaptiveHorizonExecutor:
             began = time.perf_counter()
             report = monitor.step(z, np.ascontiguousarray(action[: self._action_dim]))
             monitor_s = time.perf_counter() - began
+            if self._ogg is not None:
+                self._history.append((np.array(z, dtype=np.float32), action[: self._action_dim].copy()))
+                if len(self._history) > monitor.k:
+                    self._history.popleft()
 
         # The step happened: commit.
         if isinstance(self._policy, CallablePolicy):

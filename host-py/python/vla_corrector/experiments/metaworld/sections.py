@@ -159,9 +159,34 @@ def limits_section(rows: Sequence[Mapping[str, Any]], detection: Mapping[str, An
                    f"loop ({o['wins']} won / {o['losses']} lost)"
                    + ("" if rate is None else f"; the detector catches {100 * rate:.0f} % of the jumps within "
                       f"{DETECTION_STEPS} steps") + f": {verdict}.")
-    auc = detection["roc"].get("truncation", {}).get("auroc")
-    if auc is not None:
-        out.append(f"- **The latents.** The smoothed score separates the steps after a jump from undisturbed steps "
-                   f"with AUROC {auc:.2f} (0.5 is chance)" + (": the monitor barely sees the disturbances in these "
-                   "latents." if auc < 0.65 else "."))
+    out.extend(_latent_lines(detection))
     return "\n".join(out)
+
+
+def _latent_lines(detection: Mapping[str, Any]) -> list[str]:
+    """The latents' share of the limit: the policy's latents against privileged state, through the same
+    detector (AUROC of ``e_t`` and detections within ``DETECTION_STEPS``)."""
+    def rate(variant: str) -> str:
+        rows = [r for r in detection["rows"] if r["variant"] == variant and r["disturbance"]]
+        n = sum(r["disturbed"] for r in rows)
+        return "-" if not n else f"{100 * sum(r['within'] for r in rows) / n:.0f} %"
+
+    def alarms(variant: str) -> str:
+        rows = [r for r in detection["rows"] if r["variant"] == variant and not r["disturbance"]]
+        return "-" if not rows or rows[0]["false_alarms"] is None else f"{rows[0]['false_alarms']:.2f}"
+
+    image = detection["roc"].get("truncation", {}).get("auroc")
+    oracle = detection["roc"].get("oracle_latent", {}).get("auroc")
+    if image is None:
+        return []
+    line = (f"- **The latents.** On the policy's image tokens the smoothed score separates the {DETECTION_STEPS} steps "
+            f"after a jump from undisturbed steps with AUROC {image:.2f} (0.5 is chance; {rate('truncation')} of the "
+            f"jumps detected within {DETECTION_STEPS} steps, {alarms('truncation')} false alarms per undisturbed "
+            "episode)")
+    if oracle is None:
+        return [line + "."]
+    verdict = ("so the latents, not the detector, limit detection" if oracle - image >= 0.1 else
+               "so even privileged state does not make the jumps stand out to this detector: the detector (or the "
+               "disturbances' size) limits detection")
+    return [line + f"; on privileged state (the oracle latent, same detector) AUROC {oracle:.2f}, {rate('oracle_latent')} "
+            f"detected, {alarms('oracle_latent')} false alarms: {verdict}."]
