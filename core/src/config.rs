@@ -1,4 +1,4 @@
-//! Detector configuration (SPEC section 3) and its validation.
+//! Detector configuration (docs/design.md section 3) and its validation.
 
 use core::fmt;
 
@@ -19,7 +19,7 @@ pub enum CounterRule {
 
 /// When the smoothed score of a step enters the history its own thresholds are computed from.
 ///
-/// The three variants are the three valid combinations of SPEC's `window_includes_current` and
+/// The three variants are the three valid combinations of the options `window_includes_current` and
 /// `clip_history_in_alert`; the fourth (clip while the current value is already in its own window)
 /// is not representable.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -34,13 +34,13 @@ pub enum HistoryMode {
 }
 
 impl HistoryMode {
-    /// SPEC's `window_includes_current`.
+    /// The option `window_includes_current` of docs/design.md section 3.
     #[must_use]
     pub const fn includes_current(self) -> bool {
         matches!(self, Self::IncludesCurrent)
     }
 
-    /// SPEC's `clip_history_in_alert`.
+    /// The option `clip_history_in_alert` of docs/design.md section 3.
     #[must_use]
     pub const fn clips_in_alert(self) -> bool {
         matches!(self, Self::ExcludesCurrentClipInAlert)
@@ -57,7 +57,7 @@ pub struct HardRetrigger {
     pub steps: u32,
 }
 
-/// Every option of the detector (SPEC section 3). Build one from a preset and adjust fields;
+/// Every option of the detector (docs/design.md section 3). Build one from a preset and adjust fields;
 /// [`crate::Detector::new`] validates it ([`DetectorConfig::validate`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DetectorConfig {
@@ -98,7 +98,7 @@ pub struct DetectorConfig {
 }
 
 impl DetectorConfig {
-    /// The paper's preset (SPEC section 3, column `paper`).
+    /// The paper's preset (docs/design.md section 3, column `paper`).
     #[must_use]
     pub const fn paper() -> Self {
         Self {
@@ -122,7 +122,7 @@ impl DetectorConfig {
         }
     }
 
-    /// The preset of the authors' evaluation code (SPEC section 3, column `reference_eval`).
+    /// The preset of the authors' evaluation code (docs/design.md section 3, column `reference_eval`).
     #[must_use]
     pub const fn reference_eval() -> Self {
         Self {
@@ -146,7 +146,7 @@ impl DetectorConfig {
         }
     }
 
-    /// Checks every rule of SPEC section 3 for a detector whose window capacity is `capacity`.
+    /// Checks every rule of docs/design.md section 3 for a detector whose window capacity is `capacity`.
     ///
     /// # Errors
     /// The first rule broken, naming the option.

@@ -1,4 +1,4 @@
-//! The event-triggered truncation state machine (SPEC section 3).
+//! The event-triggered truncation state machine (docs/design.md section 3).
 
 use core::fmt;
 
@@ -28,7 +28,7 @@ pub enum Event {
     Recovered,
 }
 
-/// Everything one step decided (SPEC section 3, "Every step returns a report").
+/// Everything one step decided (docs/design.md section 3, "One step").
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Report {
     /// The raw score `E_t`, or why it is undefined.
@@ -72,7 +72,7 @@ impl core::error::Error for ScoreError {}
 /// Each defined score `E_t` is smoothed (`e_t = alpha E_t + (1 - alpha) e_{t-1}`), compared against
 /// `T_on = max(floor, M + lambda_on MAD)` and `T_off = min(T_on, max(floor, M + lambda_off MAD))`
 /// from the median `M` and `MAD` of the last `window` history values, and counted towards `patience`;
-/// see SPEC section 3 for the exact order of the eight sub-steps, which [`Detector::step`] follows.
+/// see docs/design.md section 3 for the exact order of the eight sub-steps, which [`Detector::step`] follows.
 ///
 /// Invariants: `T_off <= T_on` in every report; no Interrupt during the warm-up; inside the cooldown
 /// only the hard rule triggers. The detector is `Copy` and holds no references: it can live anywhere.

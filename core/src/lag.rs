@@ -241,7 +241,7 @@ impl<S: AsRef<[f32]>> LatentLag<S> {
         Self::slot(self.rings().1, self.dims, made)
     }
 
-    /// The score of the next step for the latent `current` (SPEC section 2): undefined before `t = k`.
+    /// The score of the next step for the latent `current` (docs/design.md section 2): undefined before `t = k`.
     ///
     /// # Errors
     /// `current` is not `L * D` floats long.

@@ -5,7 +5,7 @@
 //! action chunk has gone stale, and guides the replan that follows with the corrector MLP's gradient
 //! (Online Gradient Guidance).
 //!
-//! One control step `t` (SPEC section 1):
+//! One control step `t` (docs/design.md section 1):
 //!
 //! ```text
 //! Z_t, a_t ──► LatentLag: Z_{t-k}, dZ_hat made at t-k ──► E_t = 1 - cos(dZ_hat, Z_t - Z_{t-k})
@@ -13,14 +13,14 @@
 //!          ──► Predictor M(Z_t, a_t) = dZ_hat for t+k ──► LatentLag
 //! ```
 //!
-//! * [`Detector`]: the event-triggered truncation state machine of SPEC section 3, with a window
+//! * [`Detector`]: the event-triggered truncation state machine of docs/design.md section 3, with a window
 //!   capacity fixed at compile time and every option validated at construction ([`DetectorConfig`]).
-//! * [`deviation_score`]: the cosine deviation score of SPEC section 2, accumulated in f64.
+//! * [`deviation_score`]: the cosine deviation score of docs/design.md section 2, accumulated in f64.
 //! * [`LatentLag`]: `Z_{t-k} ..= Z_t` and the pending predictions over storage of the caller's type
 //!   (`&mut [f32]`, a `static` buffer, a `Vec<f32>`: any `AsRef<[f32]> + AsMut<[f32]>`).
 //! * [`Monitor`]: lag + detector + a [`Predictor`], one [`Monitor::step`] per control step, and the
 //!   [`Guidance`] payload for Online Gradient Guidance after an Interrupt.
-//! * [`corrector`]: the corrector MLP `M(Z, a) = dZ_hat` of SPEC section 4 ([`Corrector`]: forward,
+//! * [`corrector`]: the corrector MLP `M(Z, a) = dZ_hat` of docs/design.md section 5 ([`Corrector`]: forward,
 //!   the input gradient of the OGG loss, guided sessions and Euler loops) over borrowed or owned
 //!   weights ([`WeightSource`]), and as a [`Predictor`] ([`CorrectorPredictor`]); [`kernels`]: its
 //!   matrix products (run-time AVX-512).

@@ -109,7 +109,7 @@ impl<E: fmt::Display> fmt::Display for StepError<E> {
 
 impl<E: fmt::Debug + fmt::Display> core::error::Error for StepError<E> {}
 
-/// What Online Gradient Guidance needs after an Interrupt at step `t` (SPEC section 4).
+/// What Online Gradient Guidance needs after an Interrupt at step `t` (docs/design.md sections 4 and 6).
 ///
 /// `target = dZ_exp - dZ_dev` is the latent change that would bring execution back on the predicted
 /// course: the guided replan steers `M(Z_t, a_hat)` towards it.
@@ -255,7 +255,8 @@ impl<P: Predictor, S: AsRef<[f32]> + AsMut<[f32]>, const W: usize> Monitor<P, S,
 
         let (latent_slot, prediction_slot) = self.lag.staging().ok_or(StepError::Storage)?;
         latent_slot.iter_mut().zip(z).for_each(|(slot, z)| *slot = *z); // same length: checked above
-        // A non-finite prediction is kept: the score it meets `k` steps later is undefined (SPEC 2).
+        // A non-finite prediction is kept: the score it meets `k` steps later is undefined
+        // (docs/design.md section 2).
         self.predictor.predict(z, a, prediction_slot).map_err(StepError::Predictor)?;
 
         // Everything that can fail has run: commit.

@@ -1,4 +1,4 @@
-//! The deviation score of SPEC section 2.
+//! The deviation score of docs/design.md section 2.
 
 use core::fmt;
 
@@ -59,7 +59,7 @@ impl core::error::Error for ShapeError {}
 const LANES: usize = 8;
 
 /// `E = 1 - dot(u, v) / (|u| |v|)` with `u = current - lagged` (in f64) and `v = predicted`, all
-/// `L * D` numbers flattened (SPEC section 2). Products and sums are in f64.
+/// `L * D` numbers flattened (docs/design.md section 2). Products and sums are in f64.
 ///
 /// The score is [`Score::Undefined`] when `|u| |v|` is 0 or not finite; it is not clamped.
 ///

@@ -1,4 +1,4 @@
-//! Property tests of the detector state machine and the monitor (SPEC section 3 invariants).
+//! Property tests of the detector state machine and the monitor (docs/design.md section 3 invariants).
 //!
 //! Every property runs `PROPTEST_CASES` cases (10,000 unless the variable says otherwise).
 

@@ -39,9 +39,9 @@ pub fn usage() -> String {
 
 Usage: vlac-episode [--preset NAME] [--disturb START:END] [--seed N] [--steps N]
 
-  --preset NAME        the detector preset (SPEC section 3): reference_eval, the default, whose
-                       thresholds never drop under 0.25 and which smooths the score; or paper, with
-                       neither, which on this world also fires on the noise alone
+  --preset NAME        the detector preset (docs/design.md section 3): reference_eval, the default,
+                       whose thresholds never drop under 0.25 and which smooths the score; or paper,
+                       with neither, which on this world also fires on the noise alone
   --disturb START:END  the actions of steps START to END - 1 move the world in a way the predictor
                        does not know; integers with {first} <= START < END <= steps, since no Interrupt
                        can fire during the detector's warm-up before step {first} (default {start}:{end};

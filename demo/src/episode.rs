@@ -34,7 +34,7 @@ const DIMS: LagDims = match LagDims::new(K, TOKENS, DIM, ACTION) {
 /// needs `e_t > T_on`.
 pub const DETECTION_LAG: usize = 3;
 
-/// A detector preset of SPEC section 3.
+/// A detector preset of docs/design.md section 3.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Preset {
     /// [`DetectorConfig::paper`]: no threshold floor, no smoothing.

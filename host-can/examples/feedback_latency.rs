@@ -6,12 +6,12 @@
 //! sudo target/release/examples/feedback_latency [STEPS]      # default 20
 //! ```
 //!
-//! It makes a loopback-only network namespace (NOTES.md; deleted at the end, also on failure), runs
-//! itself and the `piper-emulator` binary (next to `examples/` in the target directory, or
-//! `$VLAC_PIPER_EMULATOR`) inside it, enables the arm, sets CAN + MOVE J, and then, as `sdk_drive.py`
-//! does: with J1 at rest (the same feedback for 30 ms), sends a J1 target 2 degrees away and times
-//! until the first joint feedback whose J1 differs. Prints the CPU line and min / p50 / max in ms.
-//! Measured, never asserted.
+//! It makes a loopback-only network namespace (multicast must not leave the machine, see
+//! host-can/README.md; deleted at the end, also on failure), runs itself and the `piper-emulator`
+//! binary (next to `examples/` in the target directory, or `$VLAC_PIPER_EMULATOR`) inside it, enables
+//! the arm, sets CAN + MOVE J, and then, as `sdk_drive.py` does: with J1 at rest (the same feedback
+//! for 30 ms), sends a J1 target 2 degrees away and times until the first joint feedback whose J1
+//! differs. Prints the CPU line and min / p50 / max in ms. Measured, never asserted.
 
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitCode};

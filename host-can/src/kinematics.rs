@@ -27,7 +27,7 @@
 //!   allocation, so the check can run inside the executor's tick), `f64` throughout (the cross-check
 //!   against the SDK's double-precision Python is to 1e-6 mm; `f32` would leave about 1e-4 mm at a
 //!   600 mm reach), and the rigid-body types ([`Isometry3`], [`Translation3`], rotation matrices) a
-//!   robot's frames are. It also builds `no_std` (NOTES.md) should the check move to firmware.
+//!   robot's frames are. It also builds `no_std`, should the check move to firmware.
 //! * **glam** is left out: its strength is SIMD `f32` vectors and matrices for graphics; its `f64`
 //!   types (`DMat4`) are scalar code, so it would buy nothing over nalgebra for five 4x4 products per
 //!   tick (well under a microsecond either way; `benches` are not needed to see that), and a second

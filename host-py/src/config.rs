@@ -1,4 +1,4 @@
-//! `DetectorConfig`: every option of SPEC section 3, validated at construction.
+//! `DetectorConfig`: every option of docs/design.md section 3, validated at construction.
 
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -9,7 +9,7 @@ use crate::args;
 /// The detector window capacity of every detector and monitor made from Python.
 pub const CAPACITY: usize = 64;
 
-/// The detector configuration (SPEC section 3); immutable once made.
+/// The detector configuration (docs/design.md section 3); immutable once made.
 ///
 /// Each defined score `E_t` is smoothed, `e_t = alpha E_t + (1 - alpha) e_{t-1}`, and compared against
 /// `T_on = max(floor, M + lambda_on MAD)` and `T_off = min(T_on, max(floor, M + lambda_off MAD))`, with
@@ -132,13 +132,13 @@ impl PyDetectorConfig {
         })
     }
 
-    /// The paper's preset (SPEC section 3, column `paper`).
+    /// The paper's preset (docs/design.md section 3, column `paper`).
     #[classmethod]
     fn paper(_cls: &Bound<'_, pyo3::types::PyType>) -> Self {
         Self { inner: DetectorConfig::paper() }
     }
 
-    /// The preset of the authors' evaluation code (SPEC section 3, column `reference_eval`).
+    /// The preset of the authors' evaluation code (docs/design.md section 3, column `reference_eval`).
     #[classmethod]
     fn reference_eval(_cls: &Bound<'_, pyo3::types::PyType>) -> Self {
         Self { inner: DetectorConfig::reference_eval() }

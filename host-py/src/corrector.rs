@@ -32,7 +32,7 @@ impl WeightSource for SharedWeights {
     }
 }
 
-/// The corrector MLP of SPEC section 4, applied to each of the `L` tokens of `Z` with the action `a`
+/// The corrector MLP of docs/design.md section 5, applied to each of the `L` tokens of `Z` with the action `a`
 /// broadcast: `dZ_hat = M(Z, a)`, the latent change `k` steps ahead.
 ///
 /// `loss_and_grad` is the Online Gradient Guidance objective `loss = 1 - cos(flat(M(Z, a)),

@@ -9,7 +9,7 @@ use crate::arrays::{Axis, borrow_f32, non_finite, shape_str};
 use crate::config::{CAPACITY, PyDetectorConfig};
 use crate::report::PyReport;
 
-/// The median/MAD hysteresis detector of SPEC section 3 (window capacity 64).
+/// The median/MAD hysteresis detector of docs/design.md section 3 (window capacity 64).
 ///
 /// `step(E_t)` smooths the score (`e_t = alpha E_t + (1 - alpha) e_{t-1}`), computes
 /// `T_on = max(floor, M + lambda_on MAD)` and `T_off = min(T_on, max(floor, M + lambda_off MAD))` from
@@ -54,8 +54,8 @@ impl PyDetector {
 }
 
 /// `E = 1 - dot(u, v) / (|u| |v|)` with `u = current - lagged` and `v = predicted`, over all numbers
-/// flattened, accumulated in f64 (SPEC section 2). `None` when `|u| |v|` is 0 (the score is undefined);
-/// a NaN or infinity in any input is a `ValueError` naming the input and the index.
+/// flattened, accumulated in f64 (docs/design.md section 2). `None` when `|u| |v|` is 0 (the score is
+/// undefined); a NaN or infinity in any input is a `ValueError` naming the input and the index.
 ///
 /// The three arrays are float32, C-contiguous and of one shape (any number of dimensions); they are
 /// read in place.

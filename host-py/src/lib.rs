@@ -1,6 +1,6 @@
 //! `vla_corrector._native`: Python bindings of the VLA-Corrector core (`PyO3` + `rust-numpy`).
 //!
-//! Bound: [`config::PyDetectorConfig`] (every option of SPEC section 3), [`detector::PyDetector`],
+//! Bound: [`config::PyDetectorConfig`] (every option of docs/design.md section 3), [`detector::PyDetector`],
 //! [`detector::deviation_score`], [`monitor::PyMonitor`] (over a corrector or a Python callable),
 //! [`corrector::PyCorrector`] (forward and the OGG loss gradient) and [`report::PyReport`]. Arrays
 //! are float32 C-contiguous numpy arrays, read in place, or copied once where the GIL is released

@@ -87,7 +87,7 @@ fn call_predictor(
     Ok(())
 }
 
-/// The Latent-space Vision Monitor (SPEC sections 1 and 2): one `step(z, a)` per control step.
+/// The Latent-space Vision Monitor (docs/design.md sections 1, 2 and 4): one `step(z, a)` per control step.
 ///
 /// At step `t` it scores `E_t = 1 - cos(dZ_hat, Z_t - Z_{t-k})` over all `L * D` numbers, with
 /// `dZ_hat` the prediction made at `t - k` (undefined for `t < k`), runs the detector on it, and asks

@@ -5,7 +5,7 @@ use vla_corrector_core::{Event, Report, Score, State};
 
 use crate::config::py_float;
 
-/// What one step decided (SPEC section 3): the raw score `E_t` (`None` when undefined), the smoothed
+/// What one step decided (docs/design.md section 3): the raw score `E_t` (`None` when undefined), the smoothed
 /// score `e_t = alpha E_t + (1 - alpha) e_{t-1}` (`None` before any defined score), the thresholds
 /// `T_on >= T_off`, the over-counter `c` after the step, the state (`"warmup"`, `"normal"`,
 /// `"alert"`) and the event (`"none"`, `"interrupt"`, `"recovered"`).

@@ -1,4 +1,4 @@
-//! `GuidedSession`: one guided policy call (SPEC section 4), held by Python across the denoising loop.
+//! `GuidedSession`: one guided policy call (docs/design.md section 6), held by Python across the denoising loop.
 
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;

@@ -21,7 +21,7 @@ import vla_corrector as vc  # noqa: E402
 
 
 def make_corrector(folder, token_dim, action_dim, *, widths=(16, 16), embed=8, seed=0):
-    """Random corrector weights (SPEC section 4 format) in ``folder``; returns
+    """Random corrector weights (the format of docs/design.md section 5) in ``folder``; returns
     ``(vc.Corrector, torch reference model)`` with identical float32 weights."""
     cfg = {
         "token_dim": token_dim, "action_dim": action_dim, "action_embed_dim": embed,

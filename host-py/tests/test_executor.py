@@ -1,4 +1,4 @@
-"""The adaptive horizon executor (SPEC section 5) in a scripted world: queue of H, truncation on an
+"""The adaptive horizon executor (docs/design.md section 7) in a scripted world: queue of H, truncation on an
 Interrupt with the replan at the same step and observation, one guided call per Interrupt (with the
 monitor's latent and target), realized horizons, recoveries, the trace, open loop, errors, reset."""
 
@@ -250,7 +250,7 @@ def test_an_interrupt_on_the_first_action_of_a_fresh_chunk_makes_two_calls_in_on
 
 
 def _ogg_reference(corrector, z, target, noise, mu, eta, steps):
-    """The guided sampler rebuilt with ``Corrector.loss_and_grad`` (SPEC section 4): at each step
+    """The guided sampler rebuilt with ``Corrector.loss_and_grad`` (docs/design.md section 6): at each step
     ``x0_hat = x - tau v``, ``g = -tau dloss/da_hat`` on row 0 cols :A, ``v -= eta g``, ``x -= v / N``."""
     x, losses = noise.copy(), []
     for s in range(steps):

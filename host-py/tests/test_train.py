@@ -1,5 +1,5 @@
 """Corrector training (vla_corrector.model, .train, .cli train-corrector): the torch module matches the
-SPEC section 4 names and the golden forward outputs, a saved folder loads in the Rust core with the same
+docs/design.md section 5 names and the golden forward outputs, a saved folder loads in the Rust core with the same
 forward, transitions stay inside episodes, the split is by episode, training learns a synthetic latent
 dynamics, early stopping keeps the best weights, runs are deterministic, the CLI works end to end and
 reports user errors in one line, and episodes come out of a local LeRobot dataset."""

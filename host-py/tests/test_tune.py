@@ -30,7 +30,8 @@ LAG = 10  # undefined scores before the first lagged latent (t < k)
 
 
 def smoothed_stream(scores: np.ndarray, jump: int | None) -> Stream:
-    """``scores`` with ``LAG`` undefined steps first, smoothed as the base preset does (SPEC section 3)."""
+    """``scores`` with ``LAG`` undefined steps first, smoothed as the base preset does (docs/design.md
+    section 3)."""
     scores = scores.copy()
     scores[:LAG] = np.nan
     alpha = vc.DetectorConfig.reference_eval().ewma_alpha

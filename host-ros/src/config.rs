@@ -30,7 +30,7 @@ impl fmt::Display for ConfigError {
 
 impl std::error::Error for ConfigError {}
 
-/// A detector preset (SPEC section 3).
+/// A detector preset (docs/design.md section 3).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Preset {
@@ -82,7 +82,8 @@ pub struct HardRule {
     pub steps: u32,
 }
 
-/// When `e_t` enters its history (SPEC's `window_includes_current` and `clip_history_in_alert`).
+/// When `e_t` enters its history (the options `window_includes_current` and `clip_history_in_alert` of
+/// docs/design.md section 3).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum History {
@@ -104,10 +105,10 @@ pub enum Counter {
     Consecutive,
 }
 
-/// A preset and any options that override it (names as in SPEC section 3).
+/// A preset and any options that override it (names as in docs/design.md section 3).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-#[allow(missing_docs)] // each field is the SPEC option of the same name
+#[allow(missing_docs)] // each field is the docs/design.md section 3 option of the same name
 pub struct DetectorSettings {
     /// The preset the overrides apply to.
     #[serde(default)]

@@ -26,7 +26,7 @@ typedef enum VlacStatus {
   VLAC_ERR_MEMORY_TOO_SMALL = 2,
   // The handle memory or the storage is not aligned as required.
   VLAC_ERR_MISALIGNED = 3,
-  // The configuration is invalid (see SPEC section 3).
+  // The configuration is invalid (see docs/design.md section 3).
   VLAC_ERR_CONFIG = 4,
   // A dimension is zero or the sizes overflow.
   VLAC_ERR_DIMS = 5,
@@ -86,7 +86,7 @@ typedef struct VlacDetector VlacDetector;
 // Opaque monitor handle.
 typedef struct VlacMonitor VlacMonitor;
 
-// Every detector option of SPEC section 3. Fill it with `vlac_config_paper` or
+// Every detector option of docs/design.md section 3. Fill it with `vlac_config_paper` or
 // `vlac_config_reference_eval` and adjust.
 typedef struct VlacConfig {
   // History values the thresholds use, `1 ..= VLAC_DETECTOR_CAPACITY`.
@@ -178,13 +178,13 @@ typedef struct VlacGuidance {
 extern "C" {
 #endif // __cplusplus
 
-// Writes the `paper` preset (SPEC section 3) into `out`.
+// Writes the `paper` preset (docs/design.md section 3) into `out`.
 //
 // # Safety
 // `out` is null or points to a writable `VlacConfig`.
 enum VlacStatus vlac_config_paper(struct VlacConfig *out);
 
-// Writes the `reference_eval` preset (SPEC section 3) into `out`.
+// Writes the `reference_eval` preset (docs/design.md section 3) into `out`.
 //
 // # Safety
 // `out` is null or points to a writable `VlacConfig`.

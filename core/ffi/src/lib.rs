@@ -52,7 +52,7 @@ pub enum VlacStatus {
     VlacErrMemoryTooSmall = 2,
     /// The handle memory or the storage is not aligned as required.
     VlacErrMisaligned = 3,
-    /// The configuration is invalid (see SPEC section 3).
+    /// The configuration is invalid (see docs/design.md section 3).
     VlacErrConfig = 4,
     /// A dimension is zero or the sizes overflow.
     VlacErrDims = 5,
@@ -112,7 +112,7 @@ pub enum VlacScoreKind {
     VlacScoreExternal = 4,
 }
 
-/// Every detector option of SPEC section 3. Fill it with `vlac_config_paper` or
+/// Every detector option of docs/design.md section 3. Fill it with `vlac_config_paper` or
 /// `vlac_config_reference_eval` and adjust.
 #[repr(C)]
 #[derive(Clone, Copy, Debug)]
@@ -357,7 +357,7 @@ unsafe fn floats<'a>(p: *const f32, len: usize) -> Result<&'a [f32], VlacStatus>
     }
 }
 
-/// Writes the `paper` preset (SPEC section 3) into `out`.
+/// Writes the `paper` preset (docs/design.md section 3) into `out`.
 ///
 /// # Safety
 /// `out` is null or points to a writable `VlacConfig`.
@@ -373,7 +373,7 @@ pub unsafe extern "C" fn vlac_config_paper(out: *mut VlacConfig) -> VlacStatus {
     }
 }
 
-/// Writes the `reference_eval` preset (SPEC section 3) into `out`.
+/// Writes the `reference_eval` preset (docs/design.md section 3) into `out`.
 ///
 /// # Safety
 /// `out` is null or points to a writable `VlacConfig`.

@@ -5,7 +5,7 @@ use core::fmt;
 /// The most residual blocks a corrector may have (the authors' largest model has 6).
 pub const MAX_BLOCKS: usize = 16;
 
-/// The architecture of one corrector (SPEC section 4).
+/// The architecture of one corrector (docs/design.md section 5).
 ///
 /// Invariant: every dimension is at least 1, `1 <= widths().len() <= MAX_BLOCKS`, `eps` is finite
 /// and positive, and every buffer size derived for up to [`CorrectorConfig::MAX_TOKENS`] tokens

@@ -1,4 +1,4 @@
-//! Online Gradient Guidance (SPEC section 4) over a [`GuidedSession`].
+//! Online Gradient Guidance (docs/design.md section 6) over a [`GuidedSession`].
 //!
 //! Flow matching, time from `tau = 1` (noise) to `0` (data), `N` Euler steps, `dt = -1/N`,
 //! `x <- x + dt v`. At a guided step, with `a_hat = x0_hat[0, :A]`, `x0_hat = x_tau - tau v`:

@@ -1,8 +1,8 @@
 //! Loading a corrector from `model.safetensors` + `config.json` (feature `std`).
 //!
 //! `config.json` holds `token_dim`, `action_dim`, `action_embed_dim`, `widths`, `k_step` and
-//! `layer_norm_eps` (default 1e-5); the safetensors file holds exactly the tensors SPEC section 4
-//! names for that configuration, all `F32`.
+//! `layer_norm_eps` (default 1e-5); the safetensors file holds exactly the tensors docs/design.md
+//! section 5 names for that configuration, all `F32`.
 
 use std::boxed::Box;
 use std::fmt;

@@ -1,7 +1,7 @@
-//! The corrector `M(Z, a) -> dZ` of SPEC section 4 and Online Gradient Guidance (OGG), without
-//! allocation: weights come from a [`WeightSource`] (borrowed views, [`CorrectorWeights`], or an owned
-//! `LoadedCorrector` with the feature `std`), every buffer from a caller-provided workspace of
-//! [`Corrector::workspace_len`] floats.
+//! The corrector `M(Z, a) -> dZ` (docs/design.md section 5) and Online Gradient Guidance (OGG,
+//! docs/design.md section 6), without allocation: weights come from a [`WeightSource`] (borrowed
+//! views, [`CorrectorWeights`], or an owned `LoadedCorrector` with the feature `std`), every buffer
+//! from a caller-provided workspace of [`Corrector::workspace_len`] floats.
 //!
 //! Per token `z_l` (`L` tokens of `D` dims), with the action `a` (`A` dims) broadcast:
 //! ```text

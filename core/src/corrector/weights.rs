@@ -228,7 +228,7 @@ fn layer_norm<'w, S: TensorSource<'w> + ?Sized>(
 }
 
 impl<'w> CorrectorWeights<'w> {
-    /// Looks up every tensor SPEC section 4 names for `config` in `source` and checks its shape
+    /// Looks up every tensor docs/design.md section 5 names for `config` in `source` and checks its shape
     /// (Linear weights `[out, in]`), data length and finiteness; transitions `transitions.{i}.0`
     /// (`LayerNorm`) and `transitions.{i}.1` (Linear) exactly where `W_i != W_{i+1}`.
     ///

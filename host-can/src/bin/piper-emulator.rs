@@ -152,8 +152,13 @@ fn main() -> ExitCode {
     };
     if !args.any_network && !loopback_only() {
         eprintln!(
-            "piper-emulator: refusing to send multicast outside a loopback-only network namespace \
-             (see NOTES.md; --any-network overrides)"
+            "piper-emulator: refusing to send multicast outside a loopback-only network namespace: \
+             multicast must not leave this machine. Run it in a namespace that holds only `lo`:\n  \
+             ip netns add piper; ip netns exec piper ip link set lo up\n  \
+             ip netns exec piper ip link set lo multicast on; \
+             ip netns exec piper ip route add 224.0.0.0/4 dev lo\n  \
+             ip netns exec piper <this command>\n\
+             or pass --any-network to send on this namespace's network anyway."
         );
         return ExitCode::from(2);
     }

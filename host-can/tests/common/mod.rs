@@ -38,8 +38,8 @@ pub fn python_with(modules: &[&str]) -> Result<PathBuf, String> {
     Err(why)
 }
 
-/// A loopback-only network namespace (NOTES.md): `lo` up with multicast and the 224.0.0.0/4 route;
-/// deleted when dropped, also when the test fails.
+/// A loopback-only network namespace (multicast must not leave the machine): `lo` up with multicast and
+/// the 224.0.0.0/4 route; deleted when dropped, also when the test fails.
 pub struct Netns(String);
 
 impl Netns {

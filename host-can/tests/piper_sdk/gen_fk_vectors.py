@@ -19,7 +19,7 @@ from pathlib import Path
 import piper_sdk
 from piper_sdk.kinematics.piper_fk import C_PiperForwardKinematics
 
-# The SDK's joint limits, degrees (piper_sdk's C_PiperParamManager / NOTES.md).
+# The SDK's joint limits, degrees (piper_sdk's C_PiperParamManager).
 LIMITS_DEG = [(-150, 150), (0, 180), (-170, 0), (-100, 100), (-70, 70), (-120, 120)]
 
 

@@ -13,7 +13,7 @@ DETECTOR_CAPACITY: int
 """The largest ``window`` a detector made from Python accepts (64)."""
 
 class DetectorConfig:
-    """Every option of the detector (SPEC section 3); the defaults are the ``paper`` preset.
+    """Every option of the detector (docs/design.md section 3); the defaults are the ``paper`` preset.
 
     ``T_on = max(floor, M + lambda_on * MAD)``, ``T_off = min(T_on, max(floor, M + lambda_off * MAD))``,
     ``MAD = max(mad_min, mad_scale * median(|x - M|))``, ``e_t = ewma_alpha * E_t + (1 - ewma_alpha) * e_{t-1}``.
@@ -120,7 +120,10 @@ class Detector:
     def config(self) -> DetectorConfig: ...
 
 def deviation_score(current: F32, lagged: F32, predicted: F32) -> float | None:
-    """``E = 1 - cos(predicted, current - lagged)`` over all numbers, in f64; ``None`` when a norm is 0 or not finite."""
+    """``E = 1 - cos(predicted, current - lagged)`` over all numbers, in f64; ``None`` when a norm is 0.
+
+    A NaN or infinity in any input raises ``ValueError`` naming the input (and the index).
+    """
 
 class Corrector:
     """The corrector MLP ``dZ_hat = M(Z, a)``; ``z`` is ``(L, D)`` (or flat ``(L*D,)``) float32, ``a`` is ``(A,)``.

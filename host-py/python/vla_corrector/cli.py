@@ -206,7 +206,7 @@ def _load_callable(spec: str, option: str) -> Callable[..., Any]:
 # train-corrector
 
 _TRAIN_DESCRIPTION = """\
-Train the corrector MLP M(Z_t, a_t) -> Z_{t+k} - Z_t (SPEC section 4) on latent episodes.
+Train the corrector MLP M(Z_t, a_t) -> Z_{t+k} - Z_t (docs/design.md section 5) on latent episodes.
 
 Per sample, over the flattened L*D numbers p = M(Z_t, a_t), y = Z_{t+k} - Z_t:
     loss = mean((p - y)^2) + beta * (1 - cos(p, y))

@@ -18,7 +18,7 @@ The converter is tolerant about where things are:
     overrides (--k-step etc.) win over everything.
 It is strict about the tensors: a missing tensor, an unexpected one, a wrong shape against the
 config, a non-floating dtype or a non-finite value is an error naming the key. Tensors are cast to
-f32 and written with tensor names exactly as SPEC section 4 (Linear weights [out, in]).
+f32 and written with tensor names exactly as docs/design.md section 5 (Linear weights [out, in]).
 
 Usage:  vlac convert best_model.pt OUT_DIR [--k-step K] [--unsafe-full-load]
         (or ``python fixtures/convert_checkpoint.py``, which runs this module without the package installed)
@@ -54,7 +54,7 @@ STRIP_PREFIXES = ("module.", "_orig_mod.")
 
 
 def expected_shapes(token_dim: int, action_dim: int, action_embed_dim: int, widths: Sequence[int]) -> dict[str, tuple[int, ...]]:
-    """Every tensor name of SPEC section 4 with its shape (Linear weights ``[out, in]``)."""
+    """Every tensor name of docs/design.md section 5 with its shape (Linear weights ``[out, in]``)."""
     d, a, ea, w = int(token_dim), int(action_dim), int(action_embed_dim), [int(x) for x in widths]
     s: dict[str, tuple[int, ...]] = {"action_proj.weight": (ea, a), "action_proj.bias": (ea,),
                                      "in_proj.weight": (w[0], d + ea), "in_proj.bias": (w[0],)}
@@ -358,7 +358,7 @@ def load_checkpoint(path: str | os.PathLike[str], unsafe_full_load: bool = False
 
 
 def convert_dict(ckpt: Any, overrides: Mapping[str, Any] | None = None, notes: list[str] | None = None) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """(f32 tensors by SPEC name, config) from a loaded checkpoint object."""
+    """(f32 tensors by their docs/design.md section 5 names, config) from a loaded checkpoint object."""
     sd = extract_state_dict(ckpt)
     cfg = resolve_config(ckpt if isinstance(ckpt, Mapping) else {}, sd, overrides, notes)
     return check_tensors(sd, cfg), cfg

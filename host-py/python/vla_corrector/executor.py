@@ -1,4 +1,4 @@
-"""The adaptive horizon executor (SPEC section 5): a fixed horizon ``H`` that an Interrupt cuts short.
+"""The adaptive horizon executor (docs/design.md section 7): a fixed horizon ``H`` that an Interrupt cuts short.
 
 Each control step ``t`` (one :meth:`AdaptiveHorizonExecutor.select_action`):
 
@@ -56,7 +56,7 @@ _DEFAULT_OGG = OggSchedule()
 
 @dataclass(frozen=True)
 class EpisodeSummary:
-    """What one episode did (SPEC section 5).
+    """What one episode did (docs/design.md section 8).
 
     - ``steps``: control steps (``select_action`` calls); ``calls``: policy calls, ``guided_calls`` of
       them with OGG; ``interrupts``: Interrupt events (each followed by a replan at the same step).
@@ -97,7 +97,7 @@ class EpisodeSummary:
 
 @dataclass(frozen=True)
 class RunSummary:
-    """Episodes pooled (SPEC section 5): ``success_rate = mean(success)``, ``mean_calls = mean(calls)``,
+    """Episodes pooled (docs/design.md section 8): ``success_rate = mean(success)``, ``mean_calls = mean(calls)``,
     ``success_per_call = success_rate / mean_calls`` (= total successes / total calls),
     ``mean_steps``, ``mean_guided_calls``, ``mean_interrupts``, ``mean_realized_horizon`` over all ended
     chunks of all episodes, and ``recovery_rate = sum(recoveries) / sum(interrupts)`` (None without
@@ -227,7 +227,7 @@ def _nan(value: float | None) -> float:
 
 
 class AdaptiveHorizonExecutor:
-    """Runs an action-chunking policy with an event-triggered adaptive horizon (SPEC section 5).
+    """Runs an action-chunking policy with an event-triggered adaptive horizon (docs/design.md section 7).
 
     ``select_action(obs)`` is a drop-in for a policy's own: it executes the first ``horizon`` (``H``)
     actions of each chunk, feeds ``(Z_t, a_t[:A])`` to the :class:`~vla_corrector.Monitor` (``E_t = 1 -

@@ -1,4 +1,4 @@
-"""Online Gradient Guidance for one policy call (SPEC section 4): the schedule and the per-call guide.
+"""Online Gradient Guidance for one policy call (docs/design.md section 6): the schedule and the per-call guide.
 
 A guided replan hands its sampler a :class:`Guide`. A velocity sampler (pi0, pi05, SmolVLA; flow
 matching from ``tau = 1``, noise, to ``0``, data, ``x <- x + dt * v``) calls ``guide.velocity(v, x_tau,

@@ -1,4 +1,4 @@
-"""The corrector MLP ``M(Z, a) -> dZ`` as a torch module, for training (SPEC section 4).
+"""The corrector MLP ``M(Z, a) -> dZ`` as a torch module, for training (docs/design.md section 5).
 
 Applied to each of the ``L`` tokens of ``Z`` (``[L, D]``) independently, with the same action::
 
@@ -17,7 +17,7 @@ exactly what the Rust core computes from the saved weights.
 Transitions: ``transitions`` is a ``ModuleList`` of ``n - 1`` entries; entry ``i`` sits between block
 ``i`` and block ``i + 1`` and is ``Sequential(LayerNorm, Linear, SiLU)`` where the widths differ,
 ``Identity`` (no tensors) where they are equal, so the state-dict keys are exactly the tensor names of
-SPEC section 4 (``transitions.{i}.0.*`` the LayerNorm, ``transitions.{i}.1.*`` the Linear, ``i`` never
+docs/design.md section 5 (``transitions.{i}.0.*`` the LayerNorm, ``transitions.{i}.1.*`` the Linear, ``i`` never
 renumbered) and the authors' checkpoints map key for key.
 
 On disk (:func:`save_corrector`, read back by ``vla_corrector.Corrector.load`` and
@@ -80,7 +80,7 @@ class _Block(nn.Module):
 def expected_tensor_shapes(
     token_dim: int, action_dim: int, action_embed_dim: int, widths: Sequence[int]
 ) -> dict[str, tuple[int, ...]]:
-    """Every tensor name of SPEC section 4 with its shape (Linear weights ``[out, in]``):
+    """Every tensor name of docs/design.md section 5 with its shape (Linear weights ``[out, in]``):
     ``action_proj`` ``[Ea, A]``, ``in_proj`` ``[W0, D + Ea]``, per block ``norm``
     ``[Wi]``, ``fc1``/``fc2`` ``[Wi, Wi]``, per width change ``transitions.{i}.0`` ``[Wi]`` and
     ``transitions.{i}.1`` ``[W{i+1}, Wi]``, ``out_norm`` ``[W_last]``, ``out_proj`` ``[D, W_last]``."""
@@ -113,7 +113,7 @@ def expected_tensor_shapes(
 
 
 class CorrectorNet(nn.Module):
-    """The corrector ``M(Z, a) -> dZ`` of SPEC section 4 (module docstring for the formulas).
+    """The corrector ``M(Z, a) -> dZ`` of docs/design.md section 5 (module docstring for the formulas).
 
     Args:
         token_dim: ``D``, the width of one latent token.
@@ -280,7 +280,7 @@ def read_safetensors(path: str | os.PathLike[str]) -> dict[str, NDArray[np.float
 
 
 def save_corrector(model: CorrectorNet, out_dir: str | os.PathLike[str], k_step: int) -> Path:
-    """Writes ``out_dir/model.safetensors`` (every parameter as f32 under its SPEC section 4 name) and
+    """Writes ``out_dir/model.safetensors`` (every parameter as f32 under its docs/design.md section 5 name) and
     ``out_dir/config.json`` (``model.config(k_step)``, indented JSON), creating ``out_dir``; returns it.
 
     The folder loads with ``vla_corrector.Corrector.load(out_dir)`` (the Rust core) and
@@ -289,7 +289,8 @@ def save_corrector(model: CorrectorNet, out_dir: str | os.PathLike[str], k_step:
     state = {k: v.detach().to("cpu", torch.float32) for k, v in model.state_dict().items()}
     expected = expected_tensor_shapes(model.token_dim, model.action_dim, model.action_embed_dim, model.widths)
     if set(state) != set(expected):
-        raise ValueError(f"state dict keys differ from SPEC section 4: {sorted(set(state) ^ set(expected))}")
+        raise ValueError("state dict keys differ from the tensor names of docs/design.md section 5: "
+                         f"{sorted(set(state) ^ set(expected))}")
     for name, tensor in state.items():
         if not bool(torch.isfinite(tensor).all()):
             raise ValueError(f"{name}: non-finite weights, refusing to save")

@@ -1,4 +1,4 @@
-"""The policy side of the adaptive horizon executor: what a chunking policy must offer (SPEC section 5).
+"""The policy side of the adaptive horizon executor: what a chunking policy must offer (docs/design.md section 7).
 
 An action-chunking policy, seen from :class:`~vla_corrector.executor.AdaptiveHorizonExecutor`, does four
 things:

@@ -1,4 +1,4 @@
-# The monitor's verdict for one control step (SPEC sections 2 and 3).
+# The monitor's verdict for one control step (docs/design.md sections 2 and 3).
 # header.stamp and header.frame_id are those of the step's LatentFrame.
 
 # Detector states.

@@ -1,5 +1,5 @@
 """LeRobot policies as ``ChunkPolicy`` for the adaptive-horizon executor, with Online Gradient
-Guidance hooked into the stock sampler for the guided call only (SPEC section 4 and 5).
+Guidance hooked into the stock sampler for the guided call only (docs/design.md sections 6 and 7).
 
 Nothing of LeRobot is forked or patched at module level. A guided call installs a hook on the
 policy *instance* for the duration of that call and removes it in ``finally``:
