@@ -74,3 +74,27 @@ def test_the_privileged_latent_and_the_action_normalization():
     mean, std = action_normalizer(root / "policy")
     a = np.array([0.3, -0.5, 0.9, -1.0], np.float32)
     np.testing.assert_allclose(adapter.to_env((a - mean) / std), a, rtol=1e-6, atol=1e-6)
+
+
+def test_a_cell_in_two_orders_gives_the_same_episodes():
+    """Every episode is a pure function of (task, seed, variant, horizon): the same two seeds of a
+    monitored cell, in one worker, in both orders, give the same traces bit for bit."""
+    from vla_corrector.experiments.metaworld.evaluate import TRACE_COLUMNS, EvalCell, run_cell
+
+    models = Shipped.load()
+    prov = models.provenance
+
+    def cell(seeds):
+        return EvalCell(task="push-v3", horizon=50, variant="truncation", seeds=seeds,
+                        policy_dir=str(models.root / "policy"), corrector_dir=str(models.root / "corrector"),
+                        preset=models.preset, image_size=int(prov["image_size"]), episode_length=60,
+                        mesh_faces=prov.get("mesh_faces"), disturbance="goal-after-grasp", full_length=True)
+
+    forward = run_cell(cell((4_000_003, 4_000_004)))
+    backward = run_cell(cell((4_000_004, 4_000_003)))
+    for i, j in ((0, 1), (1, 0)):
+        a, b = forward.episodes[i], backward.episodes[j]
+        assert {k: v for k, v in a.items() if k not in ("wall_s", "ms_per_call", "ms_per_guided_call")} == {
+            k: v for k, v in b.items() if k not in ("wall_s", "ms_per_call", "ms_per_guided_call")}
+        for column in TRACE_COLUMNS:
+            np.testing.assert_array_equal(forward.traces[i][column], backward.traces[j][column], err_msg=column)

@@ -50,10 +50,12 @@ def test_every_stage_runs_and_a_rerun_is_a_no_op(smoke):
     assert again.cached and again.key == first.key
     episodes = [json.loads(line) for line in (first.path / "episodes.jsonl").read_text().splitlines()]
     assert len(episodes) == first.summary["episodes"]
-    assert {e["variant"] for e in episodes} == {"open_loop", "truncation", "truncation_ogg"}
-    assert all(e["steps"] == cfg.eval.episode_length for e in episodes)  # full length, no early stop
-    assert all(e["guided_calls"] == 0 for e in episodes if e["variant"] != "truncation_ogg")
+    assert {e["variant"] for e in episodes} == {"open_loop", "truncation", "truncation_ogg", "oracle_trigger",
+                                                "oracle_trigger_ogg"}
+    assert all(e["guided_calls"] == 0 for e in episodes if e["variant"] not in ("truncation_ogg", "oracle_trigger_ogg"))
     assert all(e["guided_calls"] == e["interrupts"] for e in episodes if e["variant"] == "truncation_ogg")
+    # the oracle's replan comes a step after its Interrupt: none when the episode ended there
+    assert all(e["guided_calls"] <= e["interrupts"] <= 1 for e in episodes if e["variant"] == "oracle_trigger_ogg")
     # frames are rendered only when read: at each policy call in open loop, at every step with a monitor
     assert all(e["frames"] == e["calls"] for e in episodes if e["variant"] == "open_loop")
     assert all(e["frames"] == e["steps"] for e in episodes if e["variant"] != "open_loop")
@@ -278,8 +280,11 @@ def test_tune_calibrates_the_detector_on_observe_only_tuning_episodes(smoke):
     assert shaken.sum() == len(cfg.collect.tasks) * len(KINDS) * params.disturbed_episodes  # push-v3 has both
     assert not set(data["seed"][plain].tolist()) & set(data["seed"][shaken].tolist())  # seeds of their own
     # the choice is the best candidate within the budget, and replays to what the stage reported
-    streams = [Stream(s, e, None if j < 0 else int(j)) for s, e, j in zip(data["score"], data["smoothed"], data["jump"],
-                                                                          strict=True)]
+    # episodes end at their success: each stream is its first `steps` values (NaN padding after them)
+    assert all(1 <= n <= cfg.eval.episode_length and np.isnan(s[n:]).all()
+               for s, n in zip(data["score"], data["steps"], strict=True))
+    streams = [Stream(s[:n], e[:n], None if j < 0 else int(j))
+               for s, e, j, n in zip(data["score"], data["smoothed"], data["jump"], data["steps"], strict=True)]
     candidates = json.loads((tuned.path / "candidates.json").read_text())
     preset = detector_config(str(tuned.path / "preset.json"))
     mine = assess(config_to_dict(preset), streams)

@@ -1,7 +1,7 @@
 """A MetaWorld v3 task environment for the VLA-Corrector experiments.
 
-One :class:`MetaWorldEnv` is one MetaWorld task (MT1), built the way ``/work/shared/NOTES.md``
-prescribes and LeRobot's ``lerobot/envs/metaworld.py`` does:
+One :class:`MetaWorldEnv` is one MetaWorld task (MT1), built as LeRobot's ``lerobot/envs/metaworld.py``
+does, with the rendering settings measured on the project's CPU-only machines:
 
 * ``metaworld.MT1(task, seed=benchmark_seed)``, ``mt1.train_classes[task](render_mode="rgb_array",
   camera_name="corner2", width=W, height=H)``, ``set_task(mt1.train_tasks[0])``, then
@@ -166,8 +166,8 @@ class EnvConfig:
         camera: MetaWorld camera name.
         lerobot_camera_pose: Move corner2 to LeRobot's pose (closer to the table).
         flip: Flip frames on both axes; ``None`` = only for corner2 (whose frames need it).
-        shadows: Render shadows (about 4x slower on llvmpipe; off per NOTES.md).
-        reflections: Render reflections (off per NOTES.md).
+        shadows: Render shadows (about 4x slower on llvmpipe, so off).
+        reflections: Render reflections (off: they cost frame time on llvmpipe).
         msaa_samples: Multi-sample anti-aliasing samples of the offscreen buffer (MuJoCo's default is 4;
             0 here: resolving it costs ~2x the frame on llvmpipe at 64 px).
         render: Render frames at all (``False`` for state-only uses such as expert checks).

@@ -3,7 +3,7 @@ of paired seeds.
 
 A cell runs its episodes in one process: :class:`~vla_corrector.experiments.metaworld.env.MetaWorldEnv`
 (full-length episodes, no early stop), the trained policy through the LeRobot adapter, and the
-:class:`~vla_corrector.AdaptiveHorizonExecutor` in one of three variants (SPEC section 5, the paper's
+:class:`~vla_corrector.AdaptiveHorizonExecutor` in one of three variants (docs/design.md, section 7; the paper's
 ablation):
 
 - ``open_loop``: a fixed horizon ``H``, no monitor (the baseline);

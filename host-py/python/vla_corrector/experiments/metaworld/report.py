@@ -3,7 +3,7 @@
 Per (horizon, variant, eta), over every task's paired episodes (and per task in ``per_task.csv``):
 success rate, mean policy calls, guided calls, interrupts, success per call ``succ / calls``, the
 efficiency gain against open loop at the same horizon ``(succ / calls) / (succ_base / calls_base) - 1``
-(undefined when the baseline never succeeds), the recovery rate (SPEC section 5: the share of interrupts
+(undefined when the baseline never succeeds), the recovery rate (docs/design.md, section 8: the share of interrupts
 followed within 10 steps by ``e < T_off``), the mean realized horizon, and the median time of a plain
 and of a guided policy call. Since every episode runs its full length, the same metrics are also given
 with each episode's calls counted up to its success (:func:`calls_until_success`), as the paper counts.
@@ -14,7 +14,7 @@ Plots: ``pareto.png`` (success against calls per horizon, the paper's figure), `
 ``scores.png`` (the smoothed score ``e_t`` over the episode, successful against failed episodes),
 ``interrupts_phase.png`` (where in the episode interrupts fall), ``eta_sweep.png`` and, with the
 disturbance suite, ``disturbances.png`` (success per horizon and variant under each disturbance).
-``results.md`` has the tables beside the paper's numbers (SPEC section 6), the machine and each stage's
+``results.md`` has the tables beside the paper's numbers (docs/design.md, section 9), the machine and each stage's
 wall time, all read from the runs: nothing typed by hand.
 """
 
@@ -44,7 +44,7 @@ from vla_corrector.experiments.metaworld.stages import StageResult, cpu_model, r
 
 __all__ = ["aggregate", "markdown_table", "run_report", "tune_run", "PAPER"]
 
-#: SPEC section 6: the paper's MetaWorld numbers (pi0.5, chunk 50): H -> (base succ %, base calls,
+#: docs/design.md, section 9: the paper's MetaWorld numbers (pi0.5, chunk 50): H -> (base succ %, base calls,
 #: corrected succ %, corrected calls); and the H = 50 ablation.
 PAPER: dict[str, Any] = {
     "sweep": {10: (64.50, 20.41, 72.40, 17.64), 30: (56.10, 7.97, 63.50, 7.92), 50: (48.72, 5.15, 58.70, 4.98)},
@@ -551,7 +551,7 @@ above include those made after it. The same episodes with each one's calls count
 
 {detection_section(episodes, traces, out, detection)}
 
-## The paper's numbers (SPEC section 6: pi0.5 on MetaWorld, chunk 50)
+## The paper's numbers (docs/design.md, section 9: pi0.5 on MetaWorld, chunk 50)
 
 | H | base succ % | base calls | corrected succ % | corrected calls |
 |---|---|---|---|---|

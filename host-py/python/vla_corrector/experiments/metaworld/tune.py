@@ -65,7 +65,7 @@ __all__ = ["OPTIONS", "OBSERVE_FLOOR", "FLOOR_QUANTILES", "WINDOWS", "LAMBDAS_ON
            "Stream", "Candidate", "config_to_dict", "first_interrupt", "replay_interrupts", "assess",
            "without_stale_retrigger", "choose", "run_tune"]
 
-#: The ``DetectorConfig`` keywords, in SPEC section 3's order.
+#: The ``DetectorConfig`` keywords, in the order of docs/design.md, section 3.
 OPTIONS: Final = ("window", "lambda_on", "lambda_off", "mad_scale", "mad_min", "floor", "min_scores",
                   "warmup_threshold", "ewma_alpha", "window_includes_current", "clip_history_in_alert",
                   "counter_rule", "trigger_margin", "patience", "jump_trigger", "reset_steps", "cooldown",
@@ -188,7 +188,7 @@ def without_stale_retrigger(options: dict[str, Any], k: int) -> dict[str, Any]:
     """``options`` with the hard rule off (``hard_retrigger`` None) when ``cooldown <= k``.
 
     The hard rule fires only in the cooldown after an Interrupt, and the score at step ``t`` measures the
-    transition from ``t - k`` to ``t`` (SPEC section 2: ``dZ_hat`` from ``(Z_{t-k}, a_{t-k})``). With
+    transition from ``t - k`` to ``t`` (docs/design.md, section 2: ``dZ_hat`` from ``(Z_{t-k}, a_{t-k})``). With
     ``cooldown <= k``, every step it could fire on measures actions of the chunk that the Interrupt
     already cut: it fires on evidence that has been acted on, and since each Interrupt restarts the
     cooldown, it goes on firing every ``steps`` steps while that evidence lasts. Otherwise ``options``
@@ -282,8 +282,7 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
                      if task in cfg.eval.disturbance_tasks and task in TASKS_OF[kind]]
         cells = [EvalCell(task=task, horizon=params.horizon, variant="truncation", seeds=seeds,
                           policy_dir=str(policy.path), corrector_dir=str(corrector.path), preset=str(observe),
-                          # full length: the calibration replays equal-length score streams
-                          disturbance=kind, full_length=True, **cfg.cell_env())
+                          disturbance=kind, **cfg.cell_env())
                  for task, kind, seeds in runs]
         began = time.perf_counter()
         results = run_cells(cells, workers=workers, progress=progress)
@@ -300,8 +299,10 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
         (out / "candidates.json").write_text(json.dumps([c.to_dict() for c in candidates], indent=1) + "\n")
         _plot(candidates, chosen, base_result, params.budget, out / "tune.png")
         success = np.array([bool(e["success"]) for e, _ in episodes])
-        np.savez_compressed(out / "tune_data.npz", score=np.stack([s.scores for s in streams]),
-                            smoothed=np.stack([s.smoothed for s in streams]),
+        # Episodes end at their success, so the streams differ in length: stored NaN-padded, with ``steps``.
+        np.savez_compressed(out / "tune_data.npz", score=_padded([s.scores for s in streams]),
+                            smoothed=_padded([s.smoothed for s in streams]),
+                            steps=np.array([len(s.scores) for s in streams]),
                             jump=np.array([-1 if s.jump is None else s.jump for s in streams]),
                             disturbance=np.array([e["disturbance"] or "" for e, _ in episodes]),
                             success=success, task=np.array([e["task"] for e, _ in episodes]),
@@ -318,6 +319,15 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
                 "episodes": len(episodes), "disturbed_episodes": sum(s.jump is not None for s in streams),
                 "successes": int(success.sum()), "seconds": time.perf_counter() - began}
 
-    # Version 2: the hard rule off where it could only act on stale evidence (without_stale_retrigger).
+    # Version 2: the hard rule off where it could only act on stale evidence (without_stale_retrigger);
+    # 3: episodes end at the success (no post-success stillness in the calibration).
     return run_stage(workdir, "tune", asdict(params), work,
-                     upstream={"train-policy": policy, "train-corrector": corrector}, force=force, version="2")
+                     upstream={"train-policy": policy, "train-corrector": corrector}, force=force, version="3")
+
+
+def _padded(rows: Sequence[npt.NDArray[np.float64]]) -> npt.NDArray[np.float64]:
+    """``rows`` of different lengths as one array, each padded with ``NaN`` (an undefined score)."""
+    out = np.full((len(rows), max((len(r) for r in rows), default=0)), np.nan)
+    for i, r in enumerate(rows):
+        out[i, : len(r)] = r
+    return out
