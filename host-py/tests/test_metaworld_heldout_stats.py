@@ -43,7 +43,7 @@ def test_every_stage_draws_from_its_own_range(tmp_path):
     drawn["tune"] = set(plain) | set(shaken)
     drawn["rollout"] = set(ROLLOUT_SEEDS.seeds(4))
     models = Shipped.load()
-    drawn["heldout"] = {s for c in heldout_cells(models, HeldoutParams(episodes=7, block=3)) for s in c.seeds}
+    drawn["heldout"] = {s for c in heldout_cells(models, HeldoutParams(episodes=7, block=3), tmp_path) for s in c.seeds}
     drawn["demo"] = {s for c in demo_cells(models, "push-v3", 4, 50, seed_offset=2) for s in c.seeds}
     assert drawn["eval"] == set(range(EVAL_SEEDS.start + 3, EVAL_SEEDS.start + 15))
     ranges = {"collect": COLLECT_SEEDS, "eval": EVAL_SEEDS, "tune": TUNE_SEEDS, "rollout": ROLLOUT_SEEDS,
