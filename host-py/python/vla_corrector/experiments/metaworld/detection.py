@@ -13,6 +13,10 @@ traces:
   jump": positives are the steps ``j .. j + n`` of disturbed episodes, negatives every step of the
   undisturbed ones before their success (defined scores only), and its AUROC (the Mann-Whitney
   statistic, ties counted half);
+- the same score within the disturbed episodes: its median over the :data:`~.disturb.DETECTION_STEPS`
+  steps before the jump and after it, and the AUROC of after against before (``local``): whether the
+  jump moves the score at all, apart from how high undisturbed episodes run (a failing episode stands
+  still for hundreds of steps, and stillness scores high);
 - the distribution of ``E_t`` (the raw score) over the steps of successful and of failed undisturbed
   episodes before the success, the paper's figure;
 - where the Interrupts fall: the share at steps with the fingers within :data:`CRITICAL` of the object
@@ -88,6 +92,7 @@ def detection_summary(episodes: Sequence[Mapping[str, Any]], traces: Mapping[str
             groups.setdefault((e.get("disturbance") or "", e["variant"]), []).append(e)
     negatives: dict[str, list[float]] = {v: [] for v in variants}
     positives: dict[str, list[float]] = {v: [] for v in variants}
+    before: dict[str, list[float]] = {v: [] for v in variants}
     raw: dict[str, dict[bool, list[float]]] = {v: {True: [], False: []} for v in variants}
     critical: dict[str, list[int]] = {v: [0, 0, 0] for v in variants}
     for (dist, variant), eps in sorted(groups.items()):
@@ -125,6 +130,7 @@ def detection_summary(episodes: Sequence[Mapping[str, Any]], traces: Mapping[str
             else:
                 never += 1
             positives[variant].extend(x for x in smoothed[jump:jump + DETECTION_STEPS + 1] if np.isfinite(x))
+            before[variant].extend(x for x in smoothed[max(0, jump - DETECTION_STEPS):jump] if np.isfinite(x))
         row: dict[str, Any] = {"disturbance": dist or None, "variant": variant, "episodes": len(eps)}
         if dist:
             row |= {"disturbed": jumped, "within_fast": within_fast, "within": within, "never": never,
@@ -133,8 +139,13 @@ def detection_summary(episodes: Sequence[Mapping[str, Any]], traces: Mapping[str
             row |= {"false_alarms": float(np.mean(alarms)) if alarms else None,
                     "episodes_with_alarm": int(sum(a > 0 for a in alarms))}
         rows.append(row)
+    def median(xs: list[float]) -> float | None:
+        return float(np.median(xs)) if xs else None
+
     roc = {v: {"auroc": auroc(positives[v], negatives[v]), "positives": len(positives[v]),
-               "negatives": len(negatives[v])} for v in variants}
+               "negatives": len(negatives[v]), "local_auroc": auroc(positives[v], before[v]),
+               "median_before": median(before[v]), "median_after": median(positives[v]),
+               "median_undisturbed": median(negatives[v])} for v in variants}
     shares = {v: {"interrupts": c[0], "near_object": c[1] / c[0] if c[0] else None,
                   "near_goal": c[2] / c[0] if c[0] else None} for v, c in critical.items()}
     for v in variants:
@@ -161,13 +172,19 @@ def detection_table(summary: Mapping[str, Any]) -> str:
             fa = "-" if r["false_alarms"] is None else f"{r['false_alarms']:.2f}"
             lines.append(f"| {r['variant']} | {r['episodes']} | {fa} | {r['episodes_with_alarm']} |")
     lines += ["", f"| variant | AUROC of e_t (<= {DETECTION_STEPS} steps after a jump vs undisturbed steps) | "
-              "positive steps | negative steps | interrupts | near the object | near the goal |",
-              "|---|---|---|---|---|---|---|"]
+              "positive steps | negative steps | median e_t: undisturbed / before the jump / after it | "
+              "AUROC after vs before | interrupts | near the object | near the goal |",
+              "|---|---|---|---|---|---|---|---|---|"]
+
+    def fmt(x: float | None, spec: str) -> str:
+        return "-" if x is None else format(x, spec)
+
     for v, roc in summary["roc"].items():
         crit = summary["critical"][v]
-        auc = "-" if roc["auroc"] is None else f"{roc['auroc']:.3f}"
         near_obj = "-" if crit["near_object"] is None else f"{100 * crit['near_object']:.0f} %"
         near_goal = "-" if crit["near_goal"] is None else f"{100 * crit['near_goal']:.0f} %"
-        lines.append(f"| {v} | {auc} | {roc['positives']} | {roc['negatives']} | {crit['interrupts']} | "
+        lines.append(f"| {v} | {fmt(roc['auroc'], '.3f')} | {roc['positives']} | {roc['negatives']} | "
+                     f"{fmt(roc['median_undisturbed'], '.3f')} / {fmt(roc['median_before'], '.3f')} / "
+                     f"{fmt(roc['median_after'], '.3f')} | {fmt(roc['local_auroc'], '.3f')} | {crit['interrupts']} | "
                      f"{near_obj} | {near_goal} |")
     return "\n".join(lines)

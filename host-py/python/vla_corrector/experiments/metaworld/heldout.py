@@ -177,7 +177,7 @@ def build_heldout_report(out: Path, params: HeldoutParams, models: Any, command:
 
     from vla_corrector.experiments.metaworld.detection import detection_summary
     from vla_corrector.experiments.metaworld.paired import paired_rows
-    from vla_corrector.experiments.metaworld.report import _write_csv, aggregate, markdown_table
+    from vla_corrector.experiments.metaworld.report import _cell_times, _write_csv, aggregate, markdown_table
     from vla_corrector.experiments.metaworld.sections import (
         detection_section,
         limits_section,
@@ -206,7 +206,7 @@ def build_heldout_report(out: Path, params: HeldoutParams, models: Any, command:
     text = f"""# Held-out evaluation of the shipped models
 
 Produced by `{command}` in {seconds:.0f} s of wall time on {cpu_model()} ({os.cpu_count()} CPUs), written
-{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; every number below is read from that run.
+{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; every number below is read from that run. {_cell_times(out)}
 
 - **Models**: the shipped tiny SmolVLA, corrector and detector preset (`{Path(models.preset).name}`), from the
   pipeline run {', '.join(f'{k} `{v}`' for k, v in prov.get('run', {}).items())}, eta {prov['eta']}.

@@ -146,7 +146,10 @@ def limits_section(rows: Sequence[Mapping[str, Any]], detection: Mapping[str, An
         det = next((x for x in detection["rows"] if x["disturbance"] == o["disturbance"]
                     and x["variant"] == "truncation"), None)
         rate = None if det is None or not det["disturbed"] else det["within"] / det["disturbed"]
-        if o["diff_lo"] <= 0:
+        if o["diff_hi"] < 0:
+            verdict = ("a perfect trigger loses: replanning at the jump hurts this policy, so its replan, not "
+                       "detection, limits the gain here")
+        elif o["diff_lo"] <= 0:
             verdict = (f"even a perfect trigger wins nothing the pairs can tell from zero (at most "
                        f"{100 * o['diff_hi']:+.1f} points): the policy's replan, not detection, limits the gain here")
         elif t is not None and t["diff_lo"] > 0:
@@ -175,18 +178,31 @@ def _latent_lines(detection: Mapping[str, Any]) -> list[str]:
         rows = [r for r in detection["rows"] if r["variant"] == variant and not r["disturbance"]]
         return "-" if not rows or rows[0]["false_alarms"] is None else f"{rows[0]['false_alarms']:.2f}"
 
-    image = detection["roc"].get("truncation", {}).get("auroc")
-    oracle = detection["roc"].get("oracle_latent", {}).get("auroc")
-    if image is None:
+    image = detection["roc"].get("truncation", {})
+    oracle = detection["roc"].get("oracle_latent", {})
+    if image.get("auroc") is None:
         return []
-    line = (f"- **The latents.** On the policy's image tokens the smoothed score separates the {DETECTION_STEPS} steps "
-            f"after a jump from undisturbed steps with AUROC {image:.2f} (0.5 is chance; {rate('truncation')} of the "
-            f"jumps detected within {DETECTION_STEPS} steps, {alarms('truncation')} false alarms per undisturbed "
-            "episode)")
-    if oracle is None:
-        return [line + "."]
-    verdict = ("so the latents, not the detector, limit detection" if oracle - image >= 0.1 else
-               "so even privileged state does not make the jumps stand out to this detector: the detector (or the "
-               "disturbances' size) limits detection")
-    return [line + f"; on privileged state (the oracle latent, same detector) AUROC {oracle:.2f}, {rate('oracle_latent')} "
-            f"detected, {alarms('oracle_latent')} false alarms: {verdict}."]
+
+    def f(x: float | None) -> str:
+        return "-" if x is None else f"{x:.2f}"
+
+    def seen(roc: Mapping[str, Any], variant: str) -> str:
+        return (f"AUROC {f(roc['auroc'])} against undisturbed steps and {f(roc['local_auroc'])} against the "
+                f"{DETECTION_STEPS} steps before the jump (median e_t {f(roc['median_before'])} before, "
+                f"{f(roc['median_after'])} after, {f(roc['median_undisturbed'])} in undisturbed episodes); "
+                f"{rate(variant)} of the jumps detected within {DETECTION_STEPS} steps, {alarms(variant)} false "
+                "alarms per undisturbed episode")
+
+    lines = [f"- **The latents.** On the policy's image tokens: {seen(image, 'truncation')}."]
+    if oracle.get("auroc") is not None:
+        lines.append(f"- **Privileged state** (the oracle latent, the same detector): {seen(oracle, 'oracle_latent')}.")
+        lines.append("- **The score.** "
+                     + ("A jump raises the score within its episode" if (image["local_auroc"] or 0) > 0.6 else
+                        "A jump barely moves the score within its episode")
+                     + (", more so on privileged state" if (oracle["local_auroc"] or 0) > (image["local_auroc"] or 0)
+                        + 0.1 else "")
+                     + ("; but undisturbed episodes score higher still (AUROC below 0.5): a failing episode stands "
+                        "still for most of its steps, and the score is high whenever the arm is still, so no "
+                        "threshold separates a jump from stillness. The score, not only the latents, limits "
+                        "detection." if image["auroc"] < 0.5 else "."))
+    return lines
