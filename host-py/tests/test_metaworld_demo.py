@@ -40,5 +40,6 @@ def test_the_main_command_prints_the_three_variants(tmp_path: Path) -> None:
     assert [(v, n) for _, v, n in rows] == [("open_loop", "2"), ("truncation", "2"), ("truncation_ogg", "2")]
     assert f"H = {Shipped.load().provenance['horizon']}" in out.stdout
     assert "held-out seeds 4000000..4000001" in out.stdout and "Paired against open loop" in out.stdout
-    assert out.stdout.rstrip().splitlines()[-1].startswith("Verdict (95 % paired intervals): truncation ")
+    last = out.stdout.rstrip().splitlines()[-1]
+    assert last.startswith("Verdict (95 % paired intervals): the shipped models gain ") and "truncation_ogg " in last
     assert "Traceback" not in out.stdout + out.stderr, out.stderr[-3000:]

@@ -164,3 +164,16 @@ def test_detection_counts_delays_and_false_alarms_before_the_success():
     assert u["false_alarms"] == pytest.approx(1.0) and u["episodes_with_alarm"] == 1  # 5 and 30 before step 40
     assert summary["roc"]["truncation"]["auroc"] > 0.5
     assert summary["critical"]["truncation"] == {"interrupts": 6, "near_object": 1.0, "near_goal": 0.0}
+
+
+def test_the_demo_verdict_says_what_the_intervals_support():
+    from vla_corrector.experiments.metaworld.demo import verdict
+
+    flat = {"variant": "truncation", "diff": 0.0, "diff_lo": 0.0, "diff_hi": 0.0, "wins": 0, "losses": 0,
+            "gain": -0.1, "gain_lo": -0.2, "gain_hi": -0.05}
+    up = flat | {"variant": "truncation_ogg", "diff": 0.2, "diff_lo": 0.05, "diff_hi": 0.35, "wins": 5, "gain": None,
+                 "gain_lo": None, "gain_hi": None}
+    assert verdict([flat]) == ("Verdict (95 % paired intervals): the shipped models gain nothing here: truncation "
+                               "+0.0 points [+0.0, +0.0] (0 won / 0 lost), efficiency gain -0.100 [-0.200, -0.050].")
+    assert verdict([flat, up]).startswith("Verdict (95 % paired intervals): the shipped models gain success here:")
+    assert "truncation_ogg +20.0 points [+5.0, +35.0] (5 won / 0 lost)." in verdict([flat, up])

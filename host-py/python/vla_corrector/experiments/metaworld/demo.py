@@ -133,18 +133,17 @@ def run_demo(
 
 
 def verdict(paired: Sequence[Mapping[str, Any]]) -> str:
-    """The demo's last line: what the paired intervals support, per variant."""
+    """The demo's last line: what the paired intervals support, per variant; it starts by saying so
+    when no variant gains success with its whole interval above 0."""
     parts = []
     for r in paired:
-        lo, hi = 100 * r["diff_lo"], 100 * r["diff_hi"]
-        if lo > 0:
-            parts.append(f"{r['variant']} gains {100 * r['diff']:+.1f} points [{lo:+.1f}, {hi:+.1f}]")
-        elif hi < 0:
-            parts.append(f"{r['variant']} loses {100 * r['diff']:+.1f} points [{lo:+.1f}, {hi:+.1f}]")
-        else:
-            parts.append(f"{r['variant']} shows no significant change ({100 * r['diff']:+.1f} points [{lo:+.1f}, "
-                         f"{hi:+.1f}], {r['wins']} won / {r['losses']} lost)")
-    return "Verdict (95 % paired intervals): " + "; ".join(parts) + "."
+        gain = ("" if r["gain"] is None or r["gain_lo"] is None else
+                f", efficiency gain {r['gain']:+.3f} [{r['gain_lo']:+.3f}, {r['gain_hi']:+.3f}]")
+        parts.append(f"{r['variant']} {100 * r['diff']:+.1f} points [{100 * r['diff_lo']:+.1f}, "
+                     f"{100 * r['diff_hi']:+.1f}] ({r['wins']} won / {r['losses']} lost){gain}")
+    gains = any(r["diff_lo"] > 0 for r in paired)
+    lead = "the shipped models gain success here" if gains else "the shipped models gain nothing here"
+    return f"Verdict (95 % paired intervals): {lead}: " + "; ".join(parts) + "."
 
 
 def main_demo(task: str | None, episodes: int, horizon: int | None, workers: int, progress: bool,
