@@ -549,10 +549,12 @@ class AdaptiveHorizonExecutor:
         ``RuntimeError`` before the first step of an episode."""
         if self._t == 0:
             raise RuntimeError("interrupt(): no step executed yet in this episode")
-        position = self._next if self._queue is not None else self._realized[-1] if self._realized else 0
         if self._queue is not None:
-            self._realized.append(self._next)
+            position = self._next
+            self._realized.append(position)
             self._queue, self._next = None, 0
+        else:  # the chunk ran out at the last step: its realized horizon is already recorded
+            position = self._realized[-1] if self._realized else 0
         self._interrupt_steps.append(self._t - 1)
         self._interrupt_horizons.append(position)
         self._pending_replan = True

@@ -25,7 +25,8 @@ from pathlib import Path
 from typing import Any, Final
 
 from vla_corrector.experiments.metaworld.collect import HELDOUT_SEEDS
-from vla_corrector.experiments.metaworld.evaluate import VARIANTS, EvalCell, raise_on_failures, run_cells
+from vla_corrector.experiments.metaworld.evaluate import EvalCell, raise_on_failures, run_cells
+from vla_corrector.experiments.metaworld.heldout import HeldoutParams, heldout_cells
 from vla_corrector.experiments.metaworld.paired import paired_rows, paired_table
 from vla_corrector.experiments.metaworld.report import aggregate, markdown_table
 from vla_corrector.experiments.metaworld.tasks import resolve_tasks
@@ -89,21 +90,19 @@ DEMO_EPISODES: Final = 20
 
 
 def demo_cells(models: Shipped, task: str, episodes: int, horizon: int, seed_offset: int = 0) -> list[EvalCell]:
-    """The demo's cells: every variant on ``episodes`` held-out seeds (one cell per episode), checked
+    """The demo's cells: the held-out report's undisturbed cells of one task and horizon
+    (:func:`~.heldout.heldout_cells`), one per episode, checked
     before any work: ``ValueError`` for ``episodes < 1`` or a horizon outside ``1 ..`` the shipped
     policy's chunk size."""
-    prov = models.provenance
     if episodes < 1:
         raise ValueError(f"episodes: expected >= 1, got {episodes}")
     chunk = int(json.loads((models.root / "policy" / "spec.json").read_text())["chunk_size"])
     if not 1 <= horizon <= chunk:
         raise ValueError(f"horizon: expected 1 to {chunk} (the shipped policy's chunk size), got {horizon}")
-    seeds = HELDOUT_SEEDS.seeds(episodes, seed_offset)
-    return [EvalCell(task=task, horizon=horizon, variant=v, seeds=(s,), policy_dir=str(models.root / "policy"),
-                     corrector_dir=str(models.root / "corrector"), preset=None if v == "open_loop" else models.preset,
-                     eta=float(prov["eta"]), image_size=int(prov["image_size"]),
-                     episode_length=int(prov["episode_length"]), mesh_faces=prov.get("mesh_faces"))
-            for v in VARIANTS for s in seeds]
+    params = HeldoutParams(tasks=(task,), horizons=(horizon,), episodes=episodes, seed_offset=seed_offset,
+                           disturbances=(), oracle=False, oracle_latent=False, block=1,
+                           episode_length=int(models.provenance["episode_length"]))
+    return heldout_cells(models, params)
 
 
 def run_demo(

@@ -48,31 +48,21 @@ F64 = npt.NDArray[np.float64]
 
 def auroc(positives: Sequence[float] | F64, negatives: Sequence[float] | F64) -> float | None:
     """``P(x_pos > x_neg) + P(x_pos == x_neg) / 2`` over all pairs (None when a side is empty)."""
-    pos, neg = np.asarray(positives, np.float64), np.asarray(negatives, np.float64)
+    pos, neg = np.asarray(positives, np.float64), np.sort(np.asarray(negatives, np.float64))
     if pos.size == 0 or neg.size == 0:
         return None
-    values = np.concatenate([pos, neg])
-    order = np.argsort(values, kind="mergesort")
-    ranks = np.empty(values.size, np.float64)
-    ranks[order] = np.arange(1, values.size + 1)
-    # Ties get their mean rank.
-    sorted_vals = values[order]
-    starts = np.flatnonzero(np.r_[True, sorted_vals[1:] != sorted_vals[:-1]])
-    ends = np.r_[starts[1:], sorted_vals.size]
-    for a, b in zip(starts, ends, strict=True):
-        if b - a > 1:
-            ranks[order[a:b]] = (a + 1 + b) / 2
-    u = ranks[: pos.size].sum() - pos.size * (pos.size + 1) / 2
-    return float(u / (pos.size * neg.size))
+    below = np.searchsorted(neg, pos, side="left")
+    ties = np.searchsorted(neg, pos, side="right") - below
+    return float((below + 0.5 * ties).sum() / (pos.size * neg.size))
 
 
 def roc_curve(positives: Sequence[float] | F64, negatives: Sequence[float] | F64) -> tuple[F64, F64]:
-    """``(false-positive rate, true-positive rate)`` at every threshold ``e > x`` (from +inf down)."""
+    """``(false-positive rate, true-positive rate)`` at every threshold ``e >= x`` (from +inf down)."""
     pos, neg = np.sort(np.asarray(positives, np.float64)), np.sort(np.asarray(negatives, np.float64))
     thresholds = np.unique(np.concatenate([pos, neg]))[::-1]
-    tpr = [0.0] + [float(np.sum(pos >= t)) / max(pos.size, 1) for t in thresholds]
-    fpr = [0.0] + [float(np.sum(neg >= t)) / max(neg.size, 1) for t in thresholds]
-    return np.asarray(fpr), np.asarray(tpr)
+    tpr = (pos.size - np.searchsorted(pos, thresholds, side="left")) / max(pos.size, 1)
+    fpr = (neg.size - np.searchsorted(neg, thresholds, side="left")) / max(neg.size, 1)
+    return np.r_[0.0, fpr], np.r_[0.0, tpr]
 
 
 def _before_success(e: Mapping[str, Any], n: int) -> int:

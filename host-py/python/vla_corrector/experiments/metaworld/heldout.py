@@ -19,7 +19,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 import time
 from dataclasses import asdict, dataclass
 from collections.abc import Mapping
@@ -162,11 +161,9 @@ def run_heldout(workdir: str | Path, params: HeldoutParams, *, workers: int = 2,
     upstream: dict[str, Any] = {"models": key} | ({} if oracle is None else {"oracle-corrector": oracle})
     result = run_stage(workdir, "heldout", asdict(params), work, upstream=upstream, force=force)
     if docs is not None:
-        target = Path(docs)
-        target.mkdir(parents=True, exist_ok=True)
-        for path in result.path.iterdir():
-            if path.suffix in (".md", ".png", ".csv", ".json") and path.name not in ("done.json", "cells.json"):
-                shutil.copy2(path, target / path.name)
+        from vla_corrector.experiments.metaworld.report import copy_report
+
+        copy_report(result.path, Path(docs))
     return result
 
 

@@ -647,14 +647,20 @@ def run_report(workdir: str | Path, cfg: Any, *, workers: int = 2, ray_address: 
                        version="5", force=force)
     if docs is not None:
         target = Path(docs)
-        target.mkdir(parents=True, exist_ok=True)
-        for path in result.path.iterdir():
-            if path.suffix in (".md", ".png", ".csv", ".json") and path.name != "done.json":
-                shutil.copy2(path, target / path.name)
+        copy_report(result.path, target)
         tuned = tune_run(cfg.eval.preset)
         if tuned is not None:
             _copy_tune_run(Path(cfg.eval.preset).parent, tuned, target / "tune")
     return result
+
+
+def copy_report(run: Path, target: Path) -> None:
+    """A report run's ``results.md``, plots, tables and JSON into ``target`` (``docs/...``), without the
+    run's bookkeeping (``done.json``, ``cells.json``)."""
+    target.mkdir(parents=True, exist_ok=True)
+    for path in run.iterdir():
+        if path.suffix in (".md", ".png", ".csv", ".json") and path.name not in ("done.json", "cells.json"):
+            shutil.copy2(path, target / path.name)
 
 
 def _copy_tune_run(run: Path, record: Mapping[str, Any], target: Path) -> None:
