@@ -141,3 +141,11 @@ def test_the_preset_line_names_what_the_tune_run_measured(tmp_path):
     assert tune_run(str(other)) is None
     assert _preset_line([{"preset": str(other)}, {"preset": "paper"}]).startswith("`mine.json` (floor 0.300; ")
     assert _preset_line([{"preset": None}]) == "none (open loop only)"
+
+
+def test_the_oracle_triggers_interrupt_is_no_detection():
+    jump = np.zeros(60)
+    jump[20] = 1
+    eps = [episode("o", "oracle_trigger", 1, False, disturbance="goal-after-grasp") | {"disturbed_at": 20},
+           episode("o", "open_loop", 1, False, disturbance="goal-after-grasp") | {"disturbed_at": 20}]
+    assert diagnose(eps, {"o/1:interrupt": jump, "o/1:smoothed": np.full(60, 0.2)})["detection"] is None

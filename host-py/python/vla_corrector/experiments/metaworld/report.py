@@ -37,7 +37,7 @@ import numpy as np
 from vla_corrector.experiments.metaworld.disturb import DETECTION_STEPS
 from vla_corrector.experiments.metaworld.env import STATE_NAMES
 from vla_corrector.experiments.metaworld.evaluate import ALL_VARIANTS, VARIANTS, trace_key
-from vla_corrector.experiments.metaworld.detection import detection_summary
+from vla_corrector.experiments.metaworld.detection import MONITORED, detection_summary
 from vla_corrector.experiments.metaworld.paired import paired_rows
 from vla_corrector.experiments.metaworld.sections import detection_section, limits_section, oracle_section, paired_section
 from vla_corrector.experiments.metaworld.stages import StageResult, cpu_model, run_stage
@@ -358,7 +358,8 @@ def diagnose(episodes: Sequence[Mapping[str, Any]], traces: Mapping[str, Any],
       a loss still falling says the policy is under-trained.
     * ``fit``: ``fit.json`` of the ``fit`` stage (the policy, open loop, from its own demonstrations'
       initial states), passed through.
-    * ``detection``: over the disturbed monitored episodes, how many get an Interrupt within
+    * ``detection``: over the disturbed episodes whose own detector runs (:data:`~.detection.MONITORED`;
+      not the oracle trigger's), how many get an Interrupt within
       :data:`DETECTION_STEPS` steps of the jump, the median delay of the first Interrupt after it, how
       many get none after it, and the median smoothed score ``e_t`` over the ``DETECTION_STEPS`` steps
       before and after the jump (does the score respond at all?).
@@ -393,7 +394,8 @@ def diagnose(episodes: Sequence[Mapping[str, Any]], traces: Mapping[str, Any],
     for e in episodes:
         key = trace_key(e, "interrupt")
         jump = e.get("disturbed_at")
-        if e["variant"] == "open_loop" or jump is None or key not in traces:
+        # only a detector's own Interrupts detect (the oracle trigger's is placed at the jump)
+        if e["variant"] not in MONITORED or jump is None or key not in traces:
             continue
         steps = np.flatnonzero(traces[key])
         later = steps[steps >= jump]
