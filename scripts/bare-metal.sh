@@ -3,8 +3,11 @@
 #   1. the core and the C ABI crate build for the target with -D warnings;
 #   2. the firmware in tests/bare-metal links with its panic-never handler (no panic path reachable from
 #      what it runs), and a live control shows that the check does catch a reachable panic;
-#   3. the firmware runs on QEMU's mps2-an386 board with -icount shift=0: it checks the detector and the
-#      monitor against the host bit for bit and prints their cost per step in instructions.
+#   3. the firmware runs on QEMU's mps2-an386 board with -icount shift=0: it checks the detector, the
+#      monitor and the score against the host bit for bit and prints their cost per step in instructions;
+#   4. the firmware with the feature `corrector` (without panic-never: the corrector's layers and kernels
+#      still have reachable bounds-check panics) runs the golden corrector cases of the torch reference
+#      on QEMU, bit for bit against the host's portable kernel.
 # Adds the rustup target when missing, and never removes or upgrades a system package. QEMU
 # (qemu-system-arm) is used when on PATH; when it is missing, step 3 is skipped with a one-line reason,
 # unless CI=true or VLAC_INSTALL_SYSTEM=1 asks for it:
@@ -148,6 +151,14 @@ if [[ -n $qemu_skip ]]; then
   echo "skip: the firmware run on QEMU ($qemu_skip)"
 else
   RUSTFLAGS="-D warnings" timeout 300 cargo run --locked --release --features panic-never
+fi
+
+echo "== Firmware with the golden correctors (feature corrector, no panic-never) on QEMU mps2-an386"
+if [[ -n $qemu_skip ]]; then
+  RUSTFLAGS="-D warnings" cargo build --locked --release --features corrector
+  echo "skip: the corrector run on QEMU ($qemu_skip)"
+else
+  RUSTFLAGS="-D warnings" timeout 300 cargo run --locked --release --features corrector
 fi
 
 echo "== Live control: the same build with overflow checks in the firmware's own code must fail to link"

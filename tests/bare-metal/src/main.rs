@@ -4,7 +4,11 @@
 //! scores, the standalone score over a `1 x 512` latent, and 1,000 steps of a `Monitor` with a small
 //! linear predictor (`L = 4, D = 16, A = 3, k = 2`) over a static buffer; checks that every report is
 //! bit for bit what the same workload gives on the host (`build.rs`); and prints the cost of each call
-//! through semihosting. Any error or difference exits QEMU with a non-zero status.
+//! through semihosting. With the feature `corrector` it also runs the golden corrector cases of the
+//! torch reference (`src/corrector.rs`: forward, the OGG gradient, guided updates and Euler loops), bit
+//! for bit against the host's portable kernel; the corrector still has reachable panic paths (bounds
+//! checks in its kernels and layers), so that build cannot use `panic-never` yet. Any error or
+//! difference exits QEMU with a non-zero status.
 //!
 //! The cost is counted in instructions: QEMU runs with `-icount shift=0` (each instruction advances
 //! virtual time by exactly 1 ns), SysTick counts virtual time on the core clock, and a calibration
@@ -16,6 +20,8 @@
 #![no_std]
 #![no_main]
 
+#[cfg(feature = "corrector")]
+mod corrector;
 mod workload;
 
 /// The host's results (`build.rs`).
@@ -23,6 +29,12 @@ mod expected {
     use crate::workload::Tally;
 
     include!(concat!(env!("OUT_DIR"), "/expected.rs"));
+}
+
+/// The golden corrector cases and the digests of the host's results (`build.rs`).
+#[cfg(feature = "corrector")]
+mod corrector_cases {
+    include!(concat!(env!("OUT_DIR"), "/corrector_cases.rs"));
 }
 
 use cortex_m::peripheral::SYST;
@@ -284,6 +296,43 @@ fn detector(out: &mut HostStream, clock: &Clock, name: &str, config: DetectorCon
         .print(out);
 }
 
+/// Every golden corrector case on the default kernel (the portable one here): its outputs checked
+/// against the host's digest, the forward pass and the guided Euler loop timed.
+#[cfg(feature = "corrector")]
+fn correctors(out: &mut HostStream, clock: &Clock) {
+    let Some(buf) = cortex_m::singleton!(: [f32; corrector_cases::BUFFER] = [0.0; corrector_cases::BUFFER]) else {
+        fail(out, "corrector buffer already taken")
+    };
+    for (case, host) in corrector_cases::CASES.iter().zip(corrector_cases::DIGESTS) {
+        let (mut forward, mut euler) = (PerCall::new(), PerCall::new());
+        let outputs = corrector::run(case, vla_corrector_core::Blocked::new(), buf, &mut forward, &mut euler)
+            .unwrap_or_else(|e| fail(out, e.message()));
+        if corrector::digest(&outputs) != host {
+            Line::new()
+                .text("corrector ")
+                .text(case.name)
+                .text(": target digest ")
+                .hex(corrector::digest(&outputs))
+                .text(", host ")
+                .hex(host)
+                .print(out);
+            fail(out, "the target's corrector outputs differ from the host's");
+        }
+        let mut line = Line::new();
+        line.text("corrector ").text(case.name).text(" (L=").uint((case.z.len() / case.dims[0].max(1)) as u64);
+        line.text(" D=").uint(case.dims[0] as u64).text(" A=").uint(case.dims[1] as u64).text(" widths");
+        for w in case.widths {
+            line.text(" ").uint(*w as u64);
+        }
+        line.text("): forward ").uint(clock.tenths(forward.total) / 10).text(" instructions, guided Euler (");
+        line.uint(case.steps as u64)
+            .text(" steps) ")
+            .uint(clock.tenths(euler.total) / 10)
+            .text(" instructions")
+            .print(out);
+    }
+}
+
 #[entry]
 fn main() -> ! {
     let Ok(mut out) = hio::hstdout() else { exit(debug::EXIT_FAILURE) };
@@ -355,7 +404,10 @@ fn main() -> ! {
         .uint(clock.tenths(per_step.longest) / 10)
         .print(&mut out);
 
-    Line::new().text("OK: every report matches the host bit for bit").print(&mut out);
+    #[cfg(feature = "corrector")]
+    correctors(&mut out, &clock);
+
+    Line::new().text("OK: every result matches the host bit for bit").print(&mut out);
     exit(debug::EXIT_SUCCESS)
 }
 

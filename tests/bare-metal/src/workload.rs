@@ -174,6 +174,9 @@ pub enum Failure {
     MonitorStep,
     /// The score of the standalone measurement was an error or undefined.
     Score,
+    /// A call of a golden corrector case failed, or its buffer was too short.
+    #[cfg_attr(not(feature = "corrector"), allow(dead_code, reason = "only the corrector workload fails so"))]
+    CorrectorCase,
 }
 
 impl Failure {
@@ -185,6 +188,7 @@ impl Failure {
             Self::MonitorNew => "Monitor::new refused the dimensions or the storage",
             Self::MonitorStep => "Monitor::step returned an error",
             Self::Score => "deviation_score gave an error or an undefined score",
+            Self::CorrectorCase => "a corrector call of a golden case failed",
         }
     }
 }
