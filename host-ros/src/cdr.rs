@@ -4,11 +4,23 @@
 //!
 //! The body is `cdr-encoding` (the crate `RustDDS` and ros2-client use), so these bytes are also what
 //! the node sends and receives over DDS.
+//!
+//! Decoding is strict, the same for a DDS sample and a recorded message ([`decode`],
+//! [`decode_parts`]); every sample it refuses is counted `undecodable_*` by the node:
+//!
+//! * the encapsulation must be classic CDR, `CDR_LE` or `CDR_BE`: a parameter list (`PL_CDR_*`), XCDR2
+//!   or any other identifier is refused (a ROS 2 message is a final type, never a parameter list);
+//! * every string's length counts its terminating NUL, and that last byte must be NUL, the others
+//!   not ([`cdr_string`]; a length of 0, no NUL at all, is refused too);
+//! * at most 3 bytes may follow the message: the padding of an RTPS payload to a multiple of 4;
+//!   more is refused ([`CdrError::Trailing`]).
+//!
+//! Nothing else is tolerated, so there is no tolerance to count.
 
 use std::fmt;
 
 use byteorder::{BigEndian, LittleEndian};
-use serde::Deserialize;
+use serde::de::{self, Deserialize, Deserializer, Visitor};
 
 use crate::msg::RosMessage;
 
@@ -69,13 +81,23 @@ pub fn check_len(what: &'static str, len: usize) -> Result<(), CdrError> {
     if u32::try_from(len).is_ok_and(|n| n < u32::MAX) { Ok(()) } else { Err(CdrError::TooLong(what, len)) }
 }
 
-/// Decodes CDR (either byte order) with its encapsulation header.
+/// Decodes CDR (either byte order) with its encapsulation header (see the module documentation).
 ///
 /// # Errors
 /// See [`CdrError`].
 pub fn decode<M: for<'de> Deserialize<'de>>(bytes: &[u8]) -> Result<M, CdrError> {
     let (header, body) = bytes.split_at_checked(4).ok_or(CdrError::Short(bytes.len()))?;
-    let (message, used) = match [header[0], header[1]] {
+    decode_parts([header[0], header[1]], body)
+}
+
+/// Decodes a CDR body whose encapsulation identifier is `encapsulation` (a DDS sample's
+/// representation identifier, or the first two bytes of [`decode`]'s input).
+///
+/// # Errors
+/// An encapsulation other than `CDR_LE`/`CDR_BE`, a body that does not decode as `M`, more than 3
+/// bytes after it.
+pub fn decode_parts<M: for<'de> Deserialize<'de>>(encapsulation: [u8; 2], body: &[u8]) -> Result<M, CdrError> {
+    let (message, used) = match encapsulation {
         [0x00, 0x01] => cdr_encoding::from_bytes::<M, LittleEndian>(body),
         [0x00, 0x00] => cdr_encoding::from_bytes::<M, BigEndian>(body),
         other => return Err(CdrError::Encapsulation(other)),
@@ -86,4 +108,33 @@ pub fn decode<M: for<'de> Deserialize<'de>>(bytes: &[u8]) -> Result<M, CdrError>
         return Err(CdrError::Trailing(rest));
     }
     Ok(message)
+}
+
+/// Deserializes a CDR `string` strictly (serde `deserialize_with`): CDR puts a string as its length
+/// (bytes + 1), its UTF-8 bytes and a NUL, the same layout as a byte sequence, so it is read as bytes
+/// and refused unless the last byte is the only NUL. (`cdr-encoding`'s own string decoder drops the
+/// last byte whatever it is, so `"ep"` sent without its NUL would arrive as `"e"`.)
+///
+/// # Errors
+/// No terminating NUL, a NUL inside, invalid UTF-8, or the deserializer's own error.
+pub fn cdr_string<'de, D: Deserializer<'de>>(d: D) -> Result<String, D::Error> {
+    struct Strict;
+    impl Visitor<'_> for Strict {
+        type Value = String;
+
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            f.write_str("a CDR string: UTF-8 bytes and a terminating NUL")
+        }
+
+        fn visit_bytes<E: de::Error>(self, bytes: &[u8]) -> Result<String, E> {
+            let Some((0, text)) = bytes.split_last() else {
+                return Err(E::custom(format!("a string of {} bytes does not end with its NUL", bytes.len())));
+            };
+            if text.contains(&0) {
+                return Err(E::custom("a string has a NUL before its end"));
+            }
+            std::str::from_utf8(text).map(str::to_owned).map_err(|e| E::custom(format!("a string is not UTF-8: {e}")))
+        }
+    }
+    d.deserialize_bytes(Strict)
 }

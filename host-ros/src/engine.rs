@@ -174,8 +174,12 @@ pub struct Counters {
     pub unpaired_actions: u64,
     /// Messages dropped because too many were pending.
     pub overflow: u64,
-    /// Messages that did not decode (counted by the transport or the replay).
-    pub undecodable: u64,
+    /// Latent samples that did not decode ([`crate::cdr`]'s rules; counted by the node or the replay).
+    pub undecodable_latents: u64,
+    /// Action samples that did not decode.
+    pub undecodable_actions: u64,
+    /// Reset samples that did not decode.
+    pub undecodable_resets: u64,
     /// Episode resets applied.
     pub resets: u64,
     /// Resets dropped as invalid (a bad stamp).
@@ -212,7 +216,7 @@ impl fmt::Display for Counters {
         write!(
             f,
             "latents {} actions {} steps {} interrupts {} | late {} duplicate {} invalid {} step_errors {} \
-             unpaired_latents {} unpaired_actions {} overflow {} undecodable {} | resets {} invalid_resets {} reset_dropped {} | \
+             unpaired_latents {} unpaired_actions {} overflow {} | undecodable latents {} actions {} resets {} | resets {} invalid_resets {} reset_dropped {} | \
              dds_lost latents {} actions {} resets {}",
             self.latents,
             self.actions,
@@ -225,7 +229,9 @@ impl fmt::Display for Counters {
             self.unpaired_latents,
             self.unpaired_actions,
             self.overflow,
-            self.undecodable,
+            self.undecodable_latents,
+            self.undecodable_actions,
+            self.undecodable_resets,
             self.resets,
             self.invalid_resets,
             self.reset_dropped,
@@ -304,9 +310,13 @@ impl Engine {
         &self.counters
     }
 
-    /// Counts a message that did not decode.
-    pub const fn count_undecodable(&mut self) {
-        self.counters.undecodable += 1;
+    /// Counts a sample of `input` that did not decode.
+    pub const fn count_undecodable(&mut self, input: Input) {
+        match input {
+            Input::Latent => self.counters.undecodable_latents += 1,
+            Input::Action => self.counters.undecodable_actions += 1,
+            Input::Reset => self.counters.undecodable_resets += 1,
+        }
     }
 
     /// Counts `n` messages of `input` that DDS dropped before the node took them.

@@ -47,7 +47,9 @@ impl std::fmt::Display for Time {
 pub struct Header {
     /// The step's stamp.
     pub stamp: Time,
-    /// The coordinate frame (for latents: the camera or encoder they come from).
+    /// The coordinate frame (for latents: the camera or encoder they come from). Decoded strictly
+    /// ([`crate::cdr::cdr_string`]: its NUL must be there).
+    #[serde(deserialize_with = "crate::cdr::cdr_string")]
     pub frame_id: String,
 }
 

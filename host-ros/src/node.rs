@@ -13,9 +13,23 @@
 //! faster than the monitor fills the reader's history: DDS then replaces the oldest unread samples.
 //! The node sees those as gaps in each writer's RTPS sequence numbers (numbered from 1 per writer)
 //! and counts them per input (`dds_lost_*` in [`Counters`], logged); a writer's samples written
-//! before the node matched it count as lost too. What does reach the node gets one of the
-//! verdicts of [`crate::engine`] (processed in a step, or dropped with its reason), so that for
-//! each writer `written = taken + dds_lost` and `taken = processed + dropped + pending`.
+//! before the node matched it count as lost too. What does reach the node is either undecodable
+//! (`undecodable_*`: refused by [`crate::cdr`]'s strict rules) or gets one of the verdicts of
+//! [`crate::engine`] (processed in a step, or dropped with its reason), so that per input
+//! `written = taken + dds_lost` with `taken = decoded + undecodable` and `decoded = processed +
+//! dropped + pending`.
+//!
+//! The readers are `RustDDS` readers of the node's participant with the node's own deserializer
+//! ([`StrictCdr`]): it never fails, it hands over the decoded message or why it did not decode, so
+//! an undecodable sample comes with its writer and sequence number like any other and advances that
+//! writer's sequence tracking ([`Gaps`]). (ros2-client's `Subscription::take` gives no writer or
+//! sequence number with a decoding error, so the next good sample of that writer showed a gap that
+//! was counted as lost by DDS.) Only a sample whose representation identifier none of the RTPS and
+//! X-Types specs defines fails inside `RustDDS`, without its writer; it is counted undecodable and
+//! explains one sample of the next gap on the same input ([`Gaps::unexplained`]), which is exact
+//! with one writer per input. These readers are not announced in ROS 2's `ros_discovery_info`
+//! (ros2-client keeps that to its own subscriptions), so `ros2 node info` lists the node's
+//! publishers but not its subscriptions; DDS discovery, and so `ros2 topic info`, sees them.
 //!
 //! The loop waits on both subscriptions (mio) with a 50 ms timeout, which also drives the recorder's
 //! flush timer and checks the stop flag; `SIGINT`/`SIGTERM` set the flag, and the node then finishes
@@ -25,29 +39,28 @@ use std::collections::HashMap;
 use std::fmt;
 use std::fs::File;
 use std::io::BufWriter;
+use std::marker::PhantomData;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token};
+use ros2_client::dds::rustdds::no_key::{Decode, DefaultDecoder, DeserializerAdapter, SimpleDataReader};
+use ros2_client::dds::rustdds::{QosPolicies, RepresentationIdentifier};
 use ros2_client::qos::{Durability, History, QosProfile, WhenFull};
-use ros2_client::{
-    Context, ContextOptions, Gid, MessageInfo, MessageTypeName, Name, NodeName, NodeOptions, Subscription,
-};
+use ros2_client::{Context, ContextOptions, Gid, MessageInfo, MessageTypeName, Name, NodeName, NodeOptions};
 use serde::Serialize;
 use tracing::{info, warn};
 
+use crate::cdr::{self, CdrError};
 use crate::config::{NodeConfig, Reliability};
 use crate::engine::{Counters, Engine, Input, StepOutput};
 use crate::mcap_io::{HasHeader, Kind, Recorder, now_ns};
 use crate::msg::{EpisodeReset, ExecutedAction, InterruptEvent, LatentFrame, PACKAGE, RosMessage, StepReport};
 use crate::replay::RunSettings;
 
-impl ros2_client::Message for LatentFrame {}
-impl ros2_client::Message for ExecutedAction {}
 impl ros2_client::Message for StepReport {}
 impl ros2_client::Message for InterruptEvent {}
-impl ros2_client::Message for EpisodeReset {}
 
 /// What a node run ends with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -60,58 +73,152 @@ pub struct Summary {
     pub pending_actions: usize,
 }
 
-/// The last sequence number taken from each writer of one subscription.
+/// A sample as the node's readers hand it over: the message, or why its bytes did not decode.
+#[derive(Debug)]
+pub enum Sample<M> {
+    /// Decoded ([`cdr::decode_parts`]).
+    Message(M),
+    /// Refused by [`cdr::decode_parts`].
+    Undecodable(CdrError),
+}
+
+/// Every representation identifier the RTPS 2.5 and DDS X-Types 1.3 specs define (all of `RustDDS`'s):
+/// a sample with any of them reaches [`StrictCdr`], which accepts only `CDR_LE` and `CDR_BE`.
+const ENCODINGS: [RepresentationIdentifier; 16] = [
+    RepresentationIdentifier::CDR_BE,
+    RepresentationIdentifier::CDR_LE,
+    RepresentationIdentifier::PL_CDR_BE,
+    RepresentationIdentifier::PL_CDR_LE,
+    RepresentationIdentifier::XML,
+    RepresentationIdentifier::XCDR2_BE,
+    RepresentationIdentifier::XCDR2_LE,
+    RepresentationIdentifier::D_CDR2_BE,
+    RepresentationIdentifier::D_CDR2_LE,
+    RepresentationIdentifier::PL_XCDR2_BE,
+    RepresentationIdentifier::PL_XCDR2_LE,
+    RepresentationIdentifier::CDR2_BE,
+    RepresentationIdentifier::CDR2_LE,
+    RepresentationIdentifier::PL_CDR2_BE,
+    RepresentationIdentifier::PL_CDR2_LE,
+    RepresentationIdentifier::D_CDR_BE,
+];
+
+/// The node's `RustDDS` deserializer adapter: decodes with [`cdr::decode_parts`] and never fails
+/// ([`Sample::Undecodable`] instead), so that every sample arrives with its [`MessageInfo`].
+#[derive(Debug)]
+pub struct StrictCdr<M>(PhantomData<M>);
+
+impl<M> Clone for StrictCdr<M> {
+    fn clone(&self) -> Self {
+        Self(PhantomData)
+    }
+}
+
+impl<M> DeserializerAdapter<Sample<M>> for StrictCdr<M> {
+    type Error = CdrError;
+    type Decoded = Sample<M>;
+
+    fn supported_encodings() -> &'static [RepresentationIdentifier] {
+        &ENCODINGS
+    }
+
+    fn transform_decoded(decoded: Sample<M>) -> Sample<M> {
+        decoded
+    }
+}
+
+impl<M: RosMessage> DefaultDecoder<Sample<M>> for StrictCdr<M> {
+    type Decoder = Self;
+    const DECODER: Self = Self(PhantomData);
+}
+
+impl<M: RosMessage> Decode<'_, Sample<M>> for StrictCdr<M> {
+    type Error = CdrError;
+
+    fn decode_bytes(self, bytes: &[u8], encoding: RepresentationIdentifier) -> Result<Sample<M>, CdrError> {
+        Ok(match cdr::decode_parts(encoding.to_bytes(), bytes) {
+            Ok(m) => Sample::Message(m),
+            Err(e) => Sample::Undecodable(e),
+        })
+    }
+}
+
+/// One input's reader.
+type Reader<M> = SimpleDataReader<Sample<M>, StrictCdr<M>>;
+
+/// The last sequence number taken from each writer of one input, and the samples that failed
+/// without naming their writer.
 #[derive(Debug, Default)]
-struct Gaps(HashMap<Gid, i64>);
+struct Gaps {
+    newest: HashMap<Gid, i64>,
+    /// Undecodable samples taken without a writer and sequence number (an undefined
+    /// representation identifier): each explains one sample of a later gap on this input.
+    unexplained: u64,
+}
 
 impl Gaps {
     /// How many samples of this writer DDS dropped before this one (RTPS numbers each writer's
-    /// samples from 1; a sample older than the newest taken changes nothing).
+    /// samples from 1; a sample older than the newest taken changes nothing), less the
+    /// [`Gaps::unexplained`] samples the gap holds.
     fn lost(&mut self, info: &MessageInfo) -> u64 {
         let seq = info.sequence_number();
-        let newest = self.0.entry(info.publisher_gid()).or_insert(0);
+        let newest = self.newest.entry(info.publisher_gid()).or_insert(0);
         if seq <= *newest {
             return 0;
         }
-        let lost = u64::try_from(seq - *newest - 1).unwrap_or(0);
+        let gap = u64::try_from(seq - *newest - 1).unwrap_or(0);
         *newest = seq;
-        lost
+        let explained = gap.min(self.unexplained);
+        self.unexplained -= explained;
+        gap - explained
     }
 }
 
 /// Takes one sample of `input`, counts (and logs) what DDS dropped before it and records it; sets
 /// `progressed` when there was a sample (an undecodable one is counted and gives `None`).
-fn take<M: RosMessage + HasHeader + ros2_client::Message + 'static>(
-    subscription: &Subscription<M>,
+fn take<M: RosMessage + HasHeader + 'static>(
+    reader: &Reader<M>,
     input: Input,
     gaps: &mut Gaps,
     engine: &mut Engine,
     recorder: &mut Option<Recorder<BufWriter<File>>>,
     progressed: &mut bool,
 ) -> Result<Option<M>, NodeError> {
-    match subscription.take() {
-        Ok(Some((m, info))) => {
+    reader.drain_read_notifications();
+    match reader.try_take_one() {
+        Ok(Some(change)) => {
             *progressed = true;
+            let info = MessageInfo::from(&change);
             let lost = gaps.lost(&info);
             if lost > 0 {
                 engine.count_dds_lost(input, lost);
                 warn!(?input, lost, seq = info.sequence_number(), counters = %engine.counters(), "samples dropped by DDS");
             }
-            if let Some(r) = recorder.as_mut() {
-                let kind = match input {
-                    Input::Latent => Kind::Latent,
-                    Input::Action => Kind::Action,
-                    Input::Reset => Kind::Reset,
-                };
-                r.write(kind, now_ns(), &m).map_err(err("recording"))?;
+            match change.into_value() {
+                Sample::Message(m) => {
+                    if let Some(r) = recorder.as_mut() {
+                        let kind = match input {
+                            Input::Latent => Kind::Latent,
+                            Input::Action => Kind::Action,
+                            Input::Reset => Kind::Reset,
+                        };
+                        r.write(kind, now_ns(), &m).map_err(err("recording"))?;
+                    }
+                    Ok(Some(m))
+                }
+                Sample::Undecodable(e) => {
+                    engine.count_undecodable(input);
+                    warn!(?input, seq = info.sequence_number(), "a sample did not decode: {e}");
+                    Ok(None)
+                }
             }
-            Ok(Some(m))
         }
         Ok(None) => Ok(None),
         Err(e) => {
             *progressed = true;
-            engine.count_undecodable();
-            warn!(?input, "a sample did not decode: {e:?}");
+            engine.count_undecodable(input);
+            gaps.unexplained += 1;
+            warn!(?input, "a sample did not decode, without its writer: {e:?}");
             Ok(None)
         }
     }
@@ -188,9 +295,15 @@ pub fn run(config: &NodeConfig, stop: &Arc<AtomicBool>) -> Result<Summary, NodeE
     let interrupts_t =
         topic(&node, &config.topics.interrupts, InterruptEvent::NAME, qos(config.qos.interrupts, depth))?;
     let reset_t = topic(&node, &config.topics.reset, EpisodeReset::NAME, qos(config.qos.reset, depth))?;
-    let mut latents = node.create_subscription::<LatentFrame>(&latents_t, None).map_err(err("subscription"))?;
-    let mut actions = node.create_subscription::<ExecutedAction>(&actions_t, None).map_err(err("subscription"))?;
-    let mut resets = node.create_subscription::<EpisodeReset>(&reset_t, None).map_err(err("subscription"))?;
+    // The readers take their topic's QoS, as ros2-client's subscriptions do.
+    let subscriber =
+        context.domain_participant().create_subscriber(&QosPolicies::qos_none()).map_err(err("subscriber"))?;
+    let mut latents: Reader<LatentFrame> =
+        subscriber.create_simple_datareader_no_key(&latents_t, None).map_err(err("reader"))?;
+    let mut actions: Reader<ExecutedAction> =
+        subscriber.create_simple_datareader_no_key(&actions_t, None).map_err(err("reader"))?;
+    let mut resets: Reader<EpisodeReset> =
+        subscriber.create_simple_datareader_no_key(&reset_t, None).map_err(err("reader"))?;
     let reports = node.create_publisher::<StepReport>(&reports_t, None).map_err(err("publisher"))?;
     let interrupts = node.create_publisher::<InterruptEvent>(&interrupts_t, None).map_err(err("publisher"))?;
 
@@ -304,5 +417,33 @@ mod tests {
         // writer 1: 1, 2, then 3 and 4 lost (4 comes late: not counted again), 6..8 lost;
         // writer 2 starts at 3: 1 and 2 were lost (or written before the node matched it).
         assert_eq!(lost, [0, 0, 2, 2, 0, 0, 3, 0]);
+    }
+
+    #[test]
+    fn a_sample_that_failed_without_its_writer_explains_one_sample_of_the_next_gap() {
+        let mut g = Gaps::default();
+        assert_eq!(g.lost(&info(1, 1)), 0);
+        g.unexplained += 2;
+        // 2..=4 missing: two of them were the failed samples, one was lost.
+        assert_eq!(g.lost(&info(1, 5)), 1);
+        assert_eq!(g.unexplained, 0);
+        g.unexplained += 1;
+        assert_eq!((g.lost(&info(1, 6)), g.unexplained), (0, 1), "no gap: nothing to explain yet");
+        assert_eq!((g.lost(&info(1, 8)), g.unexplained), (0, 0));
+    }
+
+    #[test]
+    fn the_strict_decoder_hands_over_what_it_refused() {
+        let good = cdr::encode(&EpisodeReset::default()).unwrap();
+        let decode = |id: RepresentationIdentifier, body: &[u8]| {
+            StrictCdr::<EpisodeReset>::DECODER.decode_bytes(body, id).unwrap()
+        };
+        assert!(matches!(decode(RepresentationIdentifier::CDR_LE, &good[4..]), Sample::Message(_)));
+        for (id, body) in [
+            (RepresentationIdentifier::PL_CDR_LE, &good[4..]),
+            (RepresentationIdentifier::CDR_LE, &good[4..good.len() - 4]),
+        ] {
+            assert!(matches!(decode(id, body), Sample::Undecodable(_)), "{id:?} {body:?}");
+        }
     }
 }

@@ -15,7 +15,7 @@ use vla_corrector_core::LagDims;
 
 use crate::cdr;
 use crate::config::{DetectorSettings, NodeConfig, Record, Topics};
-use crate::engine::{Counters, Engine, Model};
+use crate::engine::{Counters, Engine, Input, Model};
 use crate::mcap_io::{Kind, McapIoError, Recorder, Recording, now_ns, read_recording};
 use crate::msg::{EpisodeReset, ExecutedAction, InterruptEvent, LatentFrame, StepReport};
 
@@ -221,21 +221,21 @@ pub fn replay_recording(recording: &Recording, options: &ReplayOptions) -> Resul
         let output = match m.kind {
             Kind::Latent => {
                 let Ok(v) = cdr::decode::<LatentFrame>(&m.data) else {
-                    engine.count_undecodable();
+                    engine.count_undecodable(Input::Latent);
                     continue;
                 };
                 engine.on_latent(v)
             }
             Kind::Action => {
                 let Ok(v) = cdr::decode::<ExecutedAction>(&m.data) else {
-                    engine.count_undecodable();
+                    engine.count_undecodable(Input::Action);
                     continue;
                 };
                 engine.on_action(v)
             }
             Kind::Reset => {
                 let Ok(v) = cdr::decode::<EpisodeReset>(&m.data) else {
-                    engine.count_undecodable();
+                    engine.count_undecodable(Input::Reset);
                     continue;
                 };
                 let _ = engine.reset(&v);

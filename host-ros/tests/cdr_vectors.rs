@@ -1,6 +1,7 @@
 //! The CDR of every message against vectors serialized by rosbags (`tests/gen_cdr_vectors.py`),
 //! both ways: the Rust encoding of each value equals rosbags' bytes, and decoding those bytes gives
-//! the value back, bit for bit.
+//! the value back, bit for bit. The `malformed` vectors (bytes derived from rosbags' by
+//! `gen_cdr_vectors.py`) are refused with the expected error, or accepted with the expected value.
 
 mod common;
 
@@ -130,6 +131,36 @@ fn every_vector_both_ways() {
     for ty in ["LatentFrame", "ExecutedAction", "StepReport", "InterruptEvent", "EpisodeReset"] {
         assert!(counts.get(ty).copied().unwrap_or(0) >= 10, "{ty}: too few vectors");
     }
+}
+
+fn hex_bytes(hex: &str) -> Vec<u8> {
+    (0..hex.len()).step_by(2).map(|i| u8::from_str_radix(&hex[i..i + 2], 16).unwrap()).collect()
+}
+
+#[test]
+fn malformed_vectors_are_refused_or_accepted_as_expected() {
+    let text = std::fs::read_to_string(common::crate_dir().join("tests/data/cdr_vectors.json")).unwrap();
+    let doc: Value = serde_json::from_str(&text).unwrap();
+    let cases = doc["malformed"].as_array().unwrap();
+    let mut seen: BTreeMap<String, usize> = BTreeMap::new();
+    for v in cases {
+        let (case, expect) = (v["case"].as_str().unwrap(), v["expect"].as_str().unwrap());
+        assert_eq!(v["type"], "ExecutedAction", "{case}");
+        let got = cdr::decode::<ExecutedAction>(&hex_bytes(v["cdr"].as_str().unwrap()));
+        match (expect, &got) {
+            ("ok", Ok(m)) => {
+                let value = &v["value"];
+                assert_eq!(m.header, header(&value["header"]), "{case}");
+                assert_eq!(bits32(&m.data), bits32(&f32s(&value["data"])), "{case}");
+            }
+            ("encapsulation", Err(CdrError::Encapsulation(_)))
+            | ("body", Err(CdrError::Body(_)))
+            | ("trailing", Err(CdrError::Trailing(_))) => {}
+            _ => panic!("{case}: expected {expect}, got {got:?}"),
+        }
+        *seen.entry(expect.to_string()).or_default() += 1;
+    }
+    assert_eq!(seen.len(), 4, "every expectation is exercised: {seen:?}");
 }
 
 #[test]

@@ -6,6 +6,9 @@
 //! * Two episodes with an `EpisodeReset` between them and invalid inputs in between: every report
 //!   and interrupt event equals the fixtures' Python reference (`fixtures/monitor_ref.py` with the
 //!   torch corrector of `fixtures/corrector_ref.py`), and the recording replays to the same reports.
+//! * Undecodable samples between good ones (a parameter-list or undefined encapsulation, a body cut
+//!   short, a string without its NUL, trailing bytes): each counted once, as undecodable, none as
+//!   lost by DDS, and `written = decoded + undecodable + dds_lost` per input.
 //! * A flood faster than the monitor: every sample written is taken by the node or counted as lost
 //!   by DDS, every sample taken has a counted verdict, and the node keeps running.
 
@@ -106,6 +109,37 @@ fn a_cyclonedds_peer_gets_the_python_references_reports() {
         let v = common::mcap_check(&python, &record, false);
         assert_eq!(v["topics"]["/vla_corrector/reset"]["count"], 1);
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn undecodable_samples_are_counted_once_and_not_as_lost_by_dds() {
+    let Some(python) = peer_python() else { return };
+    let Some(ns) = Netns::create("ud") else { return };
+    let dir = common::temp_dir("undecodable");
+    let corrector = common::crate_dir().join("../fixtures/golden/corrector/tiny"); // D 3, A 2, k 1
+    let node = start_node(&ns, &dir, &format!("corrector: {}\ntokens: 4\n", corrector.display()), &[]);
+    let out = peer(
+        &ns,
+        &python,
+        &["undecodable", "--tokens", "4", "--dim", "3", "--action", "2", "--steps", "40"],
+        Duration::from_secs(120),
+    );
+    assert!(out.status.success(), "undecodable: {}", String::from_utf8_lossy(&out.stderr));
+    let log = stop(node, &dir.join("node.log"));
+    drop(ns);
+    let sent: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let c = &stats(&dir.join("stats.json"))["counters"];
+    let n = |k: &str| c[k].as_u64().unwrap();
+    for input in ["latents", "actions"] {
+        let (written, bad) = (sent["written"][input].as_u64().unwrap(), sent["undecodable"][input].as_u64().unwrap());
+        assert!(bad >= 10, "{sent}");
+        assert_eq!(n(&format!("undecodable_{input}")), bad, "{input}: {c}");
+        assert_eq!(n(&format!("dds_lost_{input}")), 0, "{input}: nothing was lost ({c})");
+        assert_eq!(n(input) + n(&format!("undecodable_{input}")) + n(&format!("dds_lost_{input}")), written, "{c}");
+    }
+    assert_eq!((n("steps"), n("invalid")), (40, 0), "{c}");
+    assert!(!log.contains("samples dropped by DDS"), "{log}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -4,6 +4,7 @@ Cyclone DDS, not the node's RustDDS) and ROS 2 naming: topics `rt/<name>`, types
 
     python dds_peer.py episode --corrector DIR --tokens L   # two episodes against the reference
     python dds_peer.py flood --tokens L --dim D --action A --count N [--best-effort]
+    python dds_peer.py undecodable --tokens L --dim D --action A --steps N
     python dds_peer.py make-corrector OUT --token-dim D --action-dim A --widths 64 [...]
     python dds_peer.py echo                                 # the transport floor of the benchmark
     python dds_peer.py bench --node-bin BIN --work DIR       # host-ros/bench/run.sh calls this
@@ -16,6 +17,12 @@ reference: `fixtures/monitor_ref.py` (numpy detector and monitor) with `fixtures
 
 `flood` writes N steps back to back (pre-serialized CDR, so that Python is not the bottleneck), then
 one last step after a pause, and prints how many samples it wrote per topic.
+
+`undecodable` writes N good steps (reliable) and, between them, on both input topics, samples the
+node must refuse as undecodable: a parameter-list (`PL_CDR_LE`) or an undefined (`7f 7f`)
+encapsulation identifier in front of a good body, a body cut short, a `frame_id` without its NUL,
+8 bytes after the message. It prints how many samples it wrote per topic and how many of them
+were undecodable.
 
 Run it only inside a loopback-only network namespace (host-ros/tests/common): DDS discovery is
 multicast.
@@ -40,7 +47,7 @@ from cyclonedds._clayer import ddspy_take, ddspy_write
 from cyclonedds.core import InstanceState, Policy, Qos, ReadCondition, SampleState, ViewState, WaitSet
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.idl import IdlStruct
-from cyclonedds.idl.types import float32, float64, int32, sequence, uint8, uint32, uint64
+from cyclonedds.idl.types import array, float32, float64, int32, sequence, uint8, uint32, uint64
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
@@ -363,6 +370,63 @@ def flood(args: argparse.Namespace) -> int:
     return 0
 
 
+def spoiled(good: bytes) -> list[bytes]:
+    """Undecodable variants of the serialized message `good` whose frame_id is "ab" (encapsulation
+    header 4 bytes, stamp 8, then the frame's length at byte 12)."""
+    no_nul = bytearray(good)
+    struct.pack_into("<I", no_nul, 12, 2)  # length 2: "ab" without its NUL (the NUL byte is now padding)
+    return [b"\x00\x03" + good[2:], b"\x7f\x7f" + good[2:], good[: len(good) // 2], bytes(no_nul),
+            good + b"\0" * 8]
+
+
+@dataclass
+class LatentBytes(IdlStruct, typename="vla_corrector_msgs::msg::dds_::LatentFrame_"):
+    """Any payload of at least one byte under LatentFrame's DDS type name: Cyclone DDS checks what a
+    writer writes against the writer's type, so the spoiled samples go through writers of this type
+    (a participant of their own), which lets every byte through."""
+    first: array[uint8, 1]
+
+
+@dataclass
+class ActionBytes(IdlStruct, typename="vla_corrector_msgs::msg::dds_::ExecutedAction_"):
+    """As `LatentBytes`, for ExecutedAction."""
+    first: array[uint8, 1]
+
+
+def undecodable(args: argparse.Namespace) -> int:
+    peer, spoiler = Peer(), Peer()
+    lw, aw = peer.writer("latents", LatentFrame), peer.writer("actions", ExecutedAction)
+    junk_writers = {"latents": spoiler.writer("latents", LatentBytes), "actions": spoiler.writer("actions", ActionBytes)}
+    wait_matched([lw, aw, *junk_writers.values()], [], args.timeout)
+    written = {"latents": 0, "actions": 0}
+    bad = {"latents": 0, "actions": 0}
+    h = Header(stamp_of(0), "ab")
+    latent = RawStamped(LatentFrame(h, args.tokens, args.dim, [0.25] * (args.tokens * args.dim)))
+    action = RawStamped(ExecutedAction(h, [0.5] * args.action))
+    base = 1_000 * 10**9
+    rng = np.random.default_rng(5)
+    for t in range(args.steps):
+        ns = base + t * 10_000_000
+        struct.pack_into("<" + "f" * (args.tokens * args.dim), latent.buf, 32,  # data after "ab\0", L, D, length
+                         *rng.standard_normal(args.tokens * args.dim).astype(np.float32))
+        for name, writer, raw in (("actions", aw, action), ("latents", lw, latent)):
+            raw.write(writer, ns)
+            written[name] += 1
+            if t % 4 == 1:
+                junk = spoiled(bytes(raw.buf))[(t // 4) % 5]
+                ret = ddspy_write(junk_writers[name]._ref, junk)
+                if ret < 0:
+                    raise RuntimeError(f"DDS write failed: {ret}")
+                written[name] += 1
+                bad[name] += 1
+        time.sleep(1.0 / args.rate)
+    for w in [lw, aw, *junk_writers.values()]:
+        w.wait_for_acks(duration(seconds=args.timeout))
+    time.sleep(0.5)
+    print(json.dumps({"written": written, "undecodable": bad}))
+    return 0
+
+
 def make_corrector(args: argparse.Namespace) -> int:
     """A random corrector folder (config.json + model.safetensors) from the torch reference."""
     sys.path.insert(0, str(FIXTURES))
@@ -577,6 +641,13 @@ def main(argv: Optional[list[str]] = None) -> int:
     f.add_argument("--pause", type=float, default=3.0)
     f.add_argument("--best-effort", action="store_true")
     f.add_argument("--timeout", type=float, default=20.0)
+    u = sub.add_parser("undecodable")
+    u.add_argument("--tokens", type=int, required=True)
+    u.add_argument("--dim", type=int, required=True)
+    u.add_argument("--action", type=int, required=True)
+    u.add_argument("--steps", type=int, default=40)
+    u.add_argument("--rate", type=float, default=200.0)
+    u.add_argument("--timeout", type=float, default=20.0)
     m = sub.add_parser("make-corrector")
     m.add_argument("out")
     m.add_argument("--token-dim", type=int, required=True)
@@ -597,7 +668,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     b.add_argument("--seconds", type=float, default=2.0)
     b.add_argument("--depth", type=int, default=16)
     args = ap.parse_args(argv)
-    return {"episode": episode, "flood": flood, "make-corrector": make_corrector, "echo": echo,
+    return {"episode": episode, "flood": flood, "undecodable": undecodable, "make-corrector": make_corrector,
+            "echo": echo,
             "bench": bench}[args.command](args)
 
 

@@ -6,6 +6,12 @@ and Cyclone DDS produce). Every float is written as its bit pattern (f32 as a u3
 NaN payloads, -0.0 and subnormals survive JSON. Each vector is also deserialized again by rosbags and
 compared, so the file holds nothing rosbags cannot read back.
 
+`malformed` holds bytes derived from those vectors that the node must refuse (each with the error
+kind it must give) or accept (with the value it must give): a parameter-list or XCDR2 encapsulation
+header in front of a plain CDR body, a string without its NUL, with a NUL inside, of length 0, and
+bytes after the message (up to 3 are an RTPS payload's padding). `rosbags` says what rosbags'
+own `deserialize_cdr` does with the same bytes, for comparison.
+
     python gen_cdr_vectors.py OUT.json        # write
     python gen_cdr_vectors.py --check FILE    # exit 1 unless FILE is byte for byte what this generates
 """
@@ -17,7 +23,7 @@ import struct
 import sys
 from importlib.metadata import version
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -131,7 +137,46 @@ class Gen:
             h, hv = self.header(i + 2)
             self.add("EpisodeReset", f"er{i}", types[f"{PKG}/msg/EpisodeReset"](header=h), {"header": hv})
         return {"generator": "host-ros/tests/gen_cdr_vectors.py", "rosbags": version("rosbags"),
-                "vectors": self.vectors}
+                "vectors": self.vectors, "malformed": self.malformed()}
+
+    def malformed(self) -> list[dict[str, Any]]:
+        """Bytes the node refuses (`expect` = the error kind) or accepts (`expect` = "ok", `value`)."""
+        out: list[dict[str, Any]] = []
+        typename = f"{PKG}/msg/ExecutedAction"
+
+        def add(case: str, cdr: bytes, expect: str, value: Optional[dict[str, Any]] = None) -> None:
+            try:
+                self.store.deserialize_cdr(cdr, typename)
+                rosbags = "accepts"
+            except Exception as e:  # noqa: BLE001 - recorded, not handled
+                rosbags = f"refuses ({type(e).__name__})"
+            out.append({"type": "ExecutedAction", "case": case, "cdr": cdr.hex(), "expect": expect,
+                        "value": value, "rosbags": rosbags})
+
+        good_value = {"header": {"sec": 1, "nanosec": 2, "frame_id": "ab"}, "data": [0x3F800000]}
+        t = self.store.types["builtin_interfaces/msg/Time"](sec=1, nanosec=2)
+        h = self.store.types["std_msgs/msg/Header"](stamp=t, frame_id="ab")
+        msg = self.store.types[typename](header=h, data=f32_array([0x3F800000]))
+        good = bytes(self.store.serialize_cdr(msg, typename))
+        for name, ident in [("pl_cdr_le", b"\x00\x03"), ("pl_cdr_be", b"\x00\x02"), ("xcdr2_le", b"\x00\x07"),
+                            ("cdr2_le", b"\x00\x11"), ("unknown", b"\x7f\x7f")]:
+            add(f"encapsulation_{name}", ident + good[2:], "encapsulation")
+
+        def with_frame(raw: bytes) -> bytes:
+            """The message with frame_id's bytes as given (length = len(raw)), padded as CDR aligns."""
+            body = struct.pack("<iII", 1, 2, len(raw)) + raw
+            body += b"\0" * (-len(body) % 4)
+            return good[:4] + body + struct.pack("<If", 1, 1.0)
+
+        add("frame_id_without_nul", with_frame(b"ab"), "body")
+        add("frame_id_nul_inside", with_frame(b"a\0b\0"), "body")
+        add("frame_id_length_0", with_frame(b""), "body")
+        add("frame_id_with_nul", with_frame(b"ab\0"), "ok", good_value)
+        for n in (1, 3):
+            add(f"trailing_{n}_padding", good + b"\0" * n, "ok", good_value)
+        for n in (4, 8):
+            add(f"trailing_{n}", good + b"\0" * n, "trailing")
+        return out
 
 
 def render() -> str:
