@@ -95,10 +95,44 @@ class PolicyHistory:
     loss: list[float] = field(default_factory=list)
     lr: list[float] = field(default_factory=list)
     seconds: float = 0.0
+    #: The auxiliary scene loss per step (:class:`SceneHead`; empty without it). ``loss`` holds the
+    #: flow-matching loss alone, so runs with and without the head compare.
+    aux_loss: list[float] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         """For ``history.json``."""
-        return {"loss": self.loss, "lr": self.lr, "seconds": self.seconds}
+        out: dict[str, Any] = {"loss": self.loss, "lr": self.lr, "seconds": self.seconds}
+        if self.aux_loss:
+            out["aux_loss"] = self.aux_loss
+        return out
+
+
+class SceneHead(torch.nn.Module):
+    """An auxiliary linear head that reads scene coordinates from the policy's image tokens.
+
+    ``y_hat = W vec(E) + b`` with ``E = embed_image(img)`` (``(L, D)``, the tokens the latents ``Z_t``
+    are ``sqrt(D)`` times; :func:`vla_corrector.lerobot.latents.smolvla_image_tokens`) and ``y`` the
+    normalized ``observation.state`` entries ``dims`` (for example the object's and the goal's xyz).
+    Its loss ``weight * mean((y_hat - y)^2)`` is added to the flow-matching loss while the VLM trains,
+    so the vision tower must make those coordinates linearly readable from the tokens the monitor
+    watches; the policy itself never uses the head (it is saved beside it, ``scene_head.safetensors``).
+    """
+
+    def __init__(self, tokens: int, width: int, dims: tuple[int, ...], weight: float) -> None:
+        super().__init__()
+        if not dims or weight <= 0.0:
+            raise ValueError(f"SceneHead: expected state dims and a positive weight, got {dims!r} and {weight!r}")
+        self.dims = dims
+        self.weight = float(weight)
+        self.linear = torch.nn.Linear(tokens * width, len(dims))
+
+    def loss(self, policy: Any, batch: Mapping[str, Any]) -> torch.Tensor:
+        """``mean((y_hat - y)^2)`` over the batch and the dims (unweighted), with gradients into the VLM."""
+        images, masks = policy.prepare_images(batch)
+        vlm = policy.model.vlm_with_expert
+        tokens = torch.cat([vlm.embed_image(img) for img, m in zip(images, masks, strict=True) if bool(m.all())], dim=1)
+        target = batch["observation.state"][:, list(self.dims)].to(tokens.dtype)
+        return torch.nn.functional.mse_loss(self.linear(tokens.flatten(1)), target)
 
 
 def dataset_stats(meta_stats: Mapping[str, Mapping[str, Any]], keys: tuple[str, ...]) -> dict[str, dict[str, torch.Tensor]]:
@@ -191,9 +225,15 @@ def train_policy(
     warmup: int = 100,
     seed: int = 0,
     progress: bool = True,
+    scene_dims: tuple[int, ...] = (),
+    scene_weight: float = 0.0,
 ) -> tuple[TinyPolicy, PolicyHistory]:
     """Trains ``spec``'s policy on ``dataset`` (a ``LeRobotDataset`` opened with
     :func:`action_chunk_timestamps`) for ``steps`` optimizer steps and saves it to ``out_dir``.
+
+    With ``scene_weight > 0`` a :class:`SceneHead` on the state entries ``scene_dims`` trains with it
+    (the loss is ``flow + scene_weight * scene``); it needs ``spec.train_vlm``, since a frozen VLM
+    cannot learn to show the scene.
 
     Deterministic for a seed on one thread: the weights, the batch order and the flow-matching noise
     all come from generators seeded from ``seed``."""
@@ -202,13 +242,27 @@ def train_policy(
 
     if steps < 1 or batch_size < 1:
         raise ValueError("steps and batch_size must be >= 1")
+    if scene_weight < 0.0 or (scene_weight > 0.0 and not spec.train_vlm):
+        raise ValueError(f"scene_weight: expected >= 0, and > 0 only with train_vlm, got {scene_weight!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stats = dataset_stats(dataset.meta.stats, ("observation.state", "action"))
     tiny = spec.build(stats, out / "vlm", seed=seed)
     policy = tiny.policy
     policy.train()
-    optimizer = torch.optim.AdamW(policy.parameters(), lr=lr, weight_decay=weight_decay)
+    head: SceneHead | None = None
+    params = list(policy.parameters())
+    if scene_weight > 0.0:
+        bad = [d for d in scene_dims if not 0 <= d < spec.state_dim]
+        if bad:
+            raise ValueError(f"scene_dims: expected indices below the state size {spec.state_dim}, got {bad}")
+        with torch.no_grad():  # the tokens' shape per camera, (1, L, D)
+            shape = policy.model.vlm_with_expert.embed_image(torch.zeros(1, *spec.image_shape)).shape
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed + 2)
+            head = SceneHead(len(spec.image_keys) * shape[1], shape[2], tuple(scene_dims), scene_weight)
+        params += list(head.parameters())
+    optimizer = torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: cosine_with_warmup(s, steps, warmup))
     loader_gen = torch.Generator().manual_seed(seed)
     loader = DataLoader(InMemoryChunks(dataset), batch_size=batch_size, shuffle=True, drop_last=False, generator=loader_gen,
@@ -224,11 +278,16 @@ def train_policy(
             for raw in loader:
                 batch = tiny.preprocessor(raw)
                 loss, _ = policy.forward(batch)
-                if not torch.isfinite(loss):
-                    raise FloatingPointError(f"train-policy: the loss is {loss.item()} at step {step}")
+                total = loss
+                if head is not None:
+                    aux = head.loss(policy, batch)
+                    total = loss + head.weight * aux
+                    history.aux_loss.append(float(aux.item()))
+                if not torch.isfinite(total):
+                    raise FloatingPointError(f"train-policy: the loss is {total.item()} at step {step}")
                 optimizer.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(policy.parameters(), grad_clip)
+                total.backward()
+                torch.nn.utils.clip_grad_norm_(params, grad_clip)
                 optimizer.step()
                 history.loss.append(float(loss.item()))
                 history.lr.append(float(scheduler.get_last_lr()[0]))
@@ -242,6 +301,10 @@ def train_policy(
     history.seconds = time.perf_counter() - began
     policy.eval()
     save_policy(tiny, spec, stats, out, history)
+    if head is not None:
+        from safetensors.torch import save_model
+
+        save_model(head, str(out / "scene_head.safetensors"))
     return tiny, history
 
 

@@ -170,6 +170,10 @@ def _pipeline_args(p: argparse.ArgumentParser, *, eval_args: bool) -> None:
     g.add_argument("--train-vlm", action="store_true",
                    help="train the tiny VLM (vision tower, connector, text layers) with the action expert; "
                    "without it only the expert learns, on the random VLM's features (SmolVLA's default)")
+    g.add_argument("--scene-head", type=float, default=pp.scene_weight, metavar="WEIGHT",
+                   help="train an auxiliary linear head that reads the object's and the goal's xyz from the image "
+                   "tokens, with this weight on its loss, so the latents the monitor watches show the scene "
+                   "(needs --train-vlm and --state object_goal; 0: none) [0]")
     g = p.add_argument_group("corrector (train-corrector)")
     g.add_argument("--k", type=int, default=cp.k, help=f"prediction interval k [{cp.k}]")
     g.add_argument("--corrector-widths", type=_ints, default=cp.widths,
@@ -284,7 +288,7 @@ def _pipeline_config(args: argparse.Namespace) -> Any:
     collect = _collect_config(args)
     policy = PolicyParams(chunk_size=args.chunk_size, num_steps=args.denoise_steps, vision_width=args.width,
                           text_width=args.width, steps=args.policy_steps, batch_size=args.policy_batch, lr=args.policy_lr,
-                          train_vlm=args.train_vlm)
+                          train_vlm=args.train_vlm, scene_weight=args.scene_head)
     corrector = CorrectorParams(k=args.k, widths=tuple(args.corrector_widths), epochs=args.corrector_epochs,
                                 rollouts=args.corrector_rollouts)
     cfg = PipelineConfig(collect=collect, policy=policy, corrector=corrector)
@@ -434,6 +438,12 @@ def _heldout_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--disturbances", type=_names, default=h.disturbances,
                    help=f"the suite's disturbances, or 'none' [{','.join(h.disturbances)}]")
     p.add_argument("--no-oracle", action="store_true", help="leave out the oracle-trigger variants")
+    p.add_argument("--no-oracle-latent", action="store_true",
+                   help="leave out the oracle-latent variant (the monitor on privileged state)")
+    p.add_argument("--no-probe", action="store_true", help="leave out the latent probe (what Z carries)")
+    p.add_argument("--models", default=None,
+                   help="a folder of models as `ship --to` writes it (policy/, corrector/, preset, provenance.json) "
+                   "[the shipped ones]")
     p.add_argument("--block", type=_count1, default=h.block, help=f"episodes per cell (a unit of work) [{h.block}]")
     p.add_argument("--episode-length", type=_count1, default=h.episode_length,
                    help=f"the most steps of an episode [{h.episode_length}]")
@@ -446,15 +456,18 @@ def _heldout_args(p: argparse.ArgumentParser) -> None:
 
 
 def _run_heldout(args: argparse.Namespace) -> int:
+    from vla_corrector.experiments.metaworld.demo import Shipped
     from vla_corrector.experiments.metaworld.heldout import SMOKE, HeldoutParams, run_heldout
 
     params = SMOKE if args.smoke else HeldoutParams(
         tasks=resolve_tasks(args.tasks), horizons=tuple(args.horizons), episodes=args.episodes,
         seed_offset=args.seed_offset, disturbances=tuple(args.disturbances), oracle=not args.no_oracle,
+        oracle_latent=not args.no_oracle_latent, probe=not args.no_probe,
         block=args.block, episode_length=args.episode_length, full_length=args.full_length, shift=args.jump_min,
         near=args.phase_near, moved=args.phase_moved)
+    models = None if args.models is None else Shipped.load(Path(args.models))
     res = run_heldout(args.workdir, params, workers=args.workers, ray_address=args.ray, progress=_progress(args),
-                      force=args.force, docs=args.docs, command=_command_line())
+                      force=args.force, docs=args.docs, command=_command_line(), models=models)
     print(f"heldout: {'cached' if res.cached else 'done'} -> {res.path / 'results.md'}")
     return 0
 

@@ -31,7 +31,8 @@ import numpy.typing as npt
 
 from vla_corrector.experiments.metaworld.env import MetaWorldEnv
 
-__all__ = ["KINDS", "DISTURBABLE_TASKS", "TASKS_OF", "GOAL_BODIES", "DETECTION_STEPS", "Disturbance"]
+__all__ = ["KINDS", "DISTURBABLE_TASKS", "TASKS_OF", "GOAL_BODIES", "DETECTION_STEPS", "Disturbance", "place_goal",
+           "place_object"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -110,11 +111,10 @@ class Disturbance:
         return np.asarray(draws[far[0]] if len(far) else draws[int(np.argmax(dist))], dtype=np.float64)
 
     def _move_object(self, env: MetaWorldEnv, pos: FloatArray) -> None:
-        inner = env.inner
-        space = inner._random_reset_space
+        space = env.inner._random_reset_space
         target = self._target(pos, space.low[:3], space.high[:3], 1)
         target[2] = pos[2]  # it stays on the table
-        inner._set_obj_xyz(target)
+        place_object(env.inner, target)
         self.before, self.after = pos.tolist(), env.phase().obj_pos.tolist()
 
     def _move_goal(self, env: MetaWorldEnv, goal: FloatArray) -> None:
@@ -122,10 +122,20 @@ class Disturbance:
 
         inner = env.inner
         space = inner._random_reset_space
-        target = self._target(goal, space.low[3:], space.high[3:], 2)
-        inner._target_pos = target
-        inner.model.site("goal").pos = target
-        if env.config.task in GOAL_BODIES:
-            inner.model.body(GOAL_BODIES[env.config.task]).pos = target
+        place_goal(inner, env.config.task, self._target(goal, space.low[3:], space.high[3:], 2))
         mujoco.mj_forward(inner.model, inner.data)
         self.before, self.after = goal.tolist(), env.phase().goal_pos.tolist()
+
+
+def place_object(inner: Any, pos: FloatArray) -> None:
+    """Puts the task's free object at ``pos`` (``qpos[9:12]``, at rest: MetaWorld's ``_set_obj_xyz``)."""
+    inner._set_obj_xyz(pos)
+
+
+def place_goal(inner: Any, task: str, pos: FloatArray) -> None:
+    """Moves the task's goal to ``pos``: ``_target_pos``, the visible ``goal`` site and the bodies
+    that carry it (:data:`GOAL_BODIES`); the caller runs ``mj_forward``."""
+    inner._target_pos = pos
+    inner.model.site("goal").pos = pos
+    if task in GOAL_BODIES:
+        inner.model.body(GOAL_BODIES[task]).pos = pos

@@ -68,7 +68,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import importlib
 import time
 import weakref
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any, Final
 
@@ -634,6 +634,27 @@ class MetaWorldEnv:
         if self._expert is None:
             self._expert = make_expert(self.config.task)
         return np.asarray(self._expert.get_action(self._raw_obs), dtype=np.float32)
+
+    def frame_if(self, change: Callable[[Any], None]) -> npt.NDArray[np.uint8]:
+        """The frame :meth:`render` would give if ``change(inner_env)`` had happened now (for example
+        the goal or the object moved), with everything put back afterwards: the model fields of
+        :data:`RESTORED_MODEL_PREFIXES`, the physics state (``mjSTATE_INTEGRATION``), the task's
+        ``_target_pos`` and the kinematics. The episode then goes on bit for bit as without the call."""
+        model, data, inner = self._env.model, self._env.data, self._env
+        fields = {name: getattr(model, name).copy() for name in self._model0}
+        state = np.empty_like(self._state0)
+        self._mujoco.mj_getState(model, data, state, self._state_spec)
+        target = None if inner._target_pos is None else np.array(inner._target_pos, copy=True)
+        try:
+            change(inner)
+            self._forward_keeping_state()
+            return self.render()
+        finally:
+            for name, value in fields.items():
+                np.copyto(getattr(model, name), value)
+            inner._target_pos = target
+            self._mujoco.mj_setState(model, data, state, self._state_spec)
+            self._forward_keeping_state()
 
     # ------------------------------------------------------------------ phase signals
 

@@ -1,15 +1,16 @@
-"""``vlac metaworld report --shipped``: the held-out evaluation of the shipped models.
+"""``vlac metaworld heldout``: the held-out evaluation of the shipped models (or of ``--models DIR``).
 
 The shipped policy, corrector and detector preset (:mod:`.demo`) were chosen on the pipeline sweep's
 evaluation seeds, so their honest numbers come from seeds nothing saw: :data:`~.collect.HELDOUT_SEEDS`
 (from ``--seed-offset``). Per task and disturbance (undisturbed, ``object-at-grasp``,
 ``goal-after-grasp``) at each horizon: open loop, truncation, truncation + OGG and, on the disturbed
 cells, the two oracle-trigger bounds; paired episodes ending at the success. ``results.md`` has the
-outcome tables, the paired statistics, the detection metrics, the oracle bound and what limits the
-gain (:mod:`.sections`), every number read from the run::
+outcome tables, the paired statistics, the detection metrics, the oracle bound, what limits the
+gain (:mod:`.sections`) and what the latents carry (:mod:`.probe`), every number read from the run::
 
-    vlac metaworld report --shipped --workdir /tmp/heldout --docs docs/heldout          # the full run
-    vlac metaworld report --shipped --smoke --workdir /tmp/heldout-smoke                 # CI's smoke
+    vlac metaworld heldout --workdir /tmp/heldout --docs docs/heldout          # the full run
+    vlac metaworld heldout --smoke --workdir /tmp/heldout-smoke                 # CI's smoke
+    vlac metaworld heldout --models DIR --workdir /tmp/h2                      # models `ship --to DIR` wrote
 
 Finished cells are kept in ``<workdir>/heldout-cells/``, so an interrupted run resumes.
 """
@@ -78,6 +79,8 @@ class HeldoutParams:
     near: float = 0.05
     moved: float = 0.02
     variants: tuple[str, ...] = VARIANTS
+    #: Also run the latent probe (:mod:`.probe`) on the models and give it a section.
+    probe: bool = True
 
     def __post_init__(self) -> None:
         if self.episodes < 1 or self.block < 1:
@@ -91,6 +94,13 @@ class HeldoutParams:
 #: CI's smoke run: one task, 2 pairs, both disturbances with the oracle, short episodes.
 SMOKE = HeldoutParams(tasks=("push-v3",), horizons=(50,), episodes=2, block=2, episode_length=60, oracle_episodes=4,
                       oracle_epochs=2)
+
+
+def probe_params(params: HeldoutParams) -> Any:
+    """The probe of a held-out run: the smoke probe for the smoke run, else the default one."""
+    from vla_corrector.experiments.metaworld import probe
+
+    return probe.SMOKE if params.episode_length <= SMOKE.episode_length else probe.ProbeParams()
 
 
 def heldout_cells(models: Any, params: HeldoutParams, oracle_corrector: Path | None = None) -> list[EvalCell]:
@@ -149,16 +159,24 @@ def run_heldout(workdir: str | Path, params: HeldoutParams, *, workers: int = 2,
                                       OracleParams(episodes=params.oracle_episodes, epochs=params.oracle_epochs),
                                       progress=progress)
 
+    probed = None
+    if params.probe:
+        from vla_corrector.experiments.metaworld.probe import run_probe
+
+        probed = run_probe(workdir, models, probe_params(params), params.tasks, upstream={"models": key})
+
     def work(out: Path) -> dict[str, Any]:
         cells = heldout_cells(models, params, None if oracle is None else oracle.path)
         began = time.perf_counter()
         ran = run_cached_cells(cells, workdir / "heldout-cells", [key], out, workers=workers,
                                ray_address=ray_address, progress=progress, stage="heldout")
         seconds = time.perf_counter() - began
-        build_heldout_report(out, params, models, command, seconds, None if oracle is None else oracle.summary)
+        probe = None if probed is None else json.loads((probed.path / "probe.json").read_text())
+        build_heldout_report(out, params, models, command, seconds, None if oracle is None else oracle.summary, probe)
         return ran | {"seconds": seconds}
 
-    upstream: dict[str, Any] = {"models": key} | ({} if oracle is None else {"oracle-corrector": oracle})
+    upstream: dict[str, Any] = ({"models": key} | ({} if oracle is None else {"oracle-corrector": oracle})
+                                | ({} if probed is None else {"probe": probed}))
     result = run_stage(workdir, "heldout", asdict(params), work, upstream=upstream, force=force)
     if docs is not None:
         from vla_corrector.experiments.metaworld.report import copy_report
@@ -168,11 +186,13 @@ def run_heldout(workdir: str | Path, params: HeldoutParams, *, workers: int = 2,
 
 
 def build_heldout_report(out: Path, params: HeldoutParams, models: Any, command: str, seconds: float,
-                         oracle: Mapping[str, Any] | None = None) -> None:
+                         oracle: Mapping[str, Any] | None = None, probe: Mapping[str, Any] | None = None) -> None:
     """``results.md`` and its data from the run in ``out`` (``episodes.jsonl``, ``traces.npz``)."""
     import numpy as np
 
+    from vla_corrector.experiments.metaworld.demo import SHIPPED
     from vla_corrector.experiments.metaworld.detection import detection_summary
+    from vla_corrector.experiments.metaworld.probe import probe_section
     from vla_corrector.experiments.metaworld.paired import paired_rows
     from vla_corrector.experiments.metaworld.report import _cell_times, _write_csv, aggregate, markdown_table
     from vla_corrector.experiments.metaworld.sections import (
@@ -200,12 +220,15 @@ def build_heldout_report(out: Path, params: HeldoutParams, models: Any, command:
         f"### {kind or 'undisturbed'}\n\n" + markdown_table([r for r in rows if (r["disturbance"] or "") == kind])
         for kind in ("", *params.disturbances) if any((r["disturbance"] or "") == kind for r in rows))
     limits = limits_section(paired, detection)
-    text = f"""# Held-out evaluation of the shipped models
+    shipped = Path(models.root).resolve() == SHIPPED.resolve()
+    which = "the shipped models" if shipped else f"the models of `{models.root}`"
+    probe_text = probe_section(probe) if probe is not None else ""
+    text = f"""# Held-out evaluation of {which}
 
 Produced by `{command}` in {seconds:.0f} s of wall time on {cpu_model()} ({os.cpu_count()} CPUs), written
 {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; every number below is read from that run. {_cell_times(out)}
 
-- **Models**: the shipped tiny SmolVLA, corrector and detector preset (`{Path(models.preset).name}`), from the
+- **Models**: {which}: a tiny SmolVLA, corrector and detector preset (`{Path(models.preset).name}`), from the
   pipeline run {', '.join(f'{k} `{v}`' for k, v in prov.get('run', {}).items())}, eta {prov['eta']}.
 - **Seeds**: {len(seeds)} held-out seeds per cell, {seeds[0]} to {seeds[-1]} (`HELDOUT_SEEDS`, offset
   {params.seed_offset}): no stage trained, tuned, selected or shipped on them.
@@ -235,6 +258,7 @@ Produced by `{command}` in {seconds:.0f} s of wall time on {cpu_model()} ({os.cp
 
 {detection_section(episodes, traces, out, detection)}
 
+{probe_text}
 Every metric per task: `summary.csv`; every paired comparison: `paired.csv`.
 """
     (out / "results.md").write_text(text)

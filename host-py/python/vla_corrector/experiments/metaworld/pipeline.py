@@ -22,7 +22,7 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from vla_corrector.experiments.metaworld.disturb import DISTURBABLE_TASKS, KINDS, TASKS_OF
 from vla_corrector.experiments.metaworld.collect import EVAL_SEEDS, CollectConfig, open_dataset, run_collect
@@ -34,6 +34,9 @@ from vla_corrector.experiments.metaworld.evaluate import (
     run_cached_cells,
 )
 from vla_corrector.experiments.metaworld.stages import StageResult, omit_added_defaults, run_stage
+
+if TYPE_CHECKING:
+    from vla_corrector.train import Transitions
 
 __all__ = [
     "PolicyParams",
@@ -65,6 +68,14 @@ class PolicyParams:
     #: Train the tiny VLM with the action expert (:class:`PolicySpec`'s ``train_vlm``); False: the
     #: expert alone, on the random VLM's features.
     train_vlm: bool = False
+    #: Weight of the auxiliary scene loss (:class:`~vla_corrector.lerobot.train_policy.SceneHead`: the
+    #: object's and the goal's xyz read linearly from the image tokens); 0: none. Needs ``train_vlm``
+    #: and the ``object_goal`` state, whose entries are the targets (the policy reads them as input too).
+    scene_weight: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.scene_weight < 0.0 or (self.scene_weight > 0.0 and not self.train_vlm):
+            raise ValueError(f"scene_weight: expected >= 0, and > 0 only with train_vlm, got {self.scene_weight!r}")
 
 
 @dataclass(frozen=True)
@@ -164,12 +175,31 @@ def run_train_policy(workdir: str | Path, cfg: PipelineConfig, *, progress: bool
                           max_state_dim=max(PolicySpec.max_state_dim, state_dim), train_vlm=p.train_vlm)
         dataset = open_dataset(collected, delta_timestamps=action_chunk_timestamps(spec, meta_ds.meta.fps))
         _, history = train_policy(dataset, spec, out, steps=p.steps, batch_size=p.batch_size, lr=p.lr,
-                                  warmup=p.warmup, seed=p.seed, progress=progress)
+                                  warmup=p.warmup, seed=p.seed, progress=progress, scene_dims=_scene_dims(cfg),
+                                  scene_weight=p.scene_weight)
         n = max(1, len(history.loss) // 10)
-        return {"first_loss": sum(history.loss[:n]) / n, "last_loss": sum(history.loss[-n:]) / n,
-                "train_seconds": history.seconds, "frames": len(dataset)}
+        summary = {"first_loss": sum(history.loss[:n]) / n, "last_loss": sum(history.loss[-n:]) / n,
+                   "train_seconds": history.seconds, "frames": len(dataset)}
+        if history.aux_loss:
+            summary |= {"first_scene_loss": sum(history.aux_loss[:n]) / n, "last_scene_loss": sum(history.aux_loss[-n:]) / n}
+        return summary
 
     return run_stage(workdir, "train-policy", omit_added_defaults(asdict(p)), work, upstream={"collect": collected}, force=force)
+
+
+def _scene_dims(cfg: PipelineConfig) -> tuple[int, ...]:
+    """The state entries the scene head predicts: the object's and the goal's coordinates of the
+    collected state layout (none without ``scene_weight``)."""
+    from vla_corrector.experiments.metaworld.env import STATE_NAMES
+
+    if not cfg.policy.scene_weight:
+        return ()
+    names = STATE_NAMES[cfg.collect.state]
+    dims = tuple(i for i, n in enumerate(names) if n.startswith(("object_", "goal_")))
+    if not dims:
+        raise ValueError(f"scene_weight: the state layout {cfg.collect.state!r} has no object or goal entries "
+                         "to predict (collect with --state object_goal)")
+    return dims
 
 
 def run_extract(workdir: str | Path, cfg: PipelineConfig, *, progress: bool = True, force: bool = False) -> StageResult:
@@ -220,7 +250,7 @@ def run_train_corrector(workdir: str | Path, cfg: PipelineConfig, *, progress: b
         parts = [load_episodes_npz(run.path / "episodes.npz") for run in upstream.values()]
         latents, actions, episode_index = (np.concatenate(arrays) for arrays in zip(*parts, strict=True))
         transitions = Transitions.from_arrays(latents, actions, episode_index, k=c.k)
-        train, val = transitions.split(c.val_fraction, seed=c.seed)
+        train, val = _split_by_source(transitions, c.val_fraction, c.seed)
         model, history = train_corrector(train, val, widths=c.widths, action_embed_dim=c.action_embed_dim, k_step=c.k,
                                          epochs=c.epochs, batch_size=c.batch_size, lr=c.lr, patience=c.patience,
                                          seed=c.seed, progress=progress)
@@ -230,9 +260,41 @@ def run_train_corrector(workdir: str | Path, cfg: PipelineConfig, *, progress: b
         return {"train": len(train), "val": len(val), "initial_val_loss": history.initial_val_loss,
                 "best_val_loss": history.best_val_loss, "initial_val_cos": history.initial_val_cos,
                 "best_val_cos": history.val_cos[history.best_epoch - 1] if history.best_epoch else None,
-                "best_epoch": history.best_epoch, "seconds": history.total_seconds}
+                "best_epoch": history.best_epoch, "seconds": history.total_seconds} | _val_cos_by_source(model, val)
 
     return run_stage(workdir, "train-corrector", omit_added_defaults(asdict(c)), work, upstream=upstream, force=force)
+
+
+def _split_by_source(transitions: Transitions, fraction: float, seed: int) -> tuple[Transitions, Transitions]:
+    """``(train, val)`` by episode, the demonstrations and the rollouts split apart (each
+    ``Transitions.split(fraction, seed)``), so that the validation holds rollouts in their share."""
+    from vla_corrector.experiments.metaworld.rollouts import FIRST_INDEX
+
+    ids = [int(e) for e in transitions.episodes]
+    sources = [[e for e in ids if e < FIRST_INDEX], [e for e in ids if e >= FIRST_INDEX]]
+    if not all(sources):
+        return transitions.split(fraction, seed=seed)
+    train: list[int] = []
+    val: list[int] = []
+    for source in sources:
+        t, v = transitions.subset(source).split(fraction, seed=seed)
+        train += [int(e) for e in t.episodes]
+        val += [int(e) for e in v.episodes]
+    return transitions.subset(train), transitions.subset(val)
+
+
+def _val_cos_by_source(model: Any, val: Any) -> dict[str, Any]:
+    """The validation cosine on the held-out demonstration episodes and on the held-out rollouts
+    (episode index from :data:`~.rollouts.FIRST_INDEX`) apart, with their episode counts."""
+    from vla_corrector.experiments.metaworld.rollouts import FIRST_INDEX
+    from vla_corrector.train import evaluate_corrector
+
+    out: dict[str, Any] = {}
+    for name, rollout in (("demos", False), ("rollouts", True)):
+        ids = [int(e) for e in val.episodes if (int(e) >= FIRST_INDEX) == rollout]
+        out[f"val_{name}_episodes"] = len(ids)
+        out[f"val_{name}_cos"] = evaluate_corrector(model, val.subset(ids)).cos if ids else None
+    return out
 
 
 def eval_cells(cfg: PipelineConfig, policy_dir: Path, corrector_dir: Path, tasks: tuple[str, ...] | None = None) -> list[EvalCell]:

@@ -40,7 +40,8 @@ from typing import Any
 #: Options added after the first runs, with their defaults: :func:`omit_added_defaults` leaves them
 #: out of the dicts that stage keys hash, so the keys of runs from before them stay valid.
 ADDED_DEFAULTS: dict[str, Any] = {"state": "agent_pos", "mesh_faces": None, "train_vlm": False, "rollouts": 0,
-                                  "recovery_share": 0.0, "oracle": False, "shift": 0.05, "near": 0.05, "moved": 0.02}
+                                  "recovery_share": 0.0, "oracle": False, "shift": 0.05, "near": 0.05, "moved": 0.02,
+                                  "scene_weight": 0.0}
 
 
 def omit_added_defaults(fields: dict[str, Any]) -> dict[str, Any]:
