@@ -37,6 +37,7 @@ host-py/test.sh "$py"
 section "Golden files are what the references generate"
 "$py" fixtures/gen_golden.py --check
 "$py" fixtures/gen_corrector_golden.py --check
+"$py" fixtures/gen_score_golden.py --check
 
 section "Formatting (rustfmt.toml)"
 cargo fmt --all -- --check
