@@ -3,8 +3,12 @@
 //! test makes and deletes (also on failure), as `tests/executor_netns.rs` does: the SDK enables the
 //! arm, sets CAN + MOVE J, streams joint targets and reads back joint feedback, status (mode, motion,
 //! error bits), end pose (against its own FK), gripper and emergency stop as the emulator's dynamics
-//! give them (`tests/piper_sdk/sdk_drive.py` has every check). Skipped (reason printed) without root,
-//! `ip` or a Python with `piper_sdk`, `can` and `msgpack`, except under `CI`, where that fails.
+//! give them (`tests/piper_sdk/sdk_drive.py` has every check); then, against a fresh emulator,
+//! `piper_sdk`'s documented first program (`tests/piper_sdk/sdk_quickstart.py`: the `EnablePiper()`
+//! loop on the low-speed driver feedback, `MotionCtrl_2`, `JointCtrl`, `GripperCtrl`, reading joints,
+//! end pose and low-speed feedback, what the firmware refuses, the `DisablePiper()` loop, and the
+//! emulator's bus-off behaviour). Skipped (reason printed) without root, `ip` or a Python with
+//! `piper_sdk`, `can` and `msgpack`, except under `CI`, where that fails.
 
 mod common;
 
@@ -52,6 +56,19 @@ fn sdk_netns_child() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     assert_eq!(names, ["lo"], "refusing to send multicast outside a loopback-only network namespace");
+    let summary = run_against_emulator("sdk_drive.py");
+    assert!(summary["end_pose_vs_sdk_fk_max_error"].as_f64().unwrap() <= 0.0015);
+    assert_eq!(summary["command_to_feedback_ms"]["n"], 20);
+    let summary = run_against_emulator("sdk_quickstart.py");
+    assert!(summary["enable_piper_tries"].as_u64().unwrap() < 500);
+    assert!(summary["disable_piper_tries"].as_u64().unwrap() < 500);
+    let hz = summary["low_speed_hz"].as_f64().unwrap();
+    assert!((30.0..=50.0).contains(&hz), "{hz}");
+}
+
+/// Runs `tests/piper_sdk/<script>` against a fresh `piper-emulator` (started here, killed after);
+/// returns the script's JSON summary, its last stdout line.
+fn run_against_emulator(script: &str) -> serde_json::Value {
     let python = common::python_with(&MODULES).expect("the parent checked");
     let mut emulator = Command::new(env!("CARGO_BIN_EXE_piper-emulator"))
         .args(["--duration", "40", "--quiet"])
@@ -60,23 +77,22 @@ fn sdk_netns_child() {
         .expect("start piper-emulator");
     let started = Instant::now();
     let out = Command::new(&python)
-        .arg(common::piper_dir().join("sdk_drive.py"))
+        .arg(common::piper_dir().join(script))
         .stderr(Stdio::piped())
         .stdout(Stdio::piped())
         .spawn()
         .and_then(|c| c.wait_with_output())
-        .expect("run sdk_drive.py");
+        .unwrap_or_else(|e| panic!("run {script}: {e}"));
     let _ = emulator.kill();
     let _ = emulator.wait();
     let stderr = String::from_utf8_lossy(&out.stderr);
     for l in BufReader::new(stderr.as_bytes()).lines().map_while(Result::ok) {
-        eprintln!("  sdk_drive: {l}");
+        eprintln!("  {script}: {l}");
     }
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "sdk_drive.py failed ({}): {stdout}", out.status);
-    let summary: serde_json::Value =
-        serde_json::from_str(stdout.lines().last().unwrap_or("")).expect("sdk_drive.py's JSON summary");
-    eprintln!("piper_sdk against piper-emulator ({:.1} s): {summary}", started.elapsed().as_secs_f64());
-    assert!(summary["end_pose_vs_sdk_fk_max_error"].as_f64().unwrap() <= 0.0015);
-    assert_eq!(summary["command_to_feedback_ms"]["n"], 20);
+    assert!(out.status.success(), "{script} failed ({}): {stdout}", out.status);
+    let summary: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap_or(""))
+        .unwrap_or_else(|e| panic!("{script}'s JSON summary: {e}"));
+    eprintln!("{script} against piper-emulator ({:.1} s): {summary}", started.elapsed().as_secs_f64());
+    summary
 }

@@ -7,9 +7,9 @@ mod common;
 use serde_json::Value;
 use vla_corrector_can::Frame;
 use vla_corrector_can::protocol::{
-    CtrlMode, EmergencyStop, EnableFlag, EncodeError, EndPosePart, GripperCode, GripperCtrl, GripperSetZero,
-    GripperStatus, InstallationPos, Joint, JointPair, JointPairIndex, Message, MitMode, ModeCtrl, MotionCtrl1,
-    MotorEnable, MotorSelect, MoveMode, TeachCtrl, TrackCtrl,
+    CtrlMode, DriverStatus, EmergencyStop, EnableFlag, EncodeError, EndPosePart, GripperCode, GripperCtrl,
+    GripperSetZero, GripperStatus, InstallationPos, Joint, JointPair, JointPairIndex, Message, MitMode, ModeCtrl,
+    MotionCtrl1, MotorEnable, MotorSelect, MoveMode, TeachCtrl, TrackCtrl,
 };
 use vla_corrector_can::units::{Angle, Length, Torque};
 
@@ -156,6 +156,26 @@ fn check_decoded(msg: &Message, sdk: &Value, ctx: &str) {
             let ours = m.estimated_torque() * 1000.0;
             assert!((ours - sdk_torque).abs() <= 1e-9 * sdk_torque.abs().max(1.0), "{ctx}: {ours} vs {sdk_torque}");
         }
+        Message::MotorLowSpeed(m) => {
+            assert_eq!(i64::from(m.voltage_decivolts), int(sdk, "voltage"), "{ctx}");
+            assert_eq!(i64::from(m.driver_temperature_c), int(sdk, "driver_temp"), "{ctx}");
+            assert_eq!(i64::from(m.motor_temperature_c), int(sdk, "motor_temp"), "{ctx}");
+            assert_eq!(i64::from(m.status.bits()), int(sdk, "status"), "{ctx}");
+            assert_eq!(i64::from(m.bus_current_ma), int(sdk, "bus_current"), "{ctx}");
+            let named = [
+                DriverStatus::VOLTAGE_LOW,
+                DriverStatus::MOTOR_OVER_TEMPERATURE,
+                DriverStatus::DRIVER_OVER_CURRENT,
+                DriverStatus::DRIVER_OVER_TEMPERATURE,
+                DriverStatus::COLLISION,
+                DriverStatus::DRIVER_ERROR,
+                DriverStatus::ENABLED,
+                DriverStatus::STALL,
+            ];
+            for (i, flag) in named.into_iter().enumerate() {
+                assert_eq!(b(m.status.contains(flag)), sdk["status_bits"][i], "{ctx} bit {i}");
+            }
+        }
         other => panic!("{ctx}: piper_sdk decoded {other:?}, which it has no decoder for"),
     }
 }
@@ -225,7 +245,7 @@ fn every_vector_matches_piper_sdk() {
         }
     }
     eprintln!("piper_sdk vectors: {enc} encode, {rej} rejected, {dec} decode");
-    assert!(enc >= 80 && rej >= 50 && dec >= 240, "{enc} {rej} {dec}");
+    assert!(enc >= 80 && rej >= 50 && dec >= 300, "{enc} {rej} {dec}");
 }
 
 #[test]

@@ -10,7 +10,7 @@ use vla_corrector_can::units::{Angle, Length, Torque};
 
 #[test]
 fn known_ids_with_wrong_length_and_unknown_ids_are_errors() {
-    for id in [0x150u32, 0x151, 0x155, 0x159, 0x471, 0x2A1, 0x2A8, 0x251, 0x256] {
+    for id in [0x150u32, 0x151, 0x155, 0x159, 0x471, 0x2A1, 0x2A8, 0x251, 0x256, 0x261, 0x266] {
         for len in 0..8 {
             let f = Frame::new(id, &[0u8; 8][..len]).unwrap();
             #[allow(clippy::cast_possible_truncation)]
@@ -18,7 +18,7 @@ fn known_ids_with_wrong_length_and_unknown_ids_are_errors() {
             assert_eq!(Message::decode(&f), Err(want));
         }
     }
-    for id in [0x000u32, 0x158, 0x15A, 0x261, 0x2A0, 0x2A9, 0x250, 0x257, 0x470, 0x7FF] {
+    for id in [0x000u32, 0x158, 0x15A, 0x260, 0x267, 0x2A0, 0x2A9, 0x250, 0x257, 0x470, 0x7FF] {
         assert_eq!(Message::decode(&Frame::new(id, &[0; 8]).unwrap()), Err(DecodeError::UnknownId(id as u16)));
     }
 }
@@ -111,8 +111,8 @@ proptest! {
 
     /// The ids this crate knows, with random payloads: always decoded; feedback is lossless.
     #[test]
-    fn known_ids_always_decode(pick in 0usize..29, data in any::<[u8; 8]>()) {
-        let ids: Vec<u16> = (0x150..=0x157).chain([0x159, 0x471]).chain(0x2A1..=0x2A8).chain(0x251..=0x256).collect();
+    fn known_ids_always_decode(pick in 0usize..35, data in any::<[u8; 8]>()) {
+        let ids: Vec<u16> = (0x150..=0x157).chain([0x159, 0x471]).chain(0x2A1..=0x2A8).chain(0x251..=0x256).chain(0x261..=0x266).collect();
         let id = ids[pick % ids.len()];
         let msg = Message::decode(&Frame::from_array(id, data)).unwrap();
         if let Ok(f) = msg.encode() {

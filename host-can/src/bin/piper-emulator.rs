@@ -7,7 +7,8 @@
 //! piper-emulator [--group 239.74.163.2] [--port 43113] [--feedback-hz 200] [--tau-ms 50]
 //!                [--initial d1,d2,d3,d4,d5,d6] [--duration S] [--drop-every N] [--delay-ms MS]
 //!                [--refuse-mode] [--errors BITS@S] [--status CODE@S] [--silent-at S] [--stall J@S]
-//!                [--push J:DEG@S] [--bus-off-at S] [--no-end-pose] [--any-network] [--quiet]
+//!                [--push J:DEG@S] [--bus-off-at S] [--driver-status J:BITS@S] [--low-speed-hz 40]
+//!                [--no-end-pose] [--any-network] [--quiet]
 //! ```
 
 #![forbid(unsafe_code)]
@@ -16,7 +17,7 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use vla_corrector_can::emulator::{ArmEmulator, EmulatorConfig};
-use vla_corrector_can::protocol::{ArmErrors, ArmStatusCode};
+use vla_corrector_can::protocol::{ArmErrors, ArmStatusCode, DriverStatus};
 use vla_corrector_can::transport::udp_multicast::{UdpMulticastBus, UdpMulticastConfig};
 use vla_corrector_can::transport::{ControllerState, ErrorFrame};
 
@@ -28,6 +29,7 @@ enum Scheduled {
     Stall(usize),
     Push(usize, f64),
     BusOff,
+    DriverStatus(usize, u8),
 }
 
 struct Args {
@@ -49,6 +51,15 @@ fn parse_num<T: std::str::FromStr>(flag: &str, v: &str) -> Result<T, String> {
 fn parse_int(flag: &str, v: &str) -> Result<u32, String> {
     let r = v.strip_prefix("0x").map_or_else(|| v.parse(), |h| u32::from_str_radix(h, 16));
     r.map_err(|_| format!("{flag}: cannot parse {v:?}"))
+}
+
+/// The period of a rate in Hz; a rate that is not a positive finite number is an error.
+fn period(flag: &str, v: &str) -> Result<Duration, String> {
+    let hz: f64 = parse_num(flag, v)?;
+    Duration::try_from_secs_f64(1.0 / hz)
+        .ok()
+        .filter(|p| hz > 0.0 && !p.is_zero())
+        .ok_or(format!("{flag}: {v} is not a positive rate in Hz"))
 }
 
 fn at(flag: &str, v: &str) -> Result<(String, f64), String> {
@@ -79,7 +90,7 @@ fn parse() -> Result<Args, String> {
         match flag.as_str() {
             "--group" => a.bus.group = parse_num(&flag, &val()?)?,
             "--port" => a.bus.port = parse_num(&flag, &val()?)?,
-            "--feedback-hz" => a.emu.feedback_period = Duration::from_secs_f64(1.0 / parse_num::<f64>(&flag, &val()?)?),
+            "--feedback-hz" => a.emu.feedback_period = period(&flag, &val()?)?,
             "--tau-ms" => a.emu.time_constant = Duration::from_secs_f64(parse_num::<f64>(&flag, &val()?)? / 1000.0),
             "--initial" => {
                 let v = val()?;
@@ -111,6 +122,13 @@ fn parse() -> Result<Args, String> {
                 a.schedule.push((t, Scheduled::Push(joint(&flag, j)?, parse_num(&flag, d)?)));
             }
             "--bus-off-at" => a.schedule.push((parse_num(&flag, &val()?)?, Scheduled::BusOff)),
+            "--driver-status" => {
+                let (w, t) = at(&flag, &val()?)?;
+                let (j, bits) = w.split_once(':').ok_or(format!("{flag}: expected J:BITS@S"))?;
+                let bits = u8::try_from(parse_int(&flag, bits)?).map_err(|_| format!("{flag}: one byte"))?;
+                a.schedule.push((t, Scheduled::DriverStatus(joint(&flag, j)?, bits)));
+            }
+            "--low-speed-hz" => a.emu.low_speed_period = period(&flag, &val()?)?,
             "--no-end-pose" => a.emu.end_pose_feedback = false,
             "--any-network" => a.any_network = true,
             "--quiet" => a.quiet = true,
@@ -120,7 +138,7 @@ fn parse() -> Result<Args, String> {
                     include_str!("piper-emulator.rs")
                         .lines()
                         .skip(6)
-                        .take(4)
+                        .take(5)
                         .map(|l| l.trim_start_matches("//! "))
                         .collect::<Vec<_>>()
                         .join("\n")
@@ -201,6 +219,7 @@ fn main() -> ExitCode {
                 Scheduled::Silent => emu.faults.silent = true,
                 Scheduled::Stall(j) => emu.faults.stalled[j] = true,
                 Scheduled::Push(j, d) => emu.faults.push_deg[j] = d,
+                Scheduled::DriverStatus(j, b) => emu.faults.driver_status[j] = DriverStatus::from_bits_retain(b),
                 Scheduled::BusOff => {
                     let _ = emu.bus_mut().send_error_frame(&ErrorFrame::controller(ControllerState::BusOff));
                 }

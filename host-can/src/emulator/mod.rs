@@ -5,12 +5,19 @@
 //! The model, per [`ArmEmulator::step`] at time `now`:
 //!
 //! * **Commands** (drained every step): 0x471 enables / disables motors (7 or 0xFF = all); 0x151
-//!   sets the control and move mode (refused while [`EmulatorFaults::refuse_mode`]); 0x155-0x157
-//!   set the joint targets of their two joints, but only in CAN command mode + MOVE J, with motors
-//!   enabled and no emergency stop; a target outside [`Joint::limits`] is ignored and raises the
-//!   joint's angle-limit bit in 0x2A1 (as the arm reports it) until a valid target arrives; 0x159
-//!   sets the gripper target; 0x150 `Stop` freezes the arm and reports `EmergencyStop`, `Resume`
-//!   clears it.
+//!   sets the control and move mode, unless it carries a value `piper_sdk` 0.6.2 refuses to send
+//!   (control mode other than 0x00, 0x01, 0x03, 0x04, 0x07, e.g. 0x02 teaching; move mode above
+//!   0x05; speed above 100 %; an unnamed MIT flag or installation byte: exactly what
+//!   [`Message::encode`] refuses), which is ignored and counted ([`EmulatorStats::mode_refused`]), or
+//!   while [`EmulatorFaults::refuse_mode`]; 0x155-0x157 set the joint targets of their two joints,
+//!   but only in CAN command mode + MOVE J, with motors enabled and no emergency stop; a target
+//!   outside [`Joint::limits`] is ignored and raises the joint's angle-limit bit in 0x2A1 (as the
+//!   arm reports it) until a valid target arrives; 0x159 (outside an emergency stop) with code 0x00
+//!   or 0x02 disables the gripper, with 0x01 or 0x03 enables it and sets its target, 0x02 and 0x03
+//!   also clear its error; a 0x159 outside what `piper_sdk` documents (stroke 0..=70 mm, effort
+//!   0..=5 N*m, codes 0x00-0x03, set-zero 0x00 / 0xAE) is ignored, counted
+//!   ([`EmulatorStats::gripper_refused`]) and raises the gripper's driver-error bit in 0x2A8 until a
+//!   clear-error code; 0x150 `Stop` freezes the arm and reports `EmergencyStop`, `Resume` clears it.
 //! * **Dynamics**: first order, each joint `x += (target - x) (1 - exp(-dt / tau))` with the time
 //!   constant `tau` ([`EmulatorConfig::time_constant`], default 50 ms); the gripper likewise. Disabled
 //!   motors, a stalled joint ([`EmulatorFaults::stalled`]) and an emergency stop hold the position
@@ -22,6 +29,12 @@
 //!   by [`crate::kinematics`] (the flange, in `piper_sdk`'s convention). The reported
 //!   joint angle is the position plus [`EmulatorFaults::push_deg`] (an external push holding the
 //!   link displaced: the arm's controller does not pull it back while it lasts).
+//! * **Low-speed driver feedback** every [`EmulatorConfig::low_speed_period`] (default 25 ms =
+//!   40 Hz): 0x261-0x266, one frame per joint motor: [`EmulatorConfig::driver_voltage_decivolts`],
+//!   the driver and motor temperatures, [`DriverStatus::ENABLED`] from the motor's enable state,
+//!   [`DriverStatus::STALL`] for a stalled joint, the bits of [`EmulatorFaults::driver_status`], and
+//!   [`EmulatorConfig::bus_current_ma`] while enabled (0 disabled). `piper_sdk`'s `EnablePiper()`,
+//!   `DisablePiper()` and `GetArmEnableStatus()` read the enable bits of these frames.
 //! * **Faults** on the feedback path, for any bus: `silent` (send nothing), `drop_next`,
 //!   `drop_every`, `delay` (frames are queued and sent when due, order kept), and the reported
 //!   `errors` bits and `arm_status`.
@@ -32,8 +45,9 @@ use std::time::Duration;
 use crate::frame::Frame;
 use crate::kinematics::PiperKinematics;
 use crate::protocol::{
-    ArmErrors, ArmStatus, ArmStatusCode, CtrlMode, EmergencyStop, EnableFlag, EndPose, GripperFeedback, GripperStatus,
-    Joint, JointPair, JointPairIndex, Message, MotionStatus, MotorSelect, MoveMode, TeachCtrl,
+    ArmErrors, ArmStatus, ArmStatusCode, CtrlMode, DriverStatus, EmergencyStop, EnableFlag, EndPose, GripperCode,
+    GripperFeedback, GripperStatus, Joint, JointPair, JointPairIndex, Message, MotionStatus, MotorLowSpeed,
+    MotorSelect, MoveMode, TeachCtrl,
 };
 use crate::transport::{BusError, CanBus};
 use crate::units::{Angle, Length, Torque};
@@ -56,6 +70,17 @@ pub struct EmulatorConfig {
     /// Also send the end pose 0x2A2-0x2A4 each cycle, from the reported joints' forward kinematics
     /// (default `false` here; the `piper-emulator` binary turns it on, as the real arm sends it).
     pub end_pose_feedback: bool,
+    /// Period of the low-speed driver feedback 0x261-0x266 (default 25 ms: 40 Hz, what `piper_sdk`'s
+    /// "about 3040 frames/s" for one arm leaves after 14 frames at 200 Hz: 240 / 6 motors).
+    pub low_speed_period: Duration,
+    /// Supply voltage every driver reports, 0.1 V (default 240: the PiPER's 24 V supply).
+    pub driver_voltage_decivolts: u16,
+    /// Driver temperature reported, degrees Celsius (default 30; a fixed value, no thermal model).
+    pub driver_temperature_c: i16,
+    /// Motor temperature reported, degrees Celsius (default 30; a fixed value, no thermal model).
+    pub motor_temperature_c: i8,
+    /// Bus current an enabled driver reports, 0.001 A (default 200; a fixed value, no load model).
+    pub bus_current_ma: u16,
 }
 
 impl Default for EmulatorConfig {
@@ -68,6 +93,11 @@ impl Default for EmulatorConfig {
             start_enabled: false,
             max_commands_per_step: 256,
             end_pose_feedback: false,
+            low_speed_period: Duration::from_millis(25),
+            driver_voltage_decivolts: 240,
+            driver_temperature_c: 30,
+            motor_temperature_c: 30,
+            bus_current_ma: 200,
         }
     }
 }
@@ -93,6 +123,8 @@ pub struct EmulatorFaults {
     pub push_deg: [f64; 6],
     /// Ignore 0x151: the arm stays in its mode (for refusal-to-start tests).
     pub refuse_mode: bool,
+    /// Status bits each joint driver reports in 0x261-0x266 on top of its own enable and stall bits.
+    pub driver_status: [DriverStatus; 6],
 }
 
 impl Default for EmulatorFaults {
@@ -107,6 +139,7 @@ impl Default for EmulatorFaults {
             stalled: [false; 6],
             push_deg: [0.0; 6],
             refuse_mode: false,
+            driver_status: [DriverStatus::empty(); 6],
         }
     }
 }
@@ -126,6 +159,8 @@ pub struct ArmState {
     pub gripper_target_mm: f64,
     /// Gripper enabled.
     pub gripper_enabled: bool,
+    /// The gripper's driver-error bit (0x2A8): raised by a refused 0x159, cleared by code 0x02 / 0x03.
+    pub gripper_error: bool,
     /// Control mode (reported in 0x2A1 byte 0).
     pub ctrl_mode: CtrlMode,
     /// Move mode (0x2A1 byte 2).
@@ -149,6 +184,10 @@ pub struct EmulatorStats {
     pub joint_targets_ignored: u64,
     /// 0x151 frames.
     pub mode_frames: u64,
+    /// 0x151 frames refused for a value `piper_sdk` does not send.
+    pub mode_refused: u64,
+    /// 0x159 frames refused (stroke, effort or code outside the documented range).
+    pub gripper_refused: u64,
     /// 0x471 frames.
     pub enable_frames: u64,
     /// 0x150 emergency stops.
@@ -161,8 +200,22 @@ pub struct EmulatorStats {
     pub send_errors: u64,
     /// Receive errors (error frames, malformed frames).
     pub recv_errors: u64,
-    /// Feedback cycles.
+    /// Feedback cycles (200 Hz).
     pub cycles: u64,
+    /// Low-speed driver feedback cycles (0x261-0x266).
+    pub low_speed_cycles: u64,
+}
+
+/// `true` when the periodic event scheduled in `next` is due at `now`, and schedules the next one a
+/// `period` later (from `now` when a step came later than a whole period: no burst of missed cycles).
+fn due(next: &mut Option<Duration>, now: Duration, period: Duration) -> bool {
+    let at = *next.get_or_insert(now);
+    if now < at {
+        return false;
+    }
+    let after = at + period;
+    *next = Some(if after <= now { now + period } else { after });
+    true
 }
 
 /// The emulated PiPER on bus `B`.
@@ -175,6 +228,7 @@ pub struct ArmEmulator<B> {
     state: ArmState,
     last_step: Option<Duration>,
     next_feedback: Option<Duration>,
+    next_low_speed: Option<Duration>,
     delayed: VecDeque<(Duration, Frame)>,
     feedback_count: u64,
     stats: EmulatorStats,
@@ -191,6 +245,7 @@ impl<B: CanBus> ArmEmulator<B> {
             gripper_mm: config.initial_gripper_mm,
             gripper_target_mm: config.initial_gripper_mm,
             gripper_enabled: config.start_enabled,
+            gripper_error: false,
             ctrl_mode: CtrlMode::Standby,
             move_mode: MoveMode::P,
             speed_percent: 0,
@@ -204,6 +259,7 @@ impl<B: CanBus> ArmEmulator<B> {
             state,
             last_step: None,
             next_feedback: None,
+            next_low_speed: None,
             delayed: VecDeque::with_capacity(1024),
             feedback_count: 0,
             stats: EmulatorStats::default(),
@@ -243,7 +299,7 @@ impl<B: CanBus> ArmEmulator<B> {
     }
 
     /// One emulation step at `now` (any monotonic clock; the first call only starts the clock):
-    /// commands, dynamics, feedback when due, delayed frames when due.
+    /// commands, dynamics, feedback when due (200 Hz, then low-speed), delayed frames when due.
     ///
     /// # Errors
     /// A transport failure ([`BusError::is_recoverable`] false); recoverable receive and send errors
@@ -253,11 +309,14 @@ impl<B: CanBus> ArmEmulator<B> {
         let dt = self.last_step.map_or(Duration::ZERO, |t| now.saturating_sub(t));
         self.last_step = Some(now);
         self.integrate(dt);
-        let next = *self.next_feedback.get_or_insert(now);
-        if now >= next {
-            self.send_feedback(now)?;
-            let after = next + self.config.feedback_period;
-            self.next_feedback = Some(if after <= now { now + self.config.feedback_period } else { after });
+        if due(&mut self.next_feedback, now, self.config.feedback_period) {
+            self.stats.cycles += 1;
+            let (frames, n) = self.feedback_frames();
+            self.emit(&frames[..n], now)?;
+        }
+        if due(&mut self.next_low_speed, now, self.config.low_speed_period) {
+            self.stats.low_speed_cycles += 1;
+            self.emit(&self.low_speed_frames(), now)?;
         }
         self.flush_delayed(now)
     }
@@ -311,7 +370,10 @@ impl<B: CanBus> ArmEmulator<B> {
             }
             Message::ModeCtrl(m) => {
                 self.stats.mode_frames += 1;
-                if !self.faults.refuse_mode {
+                if message.encode().is_err() {
+                    // A value piper_sdk refuses to send (teaching 0x02, move mode 0x07, speed 101 %, ...).
+                    self.stats.mode_refused += 1;
+                } else if !self.faults.refuse_mode {
                     s.ctrl_mode = m.ctrl_mode;
                     s.move_mode = m.move_mode;
                     s.speed_percent = m.speed_percent;
@@ -340,8 +402,23 @@ impl<B: CanBus> ArmEmulator<B> {
                     self.stats.joint_targets_ignored += 1;
                 }
             }
-            Message::GripperCtrl(g) if s.gripper_enabled && !s.estopped => {
-                s.gripper_target_mm = g.stroke.millimeters();
+            Message::GripperCtrl(g) => {
+                if message.encode().is_err() {
+                    // Stroke outside 0..=70 mm, effort outside 0..=5 N*m, or an unnamed code byte.
+                    self.stats.gripper_refused += 1;
+                    s.gripper_error = true;
+                    return;
+                }
+                if s.estopped {
+                    return;
+                }
+                if matches!(g.code, GripperCode::DisableClearError | GripperCode::EnableClearError) {
+                    s.gripper_error = false;
+                }
+                s.gripper_enabled = matches!(g.code, GripperCode::Enable | GripperCode::EnableClearError);
+                if s.gripper_enabled {
+                    s.gripper_target_mm = g.stroke.millimeters();
+                }
             }
             Message::MotionCtrl1(m) => match m.emergency_stop {
                 EmergencyStop::Stop => {
@@ -399,6 +476,7 @@ impl<B: CanBus> ArmEmulator<B> {
         };
         let mut gstatus = GripperStatus::ZEROED;
         gstatus.set(GripperStatus::ENABLED, s.gripper_enabled);
+        gstatus.set(GripperStatus::DRIVER_ERROR, s.gripper_error);
         let gripper = GripperFeedback {
             stroke: Length::from_millimeters(s.gripper_mm).unwrap_or(Length::ZERO),
             effort: Torque::ZERO,
@@ -430,10 +508,32 @@ impl<B: CanBus> ArmEmulator<B> {
         (frames, if self.config.end_pose_feedback { 8 } else { 5 })
     }
 
-    fn send_feedback(&mut self, now: Duration) -> Result<(), BusError> {
-        self.stats.cycles += 1;
-        let (frames, n) = self.feedback_frames();
-        for frame in frames.into_iter().take(n) {
+    /// The frames of one low-speed cycle, 0x261..0x266 (J1..J6): each driver's enable bit, the stall
+    /// bit of a stalled joint, the injected [`EmulatorFaults::driver_status`] bits, the configured
+    /// voltage and temperatures, and the configured bus current while enabled (0 when disabled).
+    #[must_use]
+    pub fn low_speed_frames(&self) -> [Frame; 6] {
+        Joint::ALL.map(|joint| {
+            let j = joint.index();
+            let enabled = self.state.enabled[j];
+            let mut status = self.faults.driver_status[j];
+            status.set(DriverStatus::ENABLED, enabled);
+            status.set(DriverStatus::STALL, self.faults.stalled[j]);
+            let m = Message::MotorLowSpeed(MotorLowSpeed {
+                joint,
+                voltage_decivolts: self.config.driver_voltage_decivolts,
+                driver_temperature_c: self.config.driver_temperature_c,
+                motor_temperature_c: self.config.motor_temperature_c,
+                status,
+                bus_current_ma: if enabled { self.config.bus_current_ma } else { 0 },
+            });
+            m.encode().unwrap_or_else(|_| Frame::from_array(m.id(), [0; 8]))
+        })
+    }
+
+    /// Sends `frames` through the feedback faults (silence, drops, delay).
+    fn emit(&mut self, frames: &[Frame], now: Duration) -> Result<(), BusError> {
+        for &frame in frames {
             self.feedback_count += 1;
             let f = &mut self.faults;
             let every = f.drop_every != 0 && self.feedback_count.is_multiple_of(u64::from(f.drop_every));
@@ -532,7 +632,10 @@ mod tests {
                 pose.apply(p);
             }
         }
-        assert_eq!(ids, [0x2A1, 0x2A5, 0x2A6, 0x2A7, 0x2A8, 0x2A2, 0x2A3, 0x2A4]);
+        assert_eq!(
+            ids,
+            [0x2A1, 0x2A5, 0x2A6, 0x2A7, 0x2A8, 0x2A2, 0x2A3, 0x2A4, 0x261, 0x262, 0x263, 0x264, 0x265, 0x266]
+        );
         let fk = PiperKinematics::default().end_pose_deg(&config.initial_deg);
         assert!((pose.x.millimeters() - fk.position_mm[0]).abs() <= 0.0005, "{pose:?} {fk:?}");
         assert!((pose.z.millimeters() - fk.position_mm[2]).abs() <= 0.0005, "{pose:?} {fk:?}");

@@ -21,6 +21,7 @@
 //! | 0x2A5-0x2A7 | feedback | joint angles ([`JointPair`]) |
 //! | 0x2A8 | feedback | [`GripperFeedback`] with [`GripperStatus`] bits |
 //! | 0x251-0x256 | feedback | [`MotorHighSpeed`]: speed, current, position per motor |
+//! | 0x261-0x266 | feedback | [`MotorLowSpeed`]: voltage, temperatures, [`DriverStatus`] (enable bit), bus current per motor |
 
 mod enums;
 
@@ -76,6 +77,10 @@ pub mod id {
     pub const MOTOR_HIGH_SPEED_1: u16 = 0x251;
     /// High-speed driver feedback of motor 6.
     pub const MOTOR_HIGH_SPEED_6: u16 = 0x256;
+    /// Low-speed driver feedback of motor 1; motors 2..6 follow at 0x262..0x266.
+    pub const MOTOR_LOW_SPEED_1: u16 = 0x261;
+    /// Low-speed driver feedback of motor 6.
+    pub const MOTOR_LOW_SPEED_6: u16 = 0x266;
 }
 
 /// A PiPER joint, J1 (base) to J6 (wrist).
@@ -586,6 +591,69 @@ impl MotorHighSpeed {
     }
 }
 
+bitflags::bitflags! {
+    /// 0x261-0x266 byte 5: a joint driver's status bits (`piper_sdk` 0.6.2's `ArmMsgFeedbackLowSpd`).
+    /// `piper_sdk`'s `GetArmEnableStatus()` is [`DriverStatus::ENABLED`] of the six motors, and
+    /// `EnablePiper()` returns `true` once all six report it.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+    pub struct DriverStatus: u8 {
+        /// Supply voltage low.
+        const VOLTAGE_LOW = 1 << 0;
+        /// Motor over temperature.
+        const MOTOR_OVER_TEMPERATURE = 1 << 1;
+        /// Driver over current.
+        const DRIVER_OVER_CURRENT = 1 << 2;
+        /// Driver over temperature.
+        const DRIVER_OVER_TEMPERATURE = 1 << 3;
+        /// Collision protection triggered.
+        const COLLISION = 1 << 4;
+        /// Driver error.
+        const DRIVER_ERROR = 1 << 5;
+        /// Driver enabled (1) or disabled (0).
+        const ENABLED = 1 << 6;
+        /// Stall protection triggered.
+        const STALL = 1 << 7;
+    }
+}
+
+/// 0x261-0x266, low-speed driver feedback of one joint motor (every field as `piper_sdk` 0.6.2
+/// decodes it).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct MotorLowSpeed {
+    /// The motor (0x261 = J1 .. 0x266 = J6).
+    pub joint: Joint,
+    /// Bytes 0-1, uint16: the driver's supply voltage in 0.1 V.
+    pub voltage_decivolts: u16,
+    /// Bytes 2-3, int16: the driver's temperature in degrees Celsius.
+    pub driver_temperature_c: i16,
+    /// Byte 4, int8: the motor's temperature in degrees Celsius.
+    pub motor_temperature_c: i8,
+    /// Byte 5.
+    pub status: DriverStatus,
+    /// Bytes 6-7, uint16: the driver's bus current in 0.001 A (0 from motors without current sensing).
+    pub bus_current_ma: u16,
+}
+
+impl MotorLowSpeed {
+    /// The supply voltage in volts, `voltage_decivolts / 10`.
+    #[must_use]
+    pub fn voltage_volts(&self) -> f64 {
+        f64::from(self.voltage_decivolts) / 10.0
+    }
+}
+
+/// The joint whose driver sends frame `base + offset` (`offset` 0..=5 from a checked id range).
+const fn joint_at(offset: u16) -> Joint {
+    match offset {
+        0 => Joint::J1,
+        1 => Joint::J2,
+        2 => Joint::J3,
+        3 => Joint::J4,
+        4 => Joint::J5,
+        _ => Joint::J6,
+    }
+}
+
 /// One PiPER frame, typed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Message {
@@ -611,6 +679,8 @@ pub enum Message {
     Gripper(GripperFeedback),
     /// 0x251-0x256.
     MotorHighSpeed(MotorHighSpeed),
+    /// 0x261-0x266.
+    MotorLowSpeed(MotorLowSpeed),
 }
 
 /// Why a frame did not decode.
@@ -747,6 +817,8 @@ impl Message {
             Self::Gripper(_) => id::GRIPPER,
             #[allow(clippy::cast_possible_truncation)] // index() is 0..=5
             Self::MotorHighSpeed(m) => id::MOTOR_HIGH_SPEED_1 + m.joint.index() as u16,
+            #[allow(clippy::cast_possible_truncation)] // index() is 0..=5
+            Self::MotorLowSpeed(m) => id::MOTOR_LOW_SPEED_1 + m.joint.index() as u16,
         }
     }
 
@@ -771,7 +843,7 @@ impl Message {
     /// known identifier with other than 8 data bytes.
     pub fn decode(frame: &Frame) -> Result<Self, DecodeError> {
         let fid = frame.id();
-        let known_id = matches!(fid, 0x150..=0x157 | 0x159 | 0x471 | 0x2A1..=0x2A8 | 0x251..=0x256);
+        let known_id = matches!(fid, 0x150..=0x157 | 0x159 | 0x471 | 0x2A1..=0x2A8 | 0x251..=0x256 | 0x261..=0x266);
         if !known_id {
             return Err(DecodeError::UnknownId(fid));
         }
@@ -833,16 +905,17 @@ impl Message {
                 status: GripperStatus::from_bits_retain(d[6]),
                 reserved: d[7],
             }),
+            0x261..=0x266 => Self::MotorLowSpeed(MotorLowSpeed {
+                joint: joint_at(fid - id::MOTOR_LOW_SPEED_1),
+                voltage_decivolts: be_u16(d, 0),
+                driver_temperature_c: be_i16(d, 2),
+                motor_temperature_c: i8::from_be_bytes([d[4]]),
+                status: DriverStatus::from_bits_retain(d[5]),
+                bus_current_ma: be_u16(d, 6),
+            }),
             // 0x251..=0x256, the only ids left.
             _ => Self::MotorHighSpeed(MotorHighSpeed {
-                joint: match fid - id::MOTOR_HIGH_SPEED_1 {
-                    0 => Joint::J1,
-                    1 => Joint::J2,
-                    2 => Joint::J3,
-                    3 => Joint::J4,
-                    4 => Joint::J5,
-                    _ => Joint::J6,
-                },
+                joint: joint_at(fid - id::MOTOR_HIGH_SPEED_1),
                 speed: AngularVelocity::from_milliradians_per_second(i32::from(be_i16(d, 0))),
                 current: Current::from_milliamperes(i32::from(be_i16(d, 2))),
                 position_raw: words.1,
@@ -928,6 +1001,13 @@ impl Message {
                 d[..2].copy_from_slice(&i16_field("motor_speed", m.speed.milliradians_per_second())?.to_be_bytes());
                 d[2..4].copy_from_slice(&i16_field("motor_current", m.current.milliamperes())?.to_be_bytes());
                 d[4..].copy_from_slice(&m.position_raw.to_be_bytes());
+            }
+            Self::MotorLowSpeed(m) => {
+                d[..2].copy_from_slice(&m.voltage_decivolts.to_be_bytes());
+                d[2..4].copy_from_slice(&m.driver_temperature_c.to_be_bytes());
+                d[4] = m.motor_temperature_c.to_be_bytes()[0];
+                d[5] = m.status.bits();
+                d[6..].copy_from_slice(&m.bus_current_ma.to_be_bytes());
             }
         }
         Ok(Frame::from_array(self.id(), d))

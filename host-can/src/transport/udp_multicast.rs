@@ -422,7 +422,7 @@ fn as_bool(v: &Val<'_>) -> Result<bool, BusError> {
 /// Decodes one python-can `udp_multicast` datagram.
 ///
 /// Keys may come in any order; unknown keys are skipped; `data` may be bin (what python-can sends)
-/// or an array of integers. A missing `is_extended_id` means extended, as `can.Message` defaults.
+/// or an array of integers; a str is refused (python-can's `can.Message` takes no text as data). A missing `is_extended_id` means extended, as `can.Message` defaults.
 ///
 /// # Errors
 /// [`BusError::Malformed`] for anything that is no such map (or more than 8 data bytes),
@@ -447,7 +447,7 @@ pub fn decode(datagram: &[u8]) -> Result<WireFrame, BusError> {
             b"is_error_frame" => error = as_bool(&v)?,
             b"is_fd" => fd = as_bool(&v)?,
             b"data" => match v {
-                Val::Bin(b) | Val::Str(b) => {
+                Val::Bin(b) => {
                     let dst = data.get_mut(..b.len()).ok_or(BusError::Malformed("more than 8 data bytes"))?;
                     dst.copy_from_slice(b);
                     len = Some(b.len());
@@ -539,5 +539,22 @@ mod tests {
         }
         assert!(decode(&[0x90]).is_err());
         assert!(decode(&[]).is_err());
+    }
+
+    #[test]
+    fn data_as_a_string_is_a_receive_error() {
+        // python-can builds `can.Message(data=...)` from bytes; a msgpack str there (`a3 01 02 03`
+        // in place of bin `c4 03 01 02 03`) is no frame of the wire format.
+        let base = unhex(PYTHON_CAN_0X123);
+        let at = base.windows(5).position(|w| w == b"\xc4\x03\x01\x02\x03").unwrap();
+        let mut text = base[..at].to_vec();
+        text.extend_from_slice(b"\xa3\x01\x02\x03");
+        text.extend_from_slice(&base[at + 5..]);
+        assert_eq!(decode(&text), Err(BusError::Malformed("data is not bytes")));
+        // A str8 of the same bytes likewise.
+        let mut text8 = base[..at].to_vec();
+        text8.extend_from_slice(b"\xd9\x03\x01\x02\x03");
+        text8.extend_from_slice(&base[at + 5..]);
+        assert_eq!(decode(&text8), Err(BusError::Malformed("data is not bytes")));
     }
 }

@@ -97,6 +97,14 @@ def decoded_fields(can_id, msg):
         h = getattr(msg, f"arm_high_spd_feedback_{can_id - 0x250}")
         return {"speed": h.motor_speed, "current": h.current, "position_raw": h.pos,
                 "estimated_torque": h.cal_effort()}
+    if 0x261 <= can_id <= 0x266:
+        lo = getattr(msg, f"arm_low_spd_feedback_{can_id - 0x260}")
+        fs = lo.foc_status
+        return {"voltage": lo.vol, "driver_temp": lo.foc_temp, "motor_temp": lo.motor_temp,
+                "status": lo.foc_status_code, "bus_current": lo.bus_current,
+                "status_bits": [fs.voltage_too_low, fs.motor_overheating, fs.driver_overcurrent,
+                                fs.driver_overheating, fs.collision_status, fs.driver_error_status,
+                                fs.driver_enable_status, fs.stall_status]}
     raise KeyError(hex(can_id))
 
 
@@ -212,7 +220,8 @@ def main():
     # Decode: the commands piper_sdk decodes, and every feedback frame.
     fixed = [bytes(8), bytes([0xFF] * 8), bytes([0x80, 0, 0, 0, 0x7F, 0xFF, 0xFF, 0xFF]),
              bytes([0x7F, 0xFF, 0xFF, 0xFF, 0x80, 0, 0, 0]), bytes(range(1, 9))]
-    ids = sorted(SDK_DECODES_COMMAND) + list(range(0x2A1, 0x2A9)) + list(range(0x251, 0x257))
+    ids = (sorted(SDK_DECODES_COMMAND) + list(range(0x2A1, 0x2A9)) + list(range(0x251, 0x257))
+           + list(range(0x261, 0x267)))
     for can_id in ids:
         for data in fixed + [bytes(rng.randrange(256) for _ in range(8)) for _ in range(6)]:
             decode(can_id, data)
@@ -223,6 +232,7 @@ def main():
         decode(0x2A1, bytes(6) + (1 << bit).to_bytes(2, "big"))
     for bit in range(8):
         decode(0x2A8, bytes(6) + bytes([1 << bit, 0]))
+        decode(0x261 + bit % 6, bytes(5) + bytes([1 << bit, 0, 0]))
 
     doc = {
         "generator": "host-can/tests/piper_sdk/gen_vectors.py",
@@ -232,15 +242,17 @@ def main():
         "both_support": {
             "encode": ["0x150", "0x151", "0x152", "0x153", "0x154", "0x155", "0x156", "0x157", "0x159", "0x471"],
             "decode": ["0x151", "0x155", "0x156", "0x157", "0x159", "0x2A1", "0x2A2", "0x2A3", "0x2A4",
-                       "0x2A5", "0x2A6", "0x2A7", "0x2A8", "0x251", "0x252", "0x253", "0x254", "0x255", "0x256"],
+                       "0x2A5", "0x2A6", "0x2A7", "0x2A8", "0x251", "0x252", "0x253", "0x254", "0x255", "0x256",
+                       "0x261", "0x262", "0x263", "0x264", "0x265", "0x266"],
         },
         "only_host_can": {
             "decode": ["0x150", "0x152", "0x153", "0x154", "0x471"],
             "encode": ["0x2A1", "0x2A2", "0x2A3", "0x2A4", "0x2A5", "0x2A6", "0x2A7", "0x2A8",
-                       "0x251", "0x252", "0x253", "0x254", "0x255", "0x256"],
+                       "0x251", "0x252", "0x253", "0x254", "0x255", "0x256",
+                       "0x261", "0x262", "0x263", "0x264", "0x265", "0x266"],
         },
         "only_piper_sdk": ["0x121 light", "0x158 circular pattern", "0x15A-0x15F MIT joint control",
-                           "0x261-0x266 low-speed driver feedback", "0x422 CAN update silent mode",
+                           "0x422 CAN update silent mode",
                            "0x470 master/slave", "0x472 motor limit query", "0x473 motor limit feedback",
                            "0x474 motor limit set", "0x475 joint config", "0x476 instruction response",
                            "0x477 parameter query/set", "0x478 end velocity/acc feedback", "0x479 end velocity/acc set",

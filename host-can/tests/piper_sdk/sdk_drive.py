@@ -19,42 +19,16 @@ instead of its hard-coded socketcan. Steps, each checked against what the emulat
 Prints one JSON line with the measurements; exits non-zero with the failed check on stderr.
 """
 import json
-import os
 import statistics
-import sys
 import time
 
-GROUP = "239.74.163.2"
+from sdk_common import TARGET_MDEG, check, code, connect, wait_for
+
 START_DEG = [0.0, 30.0, -45.0, 0.0, 15.0, 0.0]  # piper-emulator's default start pose
-TARGET_MDEG = [10000, 40000, -30000, 5000, 20000, -15000]
-
-
-def code(v):
-    return getattr(v, "value", v)
-
-
-def check(ok, what):
-    if not ok:
-        print(f"FAILED: {what}", file=sys.stderr, flush=True)
-        sys.exit(1)
-
-
-def wait_for(pred, timeout, what, period=0.005):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return
-        time.sleep(period)
-    check(False, f"{what} (waited {timeout} s)")
 
 
 def main():
-    check(sorted(os.listdir("/sys/class/net")) == ["lo"], "not inside a loopback-only network namespace")
-    from piper_sdk import C_PiperInterface_V2
-
-    piper = C_PiperInterface_V2(GROUP, judge_flag=False, can_auto_init=False)
-    piper.CreateCanBus(GROUP, bustype="udp_multicast", judge_flag=False)
-    piper.ConnectPort()
+    piper = connect()
     piper.EnableFkCal()
     joints = lambda: piper.GetArmJointMsgs().joint_state  # noqa: E731
     mdeg = lambda: [getattr(joints(), f"joint_{i}") for i in range(1, 7)]  # noqa: E731
