@@ -60,7 +60,9 @@ pub enum Off {
 }
 
 impl<T: Copy> Switch<T> {
-    fn get(self) -> Option<T> {
+    /// The value, `None` for `off`.
+    #[must_use]
+    pub const fn get(self) -> Option<T> {
         match self {
             Self::Off(_) => None,
             Self::On(v) => Some(v),
@@ -335,6 +337,9 @@ pub struct NodeConfig {
     pub qos: Qos,
     /// Unpaired messages kept per input while their partner is awaited.
     pub max_pending: usize,
+    /// Seconds: a pending message whose stamp is more than this after the newest step's is evicted
+    /// (`evicted_ahead`; default 10), or `off`.
+    pub max_ahead: Switch<f64>,
     /// MCAP recording.
     pub record: Record,
     /// ROS domain id.
@@ -355,6 +360,7 @@ impl Default for NodeConfig {
             topics: Topics::default(),
             qos: Qos::default(),
             max_pending: 64,
+            max_ahead: Switch::On(10.0),
             record: Record::default(),
             domain_id: 0,
         }
@@ -431,6 +437,9 @@ mod tests {
         assert_eq!(off.detector.resolve().hard_retrigger, None);
         assert_eq!(off.detector.resolve().jump_trigger, None);
         assert!(NodeConfig::from_yaml("tokenz: 3", &[]).is_err());
+        assert_eq!(c.max_ahead.get(), Some(10.0));
+        assert_eq!(NodeConfig::from_yaml("max_ahead: off", &[]).unwrap().max_ahead.get(), None);
+        assert_eq!(NodeConfig::from_yaml("", &["max_ahead=2.5".into()]).unwrap().max_ahead.get(), Some(2.5));
         assert!(NodeConfig::from_yaml("", &["k".into()]).is_err());
         assert!(NodeConfig::from_yaml("", &["tokens.x=1".into(), "tokens=2".into()]).is_ok());
     }

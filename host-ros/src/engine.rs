@@ -10,7 +10,14 @@
 //!   dropped; the first one is kept.
 //! * When a step runs, pending messages with older stamps can no longer run (that would go back in
 //!   time): they are dropped as **unpaired** (their partner is missing).
-//! * At most `max_pending` messages wait per input; beyond that the oldest is dropped (**overflow**).
+//! * At most `max_pending` messages wait per input; beyond that the oldest is dropped (**overflow**),
+//!   unless a horizon is set and the newest pending one lies beyond it: then that one goes
+//!   (**`evicted_ahead`**).
+//! * With a horizon `max_ahead` ([`Engine::with_max_ahead`]; the node's default is 10 s), a pending
+//!   message whose stamp is more than `max_ahead` after the newest step's is evicted when that step
+//!   runs (**`evicted_ahead`**): a stamp from the future cannot wait for a partner forever. Without
+//!   one (`off`, and recordings made before it existed) such a message waits until a later step
+//!   passes it or a reset drops it.
 //! * A latent whose `tokens`/`dim` differ from the monitor's, whose `data` length is not
 //!   `tokens * dim`, an action of the wrong length, a NaN or infinity in either, or a stamp with
 //!   `nanosec >= 1e9` is **invalid** and dropped at once; its partner, if it comes, ends unpaired.
@@ -174,6 +181,9 @@ pub struct Counters {
     pub unpaired_actions: u64,
     /// Messages dropped because too many were pending.
     pub overflow: u64,
+    /// Pending messages evicted because their stamp was more than `max_ahead` after the newest
+    /// step's.
+    pub evicted_ahead: u64,
     /// Latent samples that did not decode ([`crate::cdr`]'s rules; counted by the node or the replay).
     pub undecodable_latents: u64,
     /// Action samples that did not decode.
@@ -196,7 +206,8 @@ pub struct Counters {
 
 impl Counters {
     /// Input messages with a verdict other than pending: `2 * (steps + step_errors) + late +
-    /// duplicate + invalid + unpaired_latents + unpaired_actions + overflow + reset_dropped`. Plus
+    /// duplicate + invalid + unpaired_latents + unpaired_actions + overflow + evicted_ahead +
+    /// reset_dropped`. Plus
     /// [`Engine::pending`] this is always `latents + actions`.
     #[must_use]
     pub const fn accounted(&self) -> u64 {
@@ -207,6 +218,7 @@ impl Counters {
             + self.unpaired_latents
             + self.unpaired_actions
             + self.overflow
+            + self.evicted_ahead
             + self.reset_dropped
     }
 }
@@ -216,7 +228,7 @@ impl fmt::Display for Counters {
         write!(
             f,
             "latents {} actions {} steps {} interrupts {} | late {} duplicate {} invalid {} step_errors {} \
-             unpaired_latents {} unpaired_actions {} overflow {} | undecodable latents {} actions {} resets {} | resets {} invalid_resets {} reset_dropped {} | \
+             unpaired_latents {} unpaired_actions {} overflow {} evicted_ahead {} | undecodable latents {} actions {} resets {} | resets {} invalid_resets {} reset_dropped {} | \
              dds_lost latents {} actions {} resets {}",
             self.latents,
             self.actions,
@@ -229,6 +241,7 @@ impl fmt::Display for Counters {
             self.unpaired_latents,
             self.unpaired_actions,
             self.overflow,
+            self.evicted_ahead,
             self.undecodable_latents,
             self.undecodable_actions,
             self.undecodable_resets,
@@ -272,6 +285,7 @@ pub struct Engine {
     last: Option<Time>,
     start: Option<Time>,
     max_pending: usize,
+    max_ahead_ns: Option<i64>,
     counters: Counters,
 }
 
@@ -300,8 +314,33 @@ impl Engine {
             last: None,
             start: None,
             max_pending: max_pending.max(1),
+            max_ahead_ns: None,
             counters: Counters::default(),
         })
+    }
+
+    /// The engine with a horizon: pending messages more than `seconds` after the newest step's stamp
+    /// are evicted (see the module documentation); `None` keeps them.
+    ///
+    /// # Errors
+    /// `seconds` is not a positive finite number of at most `9.2e9` (what `i64` nanoseconds hold).
+    pub fn with_max_ahead(mut self, seconds: Option<f64>) -> Result<Self, EngineError> {
+        self.max_ahead_ns = match seconds {
+            None => None,
+            Some(s) if s.is_finite() && s > 0.0 && s <= 9.2e9 =>
+            {
+                #[allow(clippy::cast_possible_truncation)]
+                Some((s * 1e9).round() as i64)
+            }
+            Some(s) => return Err(EngineError(format!("max_ahead {s} is not a positive number of seconds"))),
+        };
+        Ok(self)
+    }
+
+    /// The first stamp beyond the horizon of the newest step, if there are both.
+    fn beyond(&self) -> Option<Time> {
+        let last = self.last?.as_nanos()?;
+        Time::from_nanos(last.checked_add(self.max_ahead_ns?)?.checked_add(1)?)
     }
 
     /// The counters.
@@ -386,7 +425,8 @@ impl Engine {
             if let Some(a) = self.actions.remove(&stamp) {
                 self.run(&m, &a).map(Some)
             } else {
-                insert_bounded(&mut self.latents, stamp, m, self.max_pending, &mut self.counters.overflow);
+                let beyond = self.beyond();
+                insert_bounded(&mut self.latents, stamp, m, self.max_pending, beyond, &mut self.counters);
                 Ok(None)
             }
         });
@@ -405,7 +445,8 @@ impl Engine {
             if let Some(m) = self.latents.remove(&stamp) {
                 self.run(&m, &a).map(Some)
             } else {
-                insert_bounded(&mut self.actions, stamp, a, self.max_pending, &mut self.counters.overflow);
+                let beyond = self.beyond();
+                insert_bounded(&mut self.actions, stamp, a, self.max_pending, beyond, &mut self.counters);
                 Ok(None)
             }
         });
@@ -494,6 +535,13 @@ impl Engine {
             self.counters.unpaired_actions += old_a.len() as u64;
             warn!(latents = old_l.len(), actions = old_a.len(), before = %stamp, "unpaired inputs dropped");
         }
+        if let Some(beyond) = self.beyond() {
+            let (far_l, far_a) = (self.latents.split_off(&beyond), self.actions.split_off(&beyond));
+            if !far_l.is_empty() || !far_a.is_empty() {
+                self.counters.evicted_ahead += (far_l.len() + far_a.len()) as u64;
+                warn!(latents = far_l.len(), actions = far_a.len(), from = %beyond, "pending inputs evicted: too far ahead of the newest step");
+            }
+        }
         self.counters.steps += 1;
         let header = Header { stamp, frame_id: m.header.frame_id.clone() };
         let interrupt = (report.event == Event::Interrupt).then(|| self.interrupt(&header, step)).flatten();
@@ -529,11 +577,26 @@ fn finite(what: &str, stamp: Time, values: &[f32]) -> Result<(), Rejected> {
     }
 }
 
-fn insert_bounded<T>(map: &mut BTreeMap<Time, T>, stamp: Time, value: T, max: usize, overflow: &mut u64) {
+/// Inserts a pending message; over `max`, drops the newest if it is at or after `beyond`
+/// (`evicted_ahead`), else the oldest (`overflow`).
+fn insert_bounded<T>(
+    map: &mut BTreeMap<Time, T>,
+    stamp: Time,
+    value: T,
+    max: usize,
+    beyond: Option<Time>,
+    counters: &mut Counters,
+) {
     map.insert(stamp, value);
     while map.len() > max {
-        map.pop_first();
-        *overflow += 1;
+        let far = beyond.is_some_and(|b| map.last_key_value().is_some_and(|(t, _)| *t >= b));
+        if far {
+            map.pop_last();
+            counters.evicted_ahead += 1;
+        } else {
+            map.pop_first();
+            counters.overflow += 1;
+        }
     }
 }
 

@@ -47,6 +47,10 @@ pub struct RunSettings {
     pub model: ModelSpec,
     /// Pending messages kept per input.
     pub max_pending: usize,
+    /// The pending horizon in seconds ([`Engine::with_max_ahead`]); absent in recordings made
+    /// before it existed, which therefore replay without one.
+    #[serde(default)]
+    pub max_ahead: Option<f64>,
 }
 
 /// Why settings could not be resolved or a replay failed.
@@ -105,6 +109,7 @@ impl RunSettings {
             detector: DetectorSettings::explicit(&config.detector.resolve()),
             model: spec,
             max_pending: config.max_pending,
+            max_ahead: config.max_ahead.get(),
         };
         Ok((settings, model))
     }
@@ -127,7 +132,9 @@ impl RunSettings {
     pub fn engine(&self, model: Model) -> Result<Engine, ReplayError> {
         let dims = LagDims::new(self.k, self.tokens, self.dim, self.action)
             .map_err(|e| ReplayError::Settings(format!("{e}")))?;
-        Engine::new(dims, self.detector.resolve(), model, self.max_pending).map_err(|e| ReplayError::Settings(e.0))
+        Engine::new(dims, self.detector.resolve(), model, self.max_pending)
+            .and_then(|e| e.with_max_ahead(self.max_ahead))
+            .map_err(|e| ReplayError::Settings(e.0))
     }
 
     /// The metadata a recording stores (`settings`: these settings as YAML).

@@ -177,15 +177,24 @@ fn a_flood_gives_every_sample_a_counted_verdict_and_the_node_keeps_running() {
     let c = &s["counters"];
     let n = |k: &str| c[k].as_u64().unwrap();
     let (latents, actions) = (written["latents"].as_u64().unwrap(), written["actions"].as_u64().unwrap());
-    // Every sample written was taken by the node or counted as lost by DDS ...
-    assert_eq!(n("latents") + n("dds_lost_latents"), latents, "{c}");
-    assert_eq!(n("actions") + n("dds_lost_actions"), actions, "{c}");
+    // Every sample written was taken by the node (decoded or not) or counted as lost by DDS ...
+    assert_eq!(n("latents") + n("undecodable_latents") + n("dds_lost_latents"), latents, "{c}");
+    assert_eq!(n("actions") + n("undecodable_actions") + n("dds_lost_actions"), actions, "{c}");
     // ... and every sample taken has one verdict: in a step, dropped with a reason, or pending.
     let verdicts = 2 * (n("steps") + n("step_errors"))
-        + ["late", "duplicate", "invalid", "unpaired_latents", "unpaired_actions", "overflow", "reset_dropped"]
-            .iter()
-            .map(|k| n(k))
-            .sum::<u64>()
+        + [
+            "late",
+            "duplicate",
+            "invalid",
+            "unpaired_latents",
+            "unpaired_actions",
+            "overflow",
+            "evicted_ahead",
+            "reset_dropped",
+        ]
+        .iter()
+        .map(|k| n(k))
+        .sum::<u64>()
         + s["pending_latents"].as_u64().unwrap()
         + s["pending_actions"].as_u64().unwrap();
     assert_eq!(verdicts, n("latents") + n("actions"), "{c}");

@@ -130,3 +130,46 @@ fn a_dropped_input_changes_no_report() {
         );
     }
 }
+
+#[test]
+fn future_stamps_do_not_stay_pending_forever() {
+    // At most 2 pending per input, and nothing more than 10 s after the newest step.
+    let mut e = engine(2).with_max_ahead(Some(10.0)).unwrap();
+    e.on_latent(lat(1)).unwrap();
+    e.on_action(act(1)).unwrap().unwrap();
+    // A latent from far in the future waits (no step has passed it yet) ...
+    e.on_latent(lat(1_000_000)).unwrap();
+    assert_eq!(e.pending(), (1, 0));
+    // ... until the next step, which is more than 10 s before it: evicted, counted.
+    e.on_latent(lat(2)).unwrap();
+    e.on_action(act(2)).unwrap().unwrap();
+    assert_eq!((e.pending(), e.counters().evicted_ahead), ((0, 0), 1));
+    balanced(&e);
+    // Within the horizon a pending message stays.
+    e.on_latent(lat(11)).unwrap();
+    e.on_latent(lat(3)).unwrap();
+    e.on_action(act(3)).unwrap().unwrap();
+    assert_eq!((e.pending(), e.counters().evicted_ahead), ((1, 0), 1));
+    // Future stamps filling the pending set between steps do not push out the step being paired:
+    // over the count, the one farthest ahead of the newest step goes first.
+    e.on_latent(lat(500)).unwrap();
+    e.on_latent(lat(600)).unwrap();
+    assert_eq!(e.pending(), (2, 0));
+    e.on_latent(lat(4)).unwrap();
+    assert_eq!(e.on_action(act(4)).unwrap().unwrap().report.step, 3, "step 4 ran");
+    balanced(&e);
+    assert_eq!(e.counters().overflow, 0, "{}", e.counters());
+    assert_eq!(e.pending(), (1, 0), "only latent 11 (within 10 s of step 4) is left");
+    // Without the horizon (the default) the old behaviour: a future stamp waits.
+    let mut plain = engine(2);
+    plain.on_latent(lat(1)).unwrap();
+    plain.on_action(act(1)).unwrap().unwrap();
+    plain.on_latent(lat(1_000_000)).unwrap();
+    plain.on_latent(lat(2)).unwrap();
+    plain.on_action(act(2)).unwrap().unwrap();
+    assert_eq!((plain.pending(), plain.counters().evicted_ahead), ((1, 0), 0));
+    // A horizon must be a positive, finite number of seconds.
+    for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        assert!(engine(2).with_max_ahead(Some(bad)).is_err(), "{bad}");
+    }
+}

@@ -115,6 +115,7 @@ fn a_corrector_recording_with_bad_inputs_replays_exactly() {
         detector: DetectorSettings::explicit(&DetectorSettings::default().resolve()),
         model: ModelSpec::Corrector(corrector.clone()),
         max_pending: 8,
+        max_ahead: Some(10.0),
     };
     let mut engine = settings.engine(settings.load_model().unwrap()).unwrap();
     let info = settings.to_info(&[]).unwrap();

@@ -212,6 +212,7 @@ fn run(command: Command) -> Result<(), String> {
                 ),
                 model: ModelSpec::ActionTiled(gain),
                 max_pending: 64,
+                max_ahead: Some(10.0),
             };
             let mut engine = settings.engine(Model::ActionTiled { gain }).map_err(|e| e.to_string())?;
             let info =
