@@ -250,3 +250,15 @@ fn mode_values_the_firmware_refuses_leave_the_mode_unchanged() {
     assert_eq!((s.ctrl_mode, s.move_mode, s.speed_percent), (CtrlMode::Standby, MoveMode::P, 100));
     assert_eq!(r.emu.stats().mode_refused, refused.len() as u64);
 }
+
+#[test]
+fn drop_next_drops_that_many_feedback_frames() {
+    let mut r = Rig::new();
+    r.emu.faults.drop_next = 3;
+    // One 200 Hz cycle (end pose off by default, no low-speed cycle due at 5 ms).
+    let ids: Vec<u16> = r.run(5).iter().map(Message::id).collect();
+    assert_eq!(ids, [0x2A7, 0x2A8], "0x2A1, 0x2A5, 0x2A6 dropped");
+    assert_eq!(r.emu.stats().feedback_dropped, 3);
+    let ids: Vec<u16> = r.run(5).iter().map(Message::id).collect();
+    assert_eq!(ids, [0x2A1, 0x2A5, 0x2A6, 0x2A7, 0x2A8], "then everything again");
+}
