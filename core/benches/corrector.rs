@@ -3,7 +3,7 @@
 //! activations stay O(1) as with the reference's init). A = 4, Ea = 256, replan chunk [50, 32].
 //!
 //! `cargo bench -p vla-corrector-core --bench corrector`; ids `corrector_forward/<L>x<D>`,
-//! `corrector_grad/<L>x<D>`, `corrector_replan10/<L>x<D>`, `fma_peak/avx512` (throughput in
+//! `corrector_grad/<L>x<D>`, `corrector_replan10/<L>x<D>`, `fma_peak/avx512` (`avx2`, `neon`; throughput in
 //! "elements" = flops). With `--features faer` the same on the faer backend, as
 //! `corrector_forward_faer/<L>x<D>` and so on.
 
@@ -12,7 +12,11 @@ mod support;
 use std::hint::black_box;
 use std::time::Duration;
 
-use support::{A, EA, FMA_ITERS, Rng, SHAPES, fma_avx2, fma_avx512, random_model};
+use support::{A, EA, Rng, SHAPES, random_model};
+#[cfg(target_arch = "x86_64")]
+use support::{FMA_ITERS, fma_avx2, fma_avx512};
+#[cfg(target_arch = "aarch64")]
+use support::{FMA_ITERS, fma_neon};
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use vla_corrector_core::Matmul;
@@ -134,6 +138,12 @@ fn fma_peak(c: &mut Criterion) {
             // SAFETY: AVX2 and FMA detected.
             g.bench_function("avx2", |b| b.iter(|| unsafe { fma_avx2(black_box(FMA_ITERS)) }));
         }
+    }
+    #[cfg(target_arch = "aarch64")]
+    {
+        g.throughput(Throughput::Elements(FMA_ITERS * 12 * 4 * 2));
+        // SAFETY: NEON is the aarch64 baseline.
+        g.bench_function("neon", |b| b.iter(|| unsafe { fma_neon(black_box(FMA_ITERS)) }));
     }
     g.finish();
 }

@@ -12,10 +12,10 @@ use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-use support::{A, EA, Rng, SHAPES, fma_peak_gflops, random_model};
+use support::{A, EA, Rng, SHAPES, cpu_line, fma_peak_gflops, fma_peak_neon_gflops, kernel_from_env, random_model};
 use vla_corrector_core::Matmul;
 use vla_corrector_core::corrector::{Corrector, CorrectorConfig, CorrectorWeights, TensorView};
-use vla_corrector_core::kernels::{Blocked, GemmDims, KernelChoice, MatmulError, SimdLevel, simd_level};
+use vla_corrector_core::kernels::{Blocked, GemmDims, MatmulError, SimdLevel, simd_level};
 
 /// Time spent per `(pass, product, m, n, k)`: calls and seconds.
 type Log = BTreeMap<(&'static str, &'static str, usize, usize, usize), (u64, f64)>;
@@ -76,22 +76,13 @@ impl Matmul for Timed<'_> {
     }
 }
 
-fn kernel_from_env() -> Blocked {
-    let choice = match std::env::var("VLA_KERNEL").as_deref() {
-        Ok("portable") => KernelChoice::Portable,
-        Ok("avx2") => KernelChoice::Avx2,
-        Ok("avx512") => KernelChoice::Avx512,
-        Ok("auto") | Err(_) => KernelChoice::Auto,
-        Ok(other) => panic!("VLA_KERNEL={other}: expected auto, portable, avx2 or avx512"),
-    };
-    Blocked::with_choice(choice).unwrap_or_else(|e| panic!("VLA_KERNEL: {e}"))
-}
-
 fn main() {
     let wanted: Vec<String> = std::env::args().skip(1).filter(|a| a.contains('x') && !a.starts_with('-')).collect();
     let kernel = kernel_from_env();
     let wide = kernel.path() == SimdLevel::Avx512;
-    let peak = fma_peak_gflops(wide);
+    // On aarch64 the portable code is NEON too (the baseline LLVM vectorizes for).
+    let peak = if cfg!(target_arch = "aarch64") { fma_peak_neon_gflops() } else { fma_peak_gflops(wide) };
+    println!("{}", cpu_line());
     println!(
         "kernel {:?} (CPU best: {:?}); FMA peak {} GFLOP/s",
         kernel.path(),

@@ -203,7 +203,9 @@ fn golden_cases_portable_kernel() {
 #[test]
 fn golden_cases_every_simd_kernel() {
     use vla_corrector_core::kernels::{Blocked, KernelChoice};
-    for (choice, label) in [(KernelChoice::Avx2, "avx2"), (KernelChoice::Avx512, "avx512")] {
+    for (choice, label) in
+        [(KernelChoice::Avx2, "avx2"), (KernelChoice::Avx512, "avx512"), (KernelChoice::Neon, "neon")]
+    {
         if let Ok(kernel) = Blocked::with_choice(choice) {
             forward_and_grad_with(kernel, label);
         }

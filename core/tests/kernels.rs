@@ -23,10 +23,15 @@ impl Rng {
 
 /// The forced kernels this CPU runs, by name.
 fn paths() -> Vec<(&'static str, Blocked)> {
-    [("portable", KernelChoice::Portable), ("avx2", KernelChoice::Avx2), ("avx512", KernelChoice::Avx512)]
-        .into_iter()
-        .filter_map(|(name, c)| Blocked::with_choice(c).ok().map(|k| (name, k)))
-        .collect()
+    [
+        ("portable", KernelChoice::Portable),
+        ("avx2", KernelChoice::Avx2),
+        ("avx512", KernelChoice::Avx512),
+        ("neon", KernelChoice::Neon),
+    ]
+    .into_iter()
+    .filter_map(|(name, c)| Blocked::with_choice(c).ok().map(|k| (name, k)))
+    .collect()
 }
 
 /// `|got - want| <= 1e-5 (1 + Σ|a b|)` per entry, against the f64 product.
@@ -127,6 +132,14 @@ fn every_kernel_path_is_tested_here() {
             SimdLevel::Portable
         };
         assert_eq!(simd_level(), best);
+        assert!(Blocked::with_choice(KernelChoice::Neon).is_err(), "NEON is refused on x86_64");
+    }
+    // NEON is the aarch64 baseline: always there, the best path, and the x86 paths are refused.
+    #[cfg(target_arch = "aarch64")]
+    {
+        assert!(names.contains(&"neon"), "paths {names:?}");
+        assert_eq!(simd_level(), SimdLevel::Neon);
+        assert!(!names.contains(&"avx2") && !names.contains(&"avx512"), "paths {names:?}");
     }
     let refused = Blocked::with_choice(KernelChoice::Avx512);
     if simd_level() < SimdLevel::Avx512 {

@@ -132,10 +132,11 @@ impl PyCorrector {
 }
 
 /// The names of the kernel paths, as `Corrector.load(kernel=...)` takes them.
-const KERNELS: [(&str, KernelChoice); 4] = [
+const KERNELS: [(&str, KernelChoice); 5] = [
     ("auto", KernelChoice::Auto),
     ("avx512", KernelChoice::Avx512),
     ("avx2", KernelChoice::Avx2),
+    ("neon", KernelChoice::Neon),
     ("portable", KernelChoice::Portable),
 ];
 
@@ -153,6 +154,7 @@ const fn level_name(level: SimdLevel) -> &'static str {
     match level {
         SimdLevel::Avx512 => "avx512",
         SimdLevel::Avx2 => "avx2",
+        SimdLevel::Neon => "neon",
         SimdLevel::Portable => "portable",
     }
 }
@@ -229,7 +231,7 @@ impl PyCorrector {
         self.inner.config().k_step()
     }
 
-    /// The kernel path this corrector runs: `"avx512"`, `"avx2"` or `"portable"`.
+    /// The kernel path this corrector runs: `"avx512"`, `"avx2"`, `"neon"` or `"portable"`.
     #[getter]
     fn kernel(&self) -> &'static str {
         level_name(self.inner.kernel().path())

@@ -6,6 +6,7 @@ use std::collections::HashMap;
 use std::time::Instant;
 
 use vla_corrector_core::corrector::CorrectorConfig;
+use vla_corrector_core::kernels::{Blocked, KernelChoice};
 
 /// Action dimension `A`.
 pub const A: usize = 4;
@@ -58,6 +59,23 @@ pub fn random_model(config: &CorrectorConfig, rng: &mut Rng) -> HashMap<String, 
     ln(&mut m, "out_norm", last, rng);
     lin(&mut m, "out_proj", d, last, rng);
     m
+}
+
+/// The kernel `VLA_KERNEL` names (`auto`, the default, `portable`, `avx2`, `avx512` or `neon`).
+///
+/// # Panics
+/// For another name, or a path this CPU lacks.
+#[must_use]
+pub fn kernel_from_env() -> Blocked {
+    let choice = match std::env::var("VLA_KERNEL").as_deref() {
+        Ok("portable") => KernelChoice::Portable,
+        Ok("avx2") => KernelChoice::Avx2,
+        Ok("avx512") => KernelChoice::Avx512,
+        Ok("neon") => KernelChoice::Neon,
+        Ok("auto") | Err(_) => KernelChoice::Auto,
+        Ok(other) => panic!("VLA_KERNEL={other}: expected auto, portable, avx2, avx512 or neon"),
+    };
+    Blocked::with_choice(choice).unwrap_or_else(|e| panic!("VLA_KERNEL: {e}"))
 }
 
 /// Iterations of the FMA loop per benchmark call; 12 independent chains of 16 lanes.
@@ -129,6 +147,89 @@ pub fn fma_peak_gflops(wide: bool) -> Option<f64> {
         let _ = wide;
         None
     }
+}
+
+/// The NEON f32 FMA loop: 12 independent chains of 4 lanes.
+#[cfg(target_arch = "aarch64")]
+#[target_feature(enable = "neon")]
+pub fn fma_neon(n: u64) -> f32 {
+    use std::arch::aarch64::{vaddvq_f32, vdupq_n_f32, vfmaq_f32};
+    let mut acc = [vdupq_n_f32(0.0); 12];
+    let (a, b) = (vdupq_n_f32(0.999), vdupq_n_f32(0.001));
+    for _ in 0..n {
+        for x in &mut acc {
+            *x = vfmaq_f32(b, *x, a);
+        }
+    }
+    acc.iter().map(|x| vaddvq_f32(*x)).sum()
+}
+
+/// The measured f32 FMA peak of one `aarch64` core in GFLOP/s on 4-lane NEON FMAs (the best of five
+/// runs of the 12-chain loop), or `None` off `aarch64`.
+#[must_use]
+pub fn fma_peak_neon_gflops() -> Option<f64> {
+    #[cfg(target_arch = "aarch64")]
+    {
+        let best = (0..5)
+            .map(|_| {
+                let t = Instant::now();
+                // SAFETY: NEON is part of every aarch64 target this crate's NEON path builds for.
+                std::hint::black_box(unsafe { fma_neon(FMA_ITERS) });
+                t.elapsed().as_secs_f64()
+            })
+            .fold(f64::INFINITY, f64::min);
+        Some(FMA_ITERS as f64 * 12.0 * 4.0 * 2.0 / best / 1e9)
+    }
+    #[cfg(not(target_arch = "aarch64"))]
+    None
+}
+
+/// The CPU this runs on, for a benchmark's first line, in the format of `fixtures/machine.py`:
+/// `cpu: <model> (<n> logical CPUs; features ...)` from `/proc/cpuinfo`. On `aarch64`, where it
+/// names no model, the board (`/proc/device-tree/model`: "NVIDIA Jetson AGX Orin", "Raspberry Pi 5
+/// Model B") and the core (`CPU part`: 0xd0b Cortex-A76, 0xd42 Cortex-A78AE, ...), and the NEON-side
+/// features (`asimd`, `asimddp`, `sve`, ...).
+#[must_use]
+pub fn cpu_line() -> String {
+    let Ok(text) = std::fs::read_to_string("/proc/cpuinfo") else {
+        return format!("cpu: {} (no /proc/cpuinfo)", std::env::consts::ARCH);
+    };
+    let field = |key: &str| {
+        text.lines().find_map(|l| {
+            let (k, v) = l.split_once(':')?;
+            (k.trim() == key).then(|| v.trim().to_owned())
+        })
+    };
+    let count = text.lines().filter(|l| l.split(':').next().is_some_and(|k| k.trim() == "processor")).count();
+    let (model, flags, wanted): (String, String, &[&str]) = if let Some(m) = field("model name") {
+        (m, field("flags").unwrap_or_default(), &["avx2", "fma", "avx512f", "avx512_bf16", "amx_tile", "amx_bf16"])
+    } else {
+        let part = field("CPU part").unwrap_or_default();
+        let core = match part.as_str() {
+            "0xd03" => "Cortex-A53",
+            "0xd05" => "Cortex-A55",
+            "0xd07" => "Cortex-A57",
+            "0xd08" => "Cortex-A72",
+            "0xd0b" => "Cortex-A76",
+            "0xd41" => "Cortex-A78",
+            "0xd42" => "Cortex-A78AE",
+            "0xd0c" => "Neoverse-N1",
+            "0xd40" => "Neoverse-V1",
+            "0xd4f" => "Neoverse-V2",
+            _ => "CPU part",
+        };
+        let board = std::fs::read_to_string("/proc/device-tree/model")
+            .map(|b| format!("{}, ", b.trim_end_matches(['\0', '\n'])))
+            .unwrap_or_default();
+        (
+            format!("{board}{core} {part}"),
+            field("Features").unwrap_or_default(),
+            &["asimd", "asimddp", "asimdhp", "sve", "sve2", "i8mm", "bf16"],
+        )
+    };
+    let present: Vec<&str> = wanted.iter().copied().filter(|f| flags.split_whitespace().any(|x| x == *f)).collect();
+    let features = if present.is_empty() { format!("none of {}", wanted.join(" ")) } else { present.join(" ") };
+    format!("cpu: {model} ({count} logical CPUs; features {features})")
 }
 
 /// `Σ v` in eight independent 8-lane sums, one per eighth of `v`, in lockstep: eight streams of

@@ -26,7 +26,7 @@
 //! tile of `Cᵀ` reaches `C` through two 8 × 8 register transposes (six floats per row of `C`);
 //! stored a float at a time it took a fifth of the tile's time.
 //!
-//! Fewer than [`MIN_ROWS`] rows would leave most of a 6-row tile idle; those products read the
+//! Fewer than [`engine::MIN_ROWS`] rows would leave most of a 6-row tile idle; those products read the
 //! weights once instead: `gemm_nt` as dot products (one row of `A` against eight rows of `W`, or two
 //! against four: eight accumulator chains either way, enough for 2 FMA ports × 4 cycles of latency),
 //! `gemm_nn` by streaming four rows of `B` at a time into every row of `C`. Those rows are `n / 8`
@@ -44,56 +44,21 @@ use core::arch::x86_64::{
 
 use super::blocking::{Blocking, spread_groups};
 use super::dims::GemmDims;
-use super::portable;
+use super::engine::{self, Engine, Left, MR, NR};
 
-/// Rows of the register tile.
-const MR: usize = 6;
-/// Columns of the register tile (two vectors).
-const NR: usize = 16;
-/// Products with fewer rows of `A` run the portable kernels (see the module documentation).
-pub(super) const MIN_ROWS: usize = MR;
+/// The AVX2 + FMA kernels of the shared engine ([`engine`]).
+pub(super) struct Avx2;
 
 /// This machine's blocks for the engine (16-column panels, 6-row tiles).
 pub(super) fn blocking() -> Blocking {
     Blocking::for_machine(NR, MR)
 }
 
-/// Floats of scratch the engine needs for at most `m` rows and `n` columns (any `k`) with blocks
-/// `bl`: one packed row block (at most `min(m, mc)` rows rounded up to whole tiles, the most that
-/// [`Blocking::row_block`] gives for any row count up to `m`) and one packed column block (at most
-/// `min(n, nc)` columns in whole panels). Monotone in `m` and `n`.
-pub(super) const fn scratch_len(bl: Blocking, m: usize, n: usize) -> usize {
-    let rows = if m < bl.mc { m } else { bl.mc };
-    let cols = if n < bl.nc { n } else { bl.nc };
-    let engine = rows.div_ceil(MR) * MR * bl.kc + cols.div_ceil(NR) * NR * bl.kc;
-    let tokens = if m < bl.transposed_rows { m } else { bl.transposed_rows };
-    let transposed = MR * bl.kc + tokens.div_ceil(NR) * NR * bl.kc;
-    if engine > transposed { engine } else { transposed }
-}
-
-/// Columns `jc .. jc + cols` of rows `kb .. kb + kc` of a row-major `B` (stride `ld`) as
-/// `⌈cols / 16⌉` panels of `16 kc` floats: `bp[p 16 kc + q 16 + s] = B[kb + q][jc + 16 p + s]`, zero
-/// past column `jc + cols`. Each row of `B` is read once, front to back (a panel at a time would
-/// read 64 bytes from each of `kc` rows `ld` floats apart, which the caches and prefetchers serve
-/// badly when `ld` is a multiple of 1024).
-fn pack_b_block(src: &[f32], ld: usize, jc: usize, cols: usize, kb: usize, kc: usize, bp: &mut [f32]) {
-    let (full, rest) = (cols / NR, cols % NR);
-    for q in 0..kc {
-        let row = &src[(kb + q) * ld + jc..][..cols];
-        for (p, chunk) in row.chunks_exact(NR).enumerate() {
-            bp[p * kc * NR + q * NR..][..NR].copy_from_slice(chunk);
-        }
-        if rest != 0 {
-            let dst = &mut bp[full * kc * NR + q * NR..][..NR];
-            dst[..rest].copy_from_slice(&row[full * NR..]);
-            dst[rest..].fill(0.0);
-        }
-    }
-}
+engine::impl_engine!(Avx2, "avx2,fma");
 
 /// One right-hand panel of `Wᵀ` (`W` is `[n×k]`, stride `ld`): columns `j .. j + nr` (`nr <= 16`),
 /// `k` range `kb .. kb + kc`, `bp[q 16 + s] = W[j + s][kb + q]`, zero for `s >= nr` (the layout of
-/// [`pack_b_block`]'s panels).
+/// [`engine`]'s `B` panels).
 fn pack_bt(src: &[f32], ld: usize, j: usize, nr: usize, kb: usize, kc: usize, bp: &mut [f32]) {
     let bp = &mut bp[..kc * NR];
     if nr < NR {
@@ -183,40 +148,6 @@ unsafe fn add6(dst: *mut f32, v: __m256) {
         let tail = dst.add(4).cast::<__m128i>();
         let sum = _mm_add_ps(_mm_castsi128_ps(_mm_loadl_epi64(tail)), _mm256_extractf128_ps::<1>(v));
         _mm_storel_epi64(tail, _mm_castps_si128(sum));
-    }
-}
-
-/// Where a tile's left operand `P[6×kc]` lives: `P[i][q] = ap[Self::at(i, q, ld)]`.
-trait Left {
-    /// The offset of `P[i][q]` from the operand's start, for a matrix of stride `ld`.
-    fn at(i: usize, q: usize, ld: usize) -> usize;
-}
-
-/// A packed micro-panel, `ap[q 6 + i]` (`ld` unused).
-struct Packed;
-/// Six rows of a row-major matrix, read in place: `ap[i ld + q]` (`W` of `Cᵀ = W · Aᵀ`).
-struct Rows;
-/// Six columns of a row-major matrix, read in place: `ap[q ld + i]` (`Bᵀ` of `Cᵀ = Bᵀ · Aᵀ`).
-struct Cols;
-
-impl Left for Packed {
-    #[inline]
-    fn at(i: usize, q: usize, _: usize) -> usize {
-        q * MR + i
-    }
-}
-
-impl Left for Rows {
-    #[inline]
-    fn at(i: usize, q: usize, ld: usize) -> usize {
-        i * ld + q
-    }
-}
-
-impl Left for Cols {
-    #[inline]
-    fn at(i: usize, q: usize, ld: usize) -> usize {
-        q * ld + i
     }
 }
 
@@ -312,194 +243,6 @@ unsafe fn micro<L: Left, const TC: bool>(
     }
 }
 
-/// `C[m×n] += A[m×k] · R` on the engine, `R = B` or (`TRANS`) `Wᵀ`, for `m >= MIN_ROWS`.
-///
-/// # Safety
-/// AVX2 and FMA are available; the slices hold the shapes with their strides (checked by the
-/// caller); `scratch` has [`scratch_len`] floats.
-#[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn packed<const TRANS: bool>(
-    dims: GemmDims,
-    a: &[f32],
-    lda: usize,
-    r: &[f32],
-    ldr: usize,
-    c: &mut [f32],
-    ldc: usize,
-    scratch: &mut [f32],
-) {
-    let GemmDims { m, n, k } = dims;
-    let bl = blocking();
-    let (mc, nc) = (bl.row_block(m, MR), bl.nc);
-    let (ap, bp) = scratch.split_at_mut(mc * bl.kc);
-    let pc = c.as_mut_ptr();
-    let mut kb = 0;
-    while kb < k {
-        let kc = bl.kc.min(k - kb);
-        let mut jc = 0;
-        while jc < n {
-            let cols = nc.min(n - jc);
-            if !TRANS {
-                pack_b_block(r, ldr, jc, cols, kb, kc, bp);
-            }
-            let mut ic = 0;
-            while ic < m {
-                let rows = mc.min(m - ic);
-                portable::pack_a::<MR>(rows, kb, kc, &a[ic * lda..], lda, ap);
-                for p in 0..cols.div_ceil(NR) {
-                    let (j, nr) = (jc + p * NR, NR.min(cols - p * NR));
-                    // `Wᵀ` panels are transposed just before their tiles use them (still in L1);
-                    // `B`'s come from the block packed above.
-                    let panel = if TRANS {
-                        pack_bt(r, ldr, j, nr, kb, kc, bp);
-                        &bp[..kc * NR]
-                    } else {
-                        &bp[p * kc * NR..][..kc * NR]
-                    };
-                    let mut i = 0;
-                    while i < rows {
-                        let mr = MR.min(rows - i);
-                        // SAFETY: micro-panel i / 6 of the packed row block (6 kc floats from i kc),
-                        // one packed panel (16 kc floats), rows ic + i .. + mr <= m and columns
-                        // j .. j + nr <= n of the checked C.
-                        let (pa, pcij) = (ap[i * kc..].as_ptr(), pc.wrapping_add((ic + i) * ldc + j));
-                        unsafe { micro::<Packed, false>(kc, pa, 0, panel.as_ptr(), pcij, ldc, mr, nr) };
-                        i += MR;
-                    }
-                }
-                ic += rows;
-            }
-            jc += cols;
-        }
-        kb += kc;
-    }
-}
-
-/// `C[m×n] += A[m×k] · R` as `Cᵀ = Rᵀ · Aᵀ`, `R = Wᵀ` (`TRANS`, `W` is `[n×k]`) or `B` (`[k×n]`):
-/// `Aᵀ` is `⌈m / 16⌉` 16-column panels per `k` block ([`pack_bt`] of `A`), and `Rᵀ` is the left
-/// operand six rows at a time, read in place and kept in L1 across the panels: rows of `W`
-/// ([`Rows`]) or columns of `B` ([`Cols`]); the last `n % 6` are packed, zero-padded. `R` is read
-/// once and never packed, where [`packed`] would copy (for `W`: transpose) all of it for every
-/// call. The tiles add into `C` through transposed stores.
-///
-/// # Safety
-/// AVX2 and FMA are available; the slices hold the shapes with their strides (checked by the
-/// caller); `m <= transposed_rows` of [`blocking`]; `scratch` has [`scratch_len`] floats for `m`
-/// rows.
-#[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn transposed<const TRANS: bool>(
-    dims: GemmDims,
-    a: &[f32],
-    lda: usize,
-    r: &[f32],
-    ldr: usize,
-    c: &mut [f32],
-    ldc: usize,
-    scratch: &mut [f32],
-) {
-    let GemmDims { m, n, k } = dims;
-    let kc_max = blocking().kc;
-    let (ap, bp) = scratch.split_at_mut(MR * kc_max);
-    let pc = c.as_mut_ptr();
-    let full = n / MR * MR;
-    let panels = m.div_ceil(NR);
-    let mut kb = 0;
-    while kb < k {
-        let kc = kc_max.min(k - kb);
-        for p in 0..panels {
-            pack_bt(a, lda, p * NR, NR.min(m - p * NR), kb, kc, &mut bp[p * kc * NR..]);
-        }
-        let mut i = 0;
-        while i < full {
-            for p in 0..panels {
-                let (panel, nr) = (bp[p * kc * NR..].as_ptr(), NR.min(m - p * NR));
-                // SAFETY: rows i .. i + 6 <= n of W from column kb (kc floats each), or rows kb .. kb + kc
-                // of B from column i (6 floats each); packed panel p (16 kc floats); columns i .. i + 6
-                // of rows 16 p .. 16 p + nr <= m of the checked C.
-                unsafe {
-                    let pcp = pc.add(p * NR * ldc + i);
-                    if TRANS {
-                        micro::<Rows, true>(kc, r.as_ptr().add(i * ldr + kb), ldr, panel, pcp, ldc, MR, nr);
-                    } else {
-                        micro::<Cols, true>(kc, r.as_ptr().add(kb * ldr + i), ldr, panel, pcp, ldc, MR, nr);
-                    }
-                }
-            }
-            i += MR;
-        }
-        if full < n {
-            let rest = n - full;
-            // The same micro-panel layout either way: rows of W interleaved, or B's columns as one
-            // 6-wide panel (`ap[q 6 + i]`).
-            if TRANS {
-                portable::pack_a::<MR>(rest, kb, kc, &r[full * ldr..], ldr, ap);
-            } else {
-                portable::pack_b::<MR>(kb, kc, full, rest, r, ldr, ap);
-            }
-            for p in 0..panels {
-                let (panel, nr) = (bp[p * kc * NR..].as_ptr(), NR.min(m - p * NR));
-                // SAFETY: one packed micro-panel (6 kc floats), packed panel p, columns full .. n of
-                // rows 16 p .. 16 p + nr <= m of the checked C.
-                unsafe { micro::<Packed, true>(kc, ap.as_ptr(), 0, panel, pc.add(p * NR * ldc + full), ldc, rest, nr) };
-            }
-        }
-        kb += kc;
-    }
-}
-
-/// `C[m×n] += A[m×k] Rᵀ` (`TRANS`: `gemm_nt`, `R = W` is `[n×k]`) or `C += A R` (`gemm_nn`, `R = B`
-/// is `[k×n]`), bounds and scratch checked by the caller, AVX2 and FMA present: on the packed engine
-/// from [`MIN_ROWS`] rows (as [`transposed`] up to `transposed_rows` rows for `gemm_nt`, 16 for
-/// `gemm_nn`), else a few rows at a time reading `R` once per group ([`dot_rows`] for two rows,
-/// [`nn_stream`] for four).
-#[allow(clippy::too_many_arguments)]
-pub(super) fn gemm<const TRANS: bool>(
-    dims: GemmDims,
-    a: &[f32],
-    lda: usize,
-    r: &[f32],
-    ldr: usize,
-    c: &mut [f32],
-    ldc: usize,
-    scratch: &mut [f32],
-) {
-    let GemmDims { m, n, k } = dims;
-    // `Bᵀ`'s columns read in place are `ldb` floats apart: past one panel of rows the strips'
-    // cache lines collide in L1 (A/B: 64x960 forward + gradient 0.88x), so `gemm_nn` stops at 16.
-    if m >= MIN_ROWS && (m <= NR || TRANS && m <= blocking().transposed_rows) {
-        // SAFETY: as below; m <= transposed_rows (the scratch holds that many rows of panels).
-        unsafe { transposed::<TRANS>(dims, a, lda, r, ldr, c, ldc, scratch) };
-        return;
-    }
-    if m >= MIN_ROWS {
-        // SAFETY: this path is only chosen when AVX2 and FMA are present; slices and scratch
-        // checked by the caller.
-        unsafe { packed::<TRANS>(dims, a, lda, r, ldr, c, ldc, scratch) };
-        return;
-    }
-    let (pa, pr, pc) = (a.as_ptr(), r.as_ptr(), c.as_mut_ptr());
-    let group = if TRANS { 2 } else { 4 };
-    let mut i = 0;
-    while i < m {
-        // SAFETY: AVX2 and FMA present (this path's precondition); rows i .. min(i + group, m) of
-        // A and C and all of R lie in the checked slices.
-        unsafe {
-            let (pa, pc) = (pa.add(i * lda), pc.add(i * ldc));
-            match (TRANS, m - i) {
-                (true, 1) => dot_rows::<1, 8>(n, k, pa, lda, pr, ldr, pc, ldc),
-                (true, _) => dot_rows::<2, 4>(n, k, pa, lda, pr, ldr, pc, ldc),
-                (false, 1) => nn_stream::<1>(n, k, pa, lda, pr, ldr, pc, ldc),
-                (false, 2) => nn_stream::<2>(n, k, pa, lda, pr, ldr, pc, ldc),
-                (false, 3) => nn_stream::<3>(n, k, pa, lda, pr, ldr, pc, ldc),
-                (false, _) => nn_stream::<4>(n, k, pa, lda, pr, ldr, pc, ldc),
-            }
-        }
-        i += group;
-    }
-}
-
 /// `[Σ v[0], Σ v[1], Σ v[2], Σ v[3]]`, each `Σ` the sum of the 8 lanes.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
@@ -507,38 +250,6 @@ fn hsum4(v: &[__m256]) -> __m128 {
     // Per 128-bit half: [Σ v0, Σ v1, Σ v2, Σ v3] over that half's four lanes.
     let t = _mm256_hadd_ps(_mm256_hadd_ps(v[0], v[1]), _mm256_hadd_ps(v[2], v[3]));
     _mm_add_ps(_mm256_castps256_ps128(t), _mm256_extractf128_ps::<1>(t))
-}
-
-/// `C[R×n] += A[R×k] Wᵀ` for `R <= 2` rows: `NW` rows of `W` at a time (`NW` a multiple of 4), each
-/// read once for all `R` rows, and the last `n % NW` rows of `W` one by one.
-///
-/// # Safety
-/// AVX2 and FMA; `a` has `R` rows (stride `lda`) and `w` `n` rows (stride `ldw`) of `k` readable
-/// floats; `c` has `R` rows (stride `ldc`) of `n` writable floats.
-#[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn dot_rows<const R: usize, const NW: usize>(
-    n: usize,
-    k: usize,
-    a: *const f32,
-    lda: usize,
-    w: *const f32,
-    ldw: usize,
-    c: *mut f32,
-    ldc: usize,
-) {
-    // Tile t takes rows t, t + step, .., t + (NW - 1) step: NW long runs of consecutive rows, each
-    // read front to back, where NW adjacent rows would be NW short streams of one row each.
-    let step = n / NW;
-    for t in 0..step {
-        // SAFETY: rows t + u step < NW step <= n of W and columns t + u step of C, u < NW (the
-        // caller's bounds).
-        unsafe { dot_tile::<R, NW>(k, a, lda, w.add(t * ldw), step * ldw, c.add(t), ldc, step) };
-    }
-    for j in NW * step..n {
-        // SAFETY: row j < n of W, column j of C.
-        unsafe { dot_tile::<R, 1>(k, a, lda, w.add(j * ldw), ldw, c.add(j), ldc, 1) };
-    }
 }
 
 /// `C[R×NW] += A[R×k] W[NW×k]ᵀ`: `R·NW` dot products, 8 lanes at a time, the last `k % 8` terms

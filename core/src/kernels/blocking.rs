@@ -92,7 +92,7 @@ impl Blocking {
 /// `U` adjacent rows per group would be `U` short streams. The last `k % U` indices come in one
 /// group `[U s, U s + 1, ..]` with `u = k % U` (the entries from `u` on are not indices to use).
 /// Every index of `0..k` is in exactly one group, at a position below its `u`.
-#[cfg(target_arch = "x86_64")] // used by the SIMD engines only
+#[cfg(any(target_arch = "x86_64", all(target_arch = "aarch64", target_feature = "neon")))] // the SIMD engines'
 #[inline]
 pub(super) fn spread_groups<const U: usize>(k: usize, mut group: impl FnMut([usize; U], usize)) {
     let s = k / U;
@@ -139,7 +139,7 @@ mod tests {
         }
     }
 
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(any(target_arch = "x86_64", all(target_arch = "aarch64", target_feature = "neon")))]
     #[test]
     fn spread_groups_cover_every_index_once_in_long_runs() {
         use super::spread_groups;

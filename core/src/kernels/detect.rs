@@ -1,13 +1,18 @@
 //! Which SIMD path the CPU supports and how large its data caches are, found once with `cpuid` /
-//! `xgetbv` (no `std` needed).
+//! `xgetbv` on `x86_64` (no `std` needed); on `aarch64` NEON is part of the baseline and the cache
+//! sizes are assumed ([`CacheSizes::CORTEX_A`]).
 
 use core::sync::atomic::{AtomicU8, AtomicUsize, Ordering};
 
-/// The instruction sets the kernels can use.
+/// The instruction sets the kernels can use. The order is by vector width within an architecture
+/// (`Portable < Avx2 < Avx512` on `x86_64`, `Portable < Neon` on `aarch64`); a CPU runs only its
+/// own architecture's levels ([`crate::kernels::Blocked::with_choice`] refuses the others).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub enum SimdLevel {
     /// Portable code (whatever the compile-time target gives LLVM to vectorize with).
     Portable,
+    /// NEON (Advanced SIMD, 128-bit, with fused multiply-add), the `aarch64` baseline.
+    Neon,
     /// AVX2 and FMA (256-bit).
     Avx2,
     /// AVX-512 F (512-bit).
@@ -23,12 +28,14 @@ pub fn simd_level() -> SimdLevel {
         1 => SimdLevel::Portable,
         2 => SimdLevel::Avx2,
         3 => SimdLevel::Avx512,
+        4 => SimdLevel::Neon,
         _ => {
             let level = detect();
             let code = match level {
                 SimdLevel::Portable => 1,
                 SimdLevel::Avx2 => 2,
                 SimdLevel::Avx512 => 3,
+                SimdLevel::Neon => 4,
             };
             LEVEL.store(code, Ordering::Relaxed);
             level
@@ -91,7 +98,14 @@ fn xcr0() -> u64 {
     unsafe { read() }
 }
 
-#[cfg(not(target_arch = "x86_64"))]
+/// NEON when the target has it (every `aarch64` Linux target does; a soft-float bare-metal one
+/// does not): it is fixed at compile time, since no `aarch64` CPU that runs such a build lacks it.
+#[cfg(target_arch = "aarch64")]
+fn detect() -> SimdLevel {
+    if cfg!(target_feature = "neon") { SimdLevel::Neon } else { SimdLevel::Portable }
+}
+
+#[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
 fn detect() -> SimdLevel {
     SimdLevel::Portable
 }
@@ -112,6 +126,12 @@ impl CacheSizes {
     /// What the kernels assume when `cpuid` does not tell (32 KiB L1d, 1 MiB L2: a Skylake-SP core,
     /// the smallest of current x86 server cores; 8 MiB L3, below any current server part's).
     pub const FALLBACK: Self = Self { l1d: 32 * 1024, l2: 1024 * 1024, l3: 8 * 1024 * 1024 };
+
+    /// What the kernels assume on `aarch64`, where user code has no instruction that reports the
+    /// cache sizes: the Cortex-A78AE cores of a Jetson Orin (64 KiB L1d, 256 KiB L2 per core, a
+    /// 2 MiB L3 per cluster of four), the smallest of the cores robots carry (a Raspberry Pi 5's
+    /// Cortex-A76 has the same L1d and L3 and a 512 KiB L2).
+    pub const CORTEX_A: Self = Self { l1d: 64 * 1024, l2: 256 * 1024, l3: 2 * 1024 * 1024 };
 }
 
 static L1D: AtomicUsize = AtomicUsize::new(0);
@@ -120,7 +140,8 @@ static L3: AtomicUsize = AtomicUsize::new(0);
 
 /// This CPU's [`CacheSizes`] (cached after the first call): `cpuid` leaf 4 (Intel) or `0x8000001D`
 /// (AMD), size = ways · partitions · line size · sets of the level-1 data, level-2 and level-3
-/// entries; [`CacheSizes::FALLBACK`] for what neither reports (and off `x86_64`).
+/// entries; [`CacheSizes::FALLBACK`] for what neither reports (and on other architectures but
+/// `aarch64`, which takes [`CacheSizes::CORTEX_A`]).
 #[must_use]
 pub fn cache_sizes() -> CacheSizes {
     let (l1d, l2, l3) = (L1D.load(Ordering::Relaxed), L2.load(Ordering::Relaxed), L3.load(Ordering::Relaxed));
@@ -178,7 +199,12 @@ fn detect_caches() -> CacheSizes {
     CacheSizes { l1d: or(found[0], f.l1d), l2: or(found[1], f.l2), l3: or(found[2], f.l3) }
 }
 
-#[cfg(not(target_arch = "x86_64"))]
+#[cfg(target_arch = "aarch64")]
+fn detect_caches() -> CacheSizes {
+    CacheSizes::CORTEX_A
+}
+
+#[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
 fn detect_caches() -> CacheSizes {
     CacheSizes::FALLBACK
 }

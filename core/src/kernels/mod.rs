@@ -1,6 +1,6 @@
 //! Matrix products for the corrector: a small [`Matmul`] trait, the default cache-blocked kernel
-//! ([`Blocked`]: portable code plus AVX-512 / AVX2 paths chosen at run time) and, with the `faer`
-//! feature, a backend on `faer`.
+//! ([`Blocked`]: portable code plus AVX-512 / AVX2 paths chosen at run time on `x86_64`, a NEON
+//! path on `aarch64`) and, with the `faer` feature, a backend on `faer`.
 //!
 //! Only the two shapes a torch `Linear` needs are exposed, both *accumulating* into `C`:
 //!
@@ -22,8 +22,12 @@ mod avx512;
 mod blocking;
 mod detect;
 mod dims;
+#[cfg(any(target_arch = "x86_64", all(target_arch = "aarch64", target_feature = "neon")))]
+mod engine;
 #[cfg(feature = "faer")]
 mod faer_backend;
+#[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+mod neon;
 mod portable;
 
 pub use blocking::Blocking;
@@ -122,7 +126,9 @@ pub enum KernelChoice {
     Avx512,
     /// The AVX2 + FMA micro-kernels (refused where the CPU or OS lacks them).
     Avx2,
-    /// The portable code only (what runs on CPUs without AVX2).
+    /// The NEON micro-kernels (`aarch64`; refused on every other architecture).
+    Neon,
+    /// The portable code only (what runs on CPUs without AVX2 or NEON).
     Portable,
 }
 
@@ -161,7 +167,10 @@ impl core::error::Error for KernelUnavailable {}
 /// registers while reading the weights in place (`gemm_nt` as `Cᵀ = W Aᵀ` with `Aᵀ` packed, one
 /// tile transposed into `C` at a time). The AVX2 path is the same kind of engine with 6×16 tiles
 /// (`gemm_nt` transposing `W` while packing) and, for fewer than 6 rows, its own 8-lane dot-product
-/// (`gemm_nt`) and row-streaming (`gemm_nn`) kernels.
+/// (`gemm_nt`) and row-streaming (`gemm_nn`) kernels. The NEON path on `aarch64` is the AVX2
+/// engine's structure on 4-lane vectors: the same 6×16 tiles (24 of the 32 vector registers as
+/// accumulators), the same transposed few-row engine and the same dot-product and row-streaming
+/// kernels below 6 rows.
 ///
 /// Invariant: the path it holds is one the CPU supports (checked when it is made).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -185,9 +194,15 @@ impl Blocked {
             KernelChoice::Auto | KernelChoice::Portable => return Ok(Self { choice }),
             KernelChoice::Avx512 => SimdLevel::Avx512,
             KernelChoice::Avx2 => SimdLevel::Avx2,
+            KernelChoice::Neon => SimdLevel::Neon,
         };
         let best = simd_level();
-        if wanted <= best { Ok(Self { choice }) } else { Err(KernelUnavailable { wanted, best }) }
+        // The x86 levels include the narrower ones; NEON is only ever the best of an aarch64 CPU.
+        let runs = match wanted {
+            SimdLevel::Neon => best == SimdLevel::Neon,
+            _ => best != SimdLevel::Neon && wanted <= best,
+        };
+        if runs { Ok(Self { choice }) } else { Err(KernelUnavailable { wanted, best }) }
     }
 
     /// The path this kernel runs.
@@ -197,6 +212,7 @@ impl Blocked {
             KernelChoice::Auto => simd_level(),
             KernelChoice::Avx512 => SimdLevel::Avx512,
             KernelChoice::Avx2 => SimdLevel::Avx2,
+            KernelChoice::Neon => SimdLevel::Neon,
             KernelChoice::Portable => SimdLevel::Portable,
         }
     }
@@ -205,13 +221,15 @@ impl Blocked {
 /// Floats of packing scratch for products of at most `m` rows and `n` columns (for every level:
 /// the largest need of any path, with this machine's [`Blocking`]), plus slack to align the panels
 /// to 64 bytes.
-#[cfg_attr(not(target_arch = "x86_64"), allow(unused_variables))]
+#[cfg_attr(not(any(target_arch = "x86_64", target_arch = "aarch64")), allow(unused_variables))]
 fn scratch_floats(m: usize, n: usize) -> usize {
     // The portable gemm_nn: 4-row panels of A, one 16-column panel of B.
     let portable = m.div_ceil(4) * 4 * dims::NN_KC + dims::NN_KC * 16;
     #[cfg(target_arch = "x86_64")]
-    let simd = avx512::packed_scratch_len(avx512::blocking(), m, n).max(avx2::scratch_len(avx2::blocking(), m, n));
-    #[cfg(not(target_arch = "x86_64"))]
+    let simd = avx512::packed_scratch_len(avx512::blocking(), m, n).max(engine::scratch_len(avx2::blocking(), m, n));
+    #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+    let simd = engine::scratch_len(neon::blocking(), m, n);
+    #[cfg(not(any(target_arch = "x86_64", all(target_arch = "aarch64", target_feature = "neon"))))]
     let simd = 0;
     portable.max(simd) + 32
 }
@@ -244,7 +262,10 @@ impl Matmul for Blocked {
     ) -> Result<(), MatmulError> {
         dims.check_product(a, lda, ("W", w, dims.n, dims.k, ldw), c, ldc)?;
         // Checked on every target (the contract of `scratch_len`), packed into only by the SIMD paths.
-        #[cfg_attr(not(target_arch = "x86_64"), expect(unused_variables, reason = "only the SIMD paths pack here"))]
+        #[cfg_attr(
+            not(any(target_arch = "x86_64", all(target_arch = "aarch64", target_feature = "neon"))),
+            expect(unused_variables, reason = "only the SIMD paths pack here")
+        )]
         let Some(scratch) = aligned_scratch(dims, scratch)? else { return Ok(()) };
         match self.path() {
             // The packed outer-product engine, or the dot-product kernel for few rows.
@@ -255,6 +276,8 @@ impl Matmul for Blocked {
             }
             #[cfg(target_arch = "x86_64")]
             SimdLevel::Avx2 => avx2::gemm::<true>(dims, a, lda, w, ldw, c, ldc, scratch),
+            #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+            SimdLevel::Neon => neon::gemm::<true>(dims, a, lda, w, ldw, c, ldc, scratch),
             _ => portable::gemm_nt(dims, a, lda, w, ldw, c, ldc),
         }
         Ok(())
@@ -278,6 +301,8 @@ impl Matmul for Blocked {
             SimdLevel::Avx512 => avx512::gemm_nn(dims, a, lda, b, ldb, c, ldc, scratch),
             #[cfg(target_arch = "x86_64")]
             SimdLevel::Avx2 => avx2::gemm::<false>(dims, a, lda, b, ldb, c, ldc, scratch),
+            #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+            SimdLevel::Neon => neon::gemm::<false>(dims, a, lda, b, ldb, c, ldc, scratch),
             _ => portable::gemm_nn(dims, a, lda, b, ldb, c, ldc, scratch),
         }
         Ok(())
