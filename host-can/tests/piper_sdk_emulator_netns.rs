@@ -62,8 +62,8 @@ fn sdk_netns_child() {
     let summary = run_against_emulator("sdk_quickstart.py");
     assert!(summary["enable_piper_tries"].as_u64().unwrap() < 500);
     assert!(summary["disable_piper_tries"].as_u64().unwrap() < 500);
-    let hz = summary["low_speed_hz"].as_f64().unwrap();
-    assert!((30.0..=50.0).contains(&hz), "{hz}");
+    let period = summary["low_speed_period_ms_median"].as_f64().unwrap();
+    assert!((22.0..=28.0).contains(&period), "{period}");
 }
 
 /// Runs `tests/piper_sdk/<script>` against a fresh `piper-emulator` (started here, killed after);

@@ -19,8 +19,8 @@ per piper_sdk's source, and what is checked here:
      the gripper (0x2A8) reaches 50 mm and reports itself enabled.
   3. Reading, as ``piper_read_*.py`` do: ``GetArmJointMsgs()``, ``GetArmEndPoseMsgs()`` (0x2A2-0x2A4, equal
      to piper_sdk's own ``GetFK`` of the joint feedback within 0.0015 mm / degree),
-     ``GetArmLowSpdInfoMsgs()``: voltage 24.0 V, temperatures, bus current, every enable bit set, at
-     about 40 Hz (``Hz``, piper_sdk's own rate estimate, between 30 and 50).
+     ``GetArmLowSpdInfoMsgs()``: voltage 24.0 V, temperatures, bus current, every enable bit set; 0x261
+     every 25 ms (40 Hz: the median gap of the kernel's receive times, 22..28 ms).
   4. What the firmware refuses (piper_sdk's ``ArmMsgMotionCtrl_2`` and ``ArmMsgGripperCtrl`` raise
      ``ValueError`` before sending these, so they go raw through a second python-can bus, as another
      tool on the bus could send them): 0x151 with control mode 0x02 (teaching), move mode 0x07, speed
@@ -79,10 +79,11 @@ def main():
             time.sleep(0.005)
         st = status()
         check(code(st.ctrl_mode) == 0x01 and code(st.mode_feed) == 0x01, f"CAN command + MOVE J, got {st}")
-        err = max(abs(a - b) for a, b in zip(mdeg(), TARGET_MDEG))
-        check(err <= 10, f"joints at the target within 0.01 degree: {mdeg()} vs {TARGET_MDEG}")
+        # Functional bounds (a busy machine slows every process here), not speed claims.
+        wait_for(lambda: max(abs(a - b) for a, b in zip(mdeg(), TARGET_MDEG)) <= 10, 5,
+                 f"joints at the target within 0.01 degree: {mdeg()} vs {TARGET_MDEG}")
+        wait_for(lambda: abs(gripper().grippers_angle - 50000) <= 10, 5, "gripper at 50 mm")
         g = gripper()
-        check(abs(g.grippers_angle - 50000) <= 10, f"gripper at 50 mm, got {g.grippers_angle}")
         check(g.foc_status.driver_enable_status and not g.foc_status.driver_error_status, f"gripper status {g}")
         # 3. Read joints, end pose, low-speed driver feedback.
         piper.EnableFkCal()
@@ -101,8 +102,21 @@ def main():
             check(m.vol == 240 and m.foc_temp == 30 and m.motor_temp == 30 and m.bus_current == 200,
                   f"motor_{i} readings {m}")
             check(m.foc_status.driver_enable_status and not m.foc_status.driver_error_status, f"motor_{i} {m}")
-        check(30 <= low.Hz <= 50, f"low-speed feedback at about 40 Hz, piper_sdk measured {low.Hz}")
-        out["low_speed_hz"] = low.Hz
+        # The rate, from the kernel's receive times of 0x261 on the second bus (piper_sdk's own estimate,
+        # ``Hz``, counts what its Python reader got through, which falls behind when the machine is busy).
+        while raw.recv(0) is not None:
+            pass
+        stamps, deadline = [], time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            m = raw.recv(0.05)
+            if m is not None and m.arbitration_id == 0x261:
+                stamps.append(m.timestamp)
+        gaps = sorted(b - a for a, b in zip(stamps, stamps[1:]))
+        check(len(gaps) >= 10, f"0x261 frames in 1 s: {len(stamps)}")
+        period_ms = 1000 * gaps[len(gaps) // 2]
+        check(22 <= period_ms <= 28, f"low-speed feedback every 25 ms (40 Hz): median {period_ms:.1f} ms")
+        out["low_speed_period_ms_median"] = period_ms
+        out["low_speed_hz_piper_sdk"] = low.Hz  # printed, not checked
         out["can_fps"] = piper.GetCanFps()  # all frames/s as piper_sdk counts them (printed, not checked)
         # 4. What the firmware refuses.
         for ctrl, move, speed in [(0x02, 0x01, 50), (0x01, 0x07, 50), (0x01, 0x01, 101)]:
@@ -140,18 +154,20 @@ def main():
             piper.JointCtrl(0, 30000, -45000, 0, 15000, 0)
             time.sleep(0.005)
         check(mdeg() == held, f"disabled motors ignore targets: {mdeg()} vs {held}")
-        # 6. Bus faults as the emulator models them.
+        # 6. Bus faults as the emulator models them. piper_sdk's time_stamp is the kernel's receive time
+        # (python-can's SO_TIMESTAMPNS, wall clock), so a backlog in piper_sdk's reader does not blur it.
         stamp = lambda: piper.GetArmJointMsgs().time_stamp  # noqa: E731
+        sent = time.time()
         send_raw(0x004, [0, 0x20, 0, 0, 0, 0, 0, 0], error=True)
-        before = stamp()
-        wait_for(lambda: stamp() > before, 1, "feedback goes on after a peer's error-passive report")
+        wait_for(lambda: stamp() > sent + 0.1, 2, "feedback goes on after a peer's error-passive report")
+        sent = time.time()
         send_raw(0x040, bytes(8), error=True)
-        time.sleep(0.1)
-        before = stamp()
-        time.sleep(0.3)
-        check(stamp() == before, "no feedback after a peer's bus-off report")
+        time.sleep(0.5)
+        # Frames already on their way when the emulator took the error frame (it steps every 1 ms).
+        check(stamp() < sent + 0.1, f"no feedback after a peer's bus-off report: {stamp() - sent:.3f} s after it")
+        sent = time.time()
         send_raw(0x100, bytes(8), error=True)
-        wait_for(lambda: stamp() > before, 1, "feedback again after a 'restarted' report")
+        wait_for(lambda: stamp() > sent, 2, "feedback again after a 'restarted' report")
         print(json.dumps(out), flush=True)
     finally:
         raw.shutdown()
