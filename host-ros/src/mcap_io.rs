@@ -12,6 +12,12 @@
 //! ([`read_recording`] reads such a file and says where it stopped). [`Recorder::finish`] writes the
 //! summary and footer.
 //!
+//! A file cut short has no summary, indexes or footer, which seeking readers (Python `mcap`'s
+//! `make_reader`, Foxglove) need; [`recover`] (`vla-corrector-ros recover`, what `mcap recover`
+//! does) writes the messages of its complete chunks, with the channels and the settings, into a
+//! finished file. What a kill loses is the open chunk: at most the messages of the last
+//! `flush_ms`, and fewer than `chunk_size` bytes.
+//!
 //! Every message carries `log_time` (when it was received or produced, ns since the epoch),
 //! `publish_time` (its header stamp in ns, 0 if negative) and one sequence number across all
 //! channels, in the order the node handled the messages: the order a replay feeds them in.
@@ -125,6 +131,16 @@ impl Kind {
         }
     }
 
+    fn topic_mut(self, topics: &mut Topics) -> &mut String {
+        match self {
+            Self::Latent => &mut topics.latents,
+            Self::Action => &mut topics.actions,
+            Self::Report => &mut topics.reports,
+            Self::Interrupt => &mut topics.interrupts,
+            Self::Reset => &mut topics.reset,
+        }
+    }
+
     fn index(self) -> usize {
         self as usize
     }
@@ -225,6 +241,16 @@ impl<W: Write + Seek> Recorder<W> {
         self.write_raw(kind, log_time, stamp_ns(message.header()), &bytes)
     }
 
+    /// Records a message read from another recording as it was: its kind, times, sequence number
+    /// and bytes.
+    ///
+    /// # Errors
+    /// A write failed.
+    pub fn write_recorded(&mut self, m: &Recorded) -> Result<(), McapIoError> {
+        self.sequence = m.sequence;
+        self.write_raw(m.kind, m.log_time, m.publish_time, &m.data)
+    }
+
     /// Records CDR bytes as they are (encapsulation header included).
     ///
     /// # Errors
@@ -312,6 +338,8 @@ pub struct Recorded {
 pub struct Recording {
     /// The `vla_corrector` metadata (empty if absent).
     pub info: BTreeMap<String, String>,
+    /// The topic of each kind's channel (the defaults for kinds without one).
+    pub topics: Topics,
     /// Every message of a known kind, in file order.
     pub messages: Vec<Recorded>,
     /// Messages on channels of other types, skipped.
@@ -401,6 +429,9 @@ pub fn read_recording_bytes(bytes: &[u8]) -> Result<Recording, McapIoError> {
             }
             mcap::records::Record::Channel(c) => {
                 let kind = schemas.get(&c.schema_id).copied().flatten().filter(|_| c.message_encoding == "cdr");
+                if let Some(k) = kind {
+                    k.topic_mut(&mut rec.topics).clone_from(&c.topic);
+                }
                 channels.insert(c.id, (kind, c.topic));
             }
             mcap::records::Record::Message { header, data } => match channels.get(&header.channel_id) {
@@ -463,4 +494,38 @@ fn valid_prefix(bytes: &[u8]) -> (usize, Option<String>) {
         }
         at = body_start + body.len();
     }
+}
+
+/// The metadata key [`recover`] adds to the settings record of a file it recovered: where and why
+/// the input ended. A replay treats such a file as cut short ([`crate::replay`]).
+pub const RECOVERED_KEY: &str = "recovered_from_truncation";
+
+/// What [`recover`] wrote.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Recovered {
+    /// Messages written (every message of the input's complete chunks).
+    pub messages: usize,
+    /// Where and why the input ended early; `None` for a finished input (copied as it was).
+    pub truncated: Option<String>,
+}
+
+/// Writes the messages of `input`'s complete chunks, its channels and its settings into a finished
+/// recording at `output` (summary, chunk and message indexes, statistics, footer): a file cut short
+/// by a killed node becomes one that seeking readers open. Sequence numbers, times and bytes are
+/// kept; the chunks are the recorder's (zstd, [`Record::chunk_size`] by default).
+///
+/// # Errors
+/// `input` cannot be read or is not an MCAP file, `output` cannot be written.
+pub fn recover(input: &Path, output: &Path) -> Result<Recovered, McapIoError> {
+    let rec = read_recording(input)?;
+    let mut info = rec.info.clone();
+    if let Some(why) = &rec.truncated {
+        info.insert(RECOVERED_KEY.into(), why.clone());
+    }
+    let mut out = Recorder::create(output, &rec.topics, &Record::default(), &info)?;
+    for m in &rec.messages {
+        out.write_recorded(m)?;
+    }
+    out.finish()?;
+    Ok(Recovered { messages: rec.messages.len(), truncated: rec.truncated })
 }

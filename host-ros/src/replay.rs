@@ -4,6 +4,13 @@
 //! recorded settings ([`RunSettings`], from the metadata record) or other detector settings and
 //! corrector. With the recorded settings the reports are the recorded ones, bit for bit
 //! ([`ReplayOutcome::identical`]).
+//!
+//! A recording cut short (a killed node: it ends with its last complete chunk; or the file
+//! [`crate::mcap_io::recover`] made of one, marked [`RECOVERED_KEY`]) can end between a
+//! step's inputs and its report, or between a report and its interrupt event. Its replay feeds the
+//! inputs up to the last recorded report only, says how many inputs after it were left out
+//! ([`ReplayOutcome::dropped_inputs`]), and compares the steps whose report was recorded (and an
+//! interrupt event cut off after the last report is not expected).
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -14,9 +21,9 @@ use tracing::info;
 use vla_corrector_core::LagDims;
 
 use crate::cdr;
-use crate::config::{DetectorSettings, NodeConfig, Record, Topics};
+use crate::config::{DetectorSettings, NodeConfig, Record};
 use crate::engine::{Counters, Engine, Input, Model};
-use crate::mcap_io::{Kind, McapIoError, Recorder, Recording, now_ns, read_recording};
+use crate::mcap_io::{Kind, McapIoError, RECOVERED_KEY, Recorder, Recording, now_ns, read_recording};
 use crate::msg::{EpisodeReset, ExecutedAction, InterruptEvent, LatentFrame, StepReport};
 
 /// The dynamics model of a run.
@@ -190,6 +197,8 @@ pub struct ReplayOutcome {
     pub identical: bool,
     /// Where the input ended early (a killed recorder), if it did.
     pub truncated: Option<String>,
+    /// Inputs of a truncated recording after its last report: not replayed (0 for a finished one).
+    pub dropped_inputs: usize,
 }
 
 /// Replays `input` (see the module documentation).
@@ -214,17 +223,31 @@ pub fn replay_recording(recording: &Recording, options: &ReplayOptions) -> Resul
         settings.model = m.clone();
     }
     let mut engine = settings.engine(settings.load_model()?)?;
-    let topics = topics_of(recording);
     let mut recorder = match &options.output {
         Some(path) => {
             let info =
                 settings.to_info(&[("replay_of", recording.info.get("settings").cloned().unwrap_or_default())])?;
-            Some(Recorder::create(path, &topics, &Record { path: Some(path.clone()), ..Record::default() }, &info)?)
+            Some(Recorder::create(
+                path,
+                &recording.topics,
+                &Record { path: Some(path.clone()), ..Record::default() },
+                &info,
+            )?)
         }
         None => None,
     };
+    // A truncated recording (or one recovered from a truncated file): only the inputs up to its
+    // last report.
+    let cut = recording.truncated.is_some() || recording.info.contains_key(RECOVERED_KEY);
+    let fed = if cut {
+        recording.messages.iter().rposition(|m| m.kind == Kind::Report).map_or(0, |i| i + 1)
+    } else {
+        recording.messages.len()
+    };
+    let is_input = |m: &&crate::mcap_io::Recorded| matches!(m.kind, Kind::Latent | Kind::Action | Kind::Reset);
+    let dropped_inputs = recording.messages[fed..].iter().filter(is_input).count();
     let (mut reports, mut interrupts) = (Vec::new(), Vec::new());
-    for m in &recording.messages {
+    for m in &recording.messages[..fed] {
         let output = match m.kind {
             Kind::Latent => {
                 let Ok(v) = cdr::decode::<LatentFrame>(&m.data) else {
@@ -267,9 +290,16 @@ pub fn replay_recording(recording: &Recording, options: &ReplayOptions) -> Resul
     if let Some(r) = recorder {
         r.finish()?;
     }
-    let identical = same_cdr(recording, Kind::Report, &reports) && same_cdr(recording, Kind::Interrupt, &interrupts);
+    // The last report's interrupt event may have been cut off after it.
+    let cut_interrupt = cut
+        && fed == recording.messages.len()
+        && reports.last().is_some_and(|r| r.event == StepReport::EVENT_INTERRUPT);
+    let compared = if cut_interrupt { interrupts.len().saturating_sub(1) } else { interrupts.len() };
+    let identical = same_cdr(recording, Kind::Report, &reports)
+        && (same_cdr(recording, Kind::Interrupt, &interrupts)
+            || (cut_interrupt && same_cdr(recording, Kind::Interrupt, &interrupts[..compared])));
     let recorded_reports = recording.messages.iter().filter(|m| m.kind == Kind::Report).count();
-    info!(reports = reports.len(), recorded_reports, identical, counters = %engine.counters(), "replayed at {}", now_ns());
+    info!(reports = reports.len(), recorded_reports, identical, dropped_inputs, counters = %engine.counters(), "replayed at {}", now_ns());
     Ok(ReplayOutcome {
         settings,
         reports,
@@ -278,6 +308,7 @@ pub fn replay_recording(recording: &Recording, options: &ReplayOptions) -> Resul
         recorded_reports,
         identical,
         truncated: recording.truncated.clone(),
+        dropped_inputs,
     })
 }
 
@@ -286,19 +317,4 @@ fn same_cdr<M: crate::msg::RosMessage>(recording: &Recording, kind: Kind, replay
         recording.messages.iter().filter(|m| m.kind == kind).map(|m| m.data.as_slice()).collect();
     recorded.len() == replayed.len()
         && recorded.iter().zip(replayed).all(|(r, m)| cdr::encode(m).is_ok_and(|b| b.as_slice() == *r))
-}
-
-fn topics_of(recording: &Recording) -> Topics {
-    let mut topics = Topics::default();
-    for m in &recording.messages {
-        let slot = match m.kind {
-            Kind::Latent => &mut topics.latents,
-            Kind::Action => &mut topics.actions,
-            Kind::Report => &mut topics.reports,
-            Kind::Interrupt => &mut topics.interrupts,
-            Kind::Reset => &mut topics.reset,
-        };
-        slot.clone_from(&m.topic);
-    }
-    topics
 }

@@ -12,7 +12,7 @@ use vla_corrector_core::LagDims;
 use vla_corrector_ros::cdr;
 use vla_corrector_ros::config::{DetectorSettings, Preset, Record, Topics};
 use vla_corrector_ros::engine::{Engine, Model};
-use vla_corrector_ros::mcap_io::{Kind, Recorder, read_recording, read_recording_bytes};
+use vla_corrector_ros::mcap_io::{Kind, Recorder, read_recording, read_recording_bytes, recover};
 use vla_corrector_ros::msg::{ExecutedAction, Header, LatentFrame, StepReport, Time};
 use vla_corrector_ros::replay::{ModelSpec, ReplayOptions, RunSettings, replay};
 
@@ -264,10 +264,11 @@ fn after_sigkill_the_recording_is_readable_up_to_the_last_flushed_chunk() {
     assert!(sequences.windows(2).all(|w| w[1] == w[0] + 1), "a gap inside the flushed chunks");
     let (reports, bad) = rec.decoded::<StepReport>(Kind::Report);
     assert_eq!(bad, 0);
-    // A replay of what survived gives the recorded reports (plus at most the one whose report was
-    // cut off after its inputs).
+    // A replay of what survived gives the recorded reports (the inputs after the last report left
+    // out).
     let o = replay(&path, &ReplayOptions::default()).unwrap();
-    assert!(o.reports.len() == reports.len() || o.reports.len() == reports.len() + 1);
+    assert!(o.identical);
+    assert_eq!(o.reports.len(), reports.len());
     for (a, b) in o.reports.iter().zip(&reports) {
         assert_eq!(cdr::encode(a).unwrap(), cdr::encode(b).unwrap());
     }
@@ -276,6 +277,116 @@ fn after_sigkill_the_recording_is_readable_up_to_the_last_flushed_chunk() {
         let total: usize =
             v["topics"].as_object().unwrap().values().map(|t| t["count"].as_u64().unwrap() as usize).sum();
         assert_eq!(total, rec.messages.len(), "Python reads as many messages as Rust");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The byte offsets just after each chunk record of a finished recording.
+fn chunk_ends(bytes: &[u8]) -> Vec<usize> {
+    let mut ends = Vec::new();
+    let mut at = 8; // the magic
+    while at + 9 <= bytes.len() {
+        let op = bytes[at];
+        let len = usize::try_from(u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap())).unwrap();
+        at += 9 + len;
+        match op {
+            0x06 => ends.push(at),
+            0x0f => break, // data end
+            _ => {}
+        }
+    }
+    ends
+}
+
+#[test]
+fn a_recording_cut_anywhere_replays_its_reported_steps_and_recovers_into_a_file_python_seeks() {
+    let dir = common::temp_dir("cut");
+    let full = dir.join("full.mcap");
+    simulate(&full, &["--steps", "150", "--disturb", "60:80", "--chunk-size", "1024"]);
+    let bytes = std::fs::read(&full).unwrap();
+    let ends = chunk_ends(&bytes);
+    assert!(ends.len() >= 20, "{} chunks", ends.len());
+    // The first chunk holds the schemas and channels, the settings record follows it. Every chunk
+    // end after that but the last (the file would be whole), and 20 offsets anywhere after the
+    // second chunk (a fixed linear congruential sequence).
+    let mut cuts: Vec<usize> = ends[1..ends.len() - 1].to_vec();
+    let mut x: u64 = 12_345;
+    for _ in 0..20 {
+        x = x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+        cuts.push(ends[1] + usize::try_from(x >> 33).unwrap() % (ends[ends.len() - 1] - ends[1]));
+    }
+    let (mut after_inputs, mut cut_files, mut recovered_files) = (0, Vec::new(), Vec::new());
+    for (i, &cut) in cuts.iter().enumerate() {
+        let path = dir.join(format!("cut{i}.mcap"));
+        std::fs::write(&path, &bytes[..cut]).unwrap();
+        let rec = read_recording(&path).unwrap();
+        assert!(rec.truncated.is_some(), "cut at {cut}");
+        let last_report = rec.messages.iter().rposition(|m| m.kind == Kind::Report).unwrap_or(0);
+        let inputs_after =
+            rec.messages[last_report..].iter().filter(|m| matches!(m.kind, Kind::Latent | Kind::Action)).count();
+        // The command line where a chunk closed between a step's action and its report, and on
+        // every 8th cut; the library elsewhere (the same code).
+        let after_action = rec.messages.last().is_some_and(|m| m.kind == Kind::Action);
+        after_inputs += usize::from(after_action);
+        let cli = after_action || i % 8 == 0;
+        // The replay compares the steps whose report was recorded, and says what it left out.
+        let o = replay(&path, &ReplayOptions::default()).unwrap();
+        assert!(o.identical, "cut at {cut}: the replay differs from the recording");
+        assert_eq!((o.reports.len(), o.dropped_inputs), (o.recorded_reports, inputs_after), "cut at {cut}");
+        let out = dir.join(format!("recovered{i}.mcap"));
+        if cli {
+            let run = bin().arg("replay").arg(&path).output().unwrap();
+            let text = String::from_utf8_lossy(&run.stdout);
+            assert!(run.status.success(), "cut at {cut}: {text}{}", String::from_utf8_lossy(&run.stderr));
+            assert!(text.contains(&format!("{inputs_after} inputs after it were not replayed")), "{text}");
+            // recover: a finished file with every message of the complete chunks, which replays the
+            // same.
+            let r = bin().arg("recover").arg(&path).arg("-o").arg(&out).output().unwrap();
+            assert!(r.status.success(), "recover: {}", String::from_utf8_lossy(&r.stderr));
+        } else {
+            recover(&path, &out).unwrap();
+        }
+        let back = read_recording(&out).unwrap();
+        assert_eq!(back.truncated, None, "cut at {cut}: the recovered file is not finished");
+        assert_eq!(back.messages, rec.messages, "cut at {cut}");
+        assert_eq!(back.info.get("settings"), rec.info.get("settings"));
+        let o2 = replay(&out, &ReplayOptions::default()).unwrap();
+        assert!(
+            o2.identical && o2.dropped_inputs == inputs_after,
+            "cut at {cut}: the recovered file replays otherwise"
+        );
+        cut_files.push((path, rec.messages.iter().map(|m| m.sequence).collect::<Vec<u32>>()));
+        recovered_files.push(out);
+    }
+    assert!(after_inputs >= 1, "no chunk closed between an action and its report: the case is not tested");
+    eprintln!("{} cuts, {after_inputs} of them after a step's inputs and before its report", cuts.len());
+
+    // The official Python reader: its seeking make_reader fails on every cut file and opens every
+    // recovered one, with the messages of the complete chunks, each decoded by mcap-ros2-support.
+    let Some(python) = common::python() else { return };
+    let files: Vec<&Path> =
+        cut_files.iter().map(|(p, _)| p.as_path()).chain(recovered_files.iter().map(PathBuf::as_path)).collect();
+    let out = Command::new(&python)
+        .arg(common::crate_dir().join("tests/mcap_check.py"))
+        .arg("--seek")
+        .args(&files)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "mcap_check.py --seek: {}", String::from_utf8_lossy(&out.stderr));
+    let seen: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    let (cut_seen, recovered_seen) = seen.split_at(cut_files.len());
+    for ((path, _), v) in cut_files.iter().zip(cut_seen) {
+        assert!(!v["error"].is_null(), "{}: make_reader opened a cut file: {v}", path.display());
+    }
+    for (((path, sequences), v), file) in cut_files.iter().zip(recovered_seen).zip(&recovered_files) {
+        assert!(v["error"].is_null(), "{} recovered from {}: {v}", file.display(), path.display());
+        let got: Vec<u32> =
+            v["sequences"].as_array().unwrap().iter().map(|s| u32::try_from(s.as_u64().unwrap()).unwrap()).collect();
+        assert_eq!(&got, sequences, "{}", file.display());
+        assert_eq!(v["statistics_messages"].as_u64().unwrap() as usize, sequences.len());
+        assert_eq!(v["decoded"].as_u64().unwrap() as usize, sequences.len());
+        assert_eq!(v["profile"], "ros2");
+        assert!(v["metadata"]["vla_corrector"]["settings"].as_str().unwrap().contains("detector"));
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -7,6 +7,7 @@ re-serialization must equal the recorded bytes.
 
     python mcap_check.py FILE            # a finished file: the seeking reader (summary, footer)
     python mcap_check.py --stream FILE   # a possibly truncated file: records up to the first bad one
+    python mcap_check.py --seek FILE...  # per file, what the seeking reader (make_reader) sees, or its error
 """
 
 from __future__ import annotations
@@ -73,7 +74,31 @@ def check(schema: Schema, channel: Channel, message: Message, decoders: dict, st
                                "score_bits": struct.unpack("<Q", struct.pack("<d", via_mcap.score))[0]})
 
 
+def seek(path: str) -> dict[str, Any]:
+    """What `make_reader` (the seeking reader: summary, indexes) reads in `path`: the summary's
+    counts, each message's sequence number in the order of the chunk indexes, and how many
+    messages mcap-ros2-support decodes; or the error it raises."""
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            summary = reader.get_summary()
+            if summary is None or summary.statistics is None:
+                return {"error": "no summary or no statistics"}
+            sequences = [m.sequence for _, _, m in reader.iter_messages(log_time_order=False)]
+            decoded = sum(1 for _ in reader.iter_decoded_messages(log_time_order=False))
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            return {"error": None, "profile": reader.get_header().profile,
+                    "statistics_messages": summary.statistics.message_count,
+                    "chunks": len(summary.chunk_indexes), "sequences": sequences, "decoded": decoded,
+                    "metadata": metadata}
+    except Exception as e:  # what a user of make_reader would see
+        return {"error": f"{type(e).__name__}: {e}"}
+
+
 def main(argv: list[str]) -> int:
+    if argv[1] == "--seek":
+        print(json.dumps([seek(p) for p in argv[2:]]))
+        return 0
     stream = argv[1] == "--stream"
     path = argv[-1]
     out: dict[str, Any] = {"topics": {}, "reports": [], "metadata": {}, "error": None, "profile": None}

@@ -10,7 +10,7 @@ use clap::{Parser, Subcommand};
 use tracing::{error, info};
 use vla_corrector_ros::config::{DetectorSettings, NodeConfig, Preset, Record};
 use vla_corrector_ros::engine::Model;
-use vla_corrector_ros::mcap_io::{Kind, Recorder, now_ns};
+use vla_corrector_ros::mcap_io::{Kind, Recorder, now_ns, recover};
 use vla_corrector_ros::msg::{ExecutedAction, LatentFrame, PACKAGE, RosMessage, StepReport};
 use vla_corrector_ros::replay::{ModelSpec, ReplayOptions, RunSettings, replay};
 use vla_corrector_ros::sim::SimWorld;
@@ -57,6 +57,16 @@ enum Command {
         #[arg(long)]
         corrector: Option<PathBuf>,
     },
+    /// Write the messages of a cut recording's complete chunks into a finished MCAP file (summary,
+    /// indexes, footer), as `mcap recover` does, so that seeking readers (Foxglove, Python `mcap`'s
+    /// `make_reader`) open it.
+    Recover {
+        /// The recording (cut short by a killed node, or finished: then it is copied).
+        input: PathBuf,
+        /// The finished file to write.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
     /// A simulated episode through the monitor without DDS, recorded to MCAP (a demo, and a source
     /// of recordings).
     Simulate {
@@ -87,6 +97,9 @@ enum Command {
         /// Flush interval of the recording (ms).
         #[arg(long, default_value_t = 500)]
         flush_ms: u64,
+        /// Uncompressed bytes after which a chunk is closed (at least 1024).
+        #[arg(long, default_value_t = 1 << 20)]
+        chunk_size: u64,
     },
     /// Publish a simulated episode's latents and actions over DDS (a test peer).
     SimPublish {
@@ -188,6 +201,12 @@ fn run(command: Command) -> Result<(), String> {
             if let Some(t) = &out.truncated {
                 println!("the recording ends early: {t}");
             }
+            if out.truncated.is_some() || out.dropped_inputs > 0 {
+                println!(
+                    "replayed the inputs up to its last report; {} inputs after it were not replayed",
+                    out.dropped_inputs
+                );
+            }
             let same_settings = options.detector.is_none() && options.model.is_none();
             if same_settings {
                 println!("identical to the recorded reports: {}", if out.identical { "yes" } else { "NO" });
@@ -197,7 +216,18 @@ fn run(command: Command) -> Result<(), String> {
             }
             Ok(())
         }
-        Command::Simulate { record, steps, rate, tokens, dim, action, disturb, seed, flush_ms } => {
+        Command::Recover { input, output } => {
+            let r = recover(&input, &output).map_err(|e| e.to_string())?;
+            println!("recovered {} messages into {}", r.messages, output.display());
+            match &r.truncated {
+                Some(t) => {
+                    println!("{} ends early ({t}): what followed its last complete chunk is lost", input.display())
+                }
+                None => println!("{} was finished: copied", input.display()),
+            }
+            Ok(())
+        }
+        Command::Simulate { record, steps, rate, tokens, dim, action, disturb, seed, flush_ms, chunk_size } => {
             let (a, b) = disturb.split_once(':').ok_or("--disturb: expected START:END")?;
             let range = a.parse::<u64>().map_err(|e| format!("--disturb: {e}"))?
                 ..b.parse::<u64>().map_err(|e| format!("--disturb: {e}"))?;
@@ -217,7 +247,7 @@ fn run(command: Command) -> Result<(), String> {
             let mut engine = settings.engine(Model::ActionTiled { gain }).map_err(|e| e.to_string())?;
             let info =
                 settings.to_info(&[("source", "vla-corrector-ros simulate".into())]).map_err(|e| e.to_string())?;
-            let options = Record { path: Some(record.clone()), flush_ms, ..Record::default() };
+            let options = Record { path: Some(record.clone()), flush_ms, chunk_size };
             let mut rec = Recorder::create(&record, &Default::default(), &options, &info).map_err(|e| e.to_string())?;
             let stop = node::stop_flag().map_err(|e| e.to_string())?;
             let mut world = SimWorld::new(tokens, dim, action, gain, range, seed);
