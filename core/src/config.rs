@@ -95,6 +95,11 @@ pub struct DetectorConfig {
     pub cooldown: u32,
     /// The hard retrigger rule inside the cooldown; `None` = off.
     pub hard_retrigger: Option<HardRetrigger>,
+    /// The motion floor `m`: a step whose motion `|Z_t - Z_{t-k}|` and prediction `|dZ_hat|` are both
+    /// `< m` has no score ([`crate::Undefined::Still`]); `None` = off, and `Some(0.0)` cuts nothing.
+    /// Finite, `0 <= m <= MAX_MAGNITUDE`. The [`crate::Monitor`] applies it where it computes the
+    /// norms; a [`crate::Detector`] fed scores directly has no norms to apply it to.
+    pub motion_floor: Option<f64>,
 }
 
 impl DetectorConfig {
@@ -119,6 +124,7 @@ impl DetectorConfig {
             reset_steps: 5,
             cooldown: 10,
             hard_retrigger: None,
+            motion_floor: None,
         }
     }
 
@@ -143,6 +149,7 @@ impl DetectorConfig {
             reset_steps: 5,
             cooldown: 10,
             hard_retrigger: Some(HardRetrigger { margin: 0.08, steps: 3 }),
+            motion_floor: None,
         }
     }
 
@@ -186,6 +193,9 @@ impl DetectorConfig {
             if hard.steps == 0 {
                 return Err(ConfigError::ZeroCount("hard_retrigger.steps"));
             }
+        }
+        if let Some(floor) = self.motion_floor {
+            bounded("motion_floor", floor)?;
         }
         if self.min_scores == 0 && !self.history.includes_current() {
             return Err(ConfigError::EmptyWindow);

@@ -3,7 +3,7 @@
 use core::fmt;
 
 use crate::config::{ConfigError, CounterRule, DetectorConfig, MAX_MAGNITUDE};
-use crate::score::Score;
+use crate::score::{Norms, Score};
 use crate::window::SortedWindow;
 
 /// The detector's mode.
@@ -45,6 +45,10 @@ pub struct Report {
     pub state: State,
     /// The step's event.
     pub event: Event,
+    /// `|Z_t - Z_{t-k}|` and `|dZ_hat|` of the score, as [`crate::Monitor::step`] computed them (the
+    /// numbers a motion floor is calibrated on); `None` before `t = k` and from [`Detector::step`],
+    /// which is given a score, not the latents.
+    pub norms: Option<Norms>,
 }
 
 /// A defined score the detector cannot take; the detector is left unchanged.
@@ -247,6 +251,7 @@ impl<const W: usize> Detector<W> {
             counter: self.counter,
             state: self.state,
             event,
+            norms: None,
         }
     }
 }

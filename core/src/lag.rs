@@ -3,7 +3,7 @@
 use core::fmt;
 use core::num::NonZeroU64;
 
-use crate::score::{Score, Undefined, deviation_score};
+use crate::score::{Deviation, Score, Undefined, deviation};
 
 /// The shapes of one monitor: prediction interval `k`, `L` latent tokens of `D` dims, `A` action dims.
 ///
@@ -241,18 +241,19 @@ impl<S: AsRef<[f32]>> LatentLag<S> {
         Self::slot(self.rings().1, self.dims, made)
     }
 
-    /// The score of the next step for the latent `current` (docs/design.md section 2): undefined before `t = k`.
+    /// The score of the next step for the latent `current` and its norms (docs/design.md section 2),
+    /// with the motion floor `motion_floor` ([`deviation`]): undefined, with no norms, before `t = k`.
     ///
     /// # Errors
     /// `current` is not `L * D` floats long.
-    pub fn score(&self, current: &[f32]) -> Result<Score, crate::ShapeError> {
+    pub fn score(&self, current: &[f32], motion_floor: Option<f64>) -> Result<Deviation, crate::ShapeError> {
         let n = self.dims.latent_len();
         if current.len() != n {
             return Err(crate::ShapeError { what: "latent", expected: n, got: current.len() });
         }
         match (self.lagged(), self.expected()) {
-            (Some(lagged), Some(expected)) => deviation_score(current, lagged, expected),
-            _ => Ok(Score::Undefined(Undefined::BeforeLag)),
+            (Some(lagged), Some(expected)) => deviation(current, lagged, expected, motion_floor),
+            _ => Ok(Deviation { score: Score::Undefined(Undefined::BeforeLag), norms: None }),
         }
     }
 

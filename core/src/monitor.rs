@@ -132,8 +132,10 @@ pub struct Guidance<'a> {
 /// of at least [`LagDims::monitor_storage_len`] floats): the lag rings, then `dZ_exp`, `dZ_dev` and the
 /// target of the guidance payload.
 ///
-/// Each [`Monitor::step`] validates `(Z_t, a_t)`, scores `Z_t` against the prediction made at `t - k`,
-/// runs the detector, asks the predictor for `dZ_hat_{t+k}` and commits; a failed step changes nothing.
+/// Each [`Monitor::step`] validates `(Z_t, a_t)`, scores `Z_t` against the prediction made at `t - k`
+/// (applying the configuration's `motion_floor`: a still step has no score), runs the detector, asks
+/// the predictor for `dZ_hat_{t+k}` and commits; a failed step changes nothing. Its report carries the
+/// score's norms `|Z_t - Z_{t-k}|` and `|dZ_hat|` from step `k` on.
 ///
 /// ```
 /// use vla_corrector_core::{DetectorConfig, Event, LagDims, Monitor, Predictor};
@@ -249,9 +251,10 @@ impl<P: Predictor, S: AsRef<[f32]> + AsMut<[f32]>, const W: usize> Monitor<P, S,
             Check::Shape(s) => StepError::Shape(s),
             Check::NonFinite(index) => StepError::NonFiniteAction { index },
         })?;
-        let score = self.lag.score(z).map_err(StepError::Shape)?;
+        let deviation = self.lag.score(z, self.detector.config().motion_floor).map_err(StepError::Shape)?;
         let mut detector = self.detector;
-        let report = detector.step(score).map_err(|e| StepError::Score(e.into()))?;
+        let mut report = detector.step(deviation.score).map_err(|e| StepError::Score(e.into()))?;
+        report.norms = deviation.norms;
 
         let (latent_slot, prediction_slot) = self.lag.staging().ok_or(StepError::Storage)?;
         latent_slot.iter_mut().zip(z).for_each(|(slot, z)| *slot = *z); // same length: checked above

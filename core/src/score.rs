@@ -29,10 +29,33 @@ pub enum Undefined {
     BeforeLag,
     /// `|dZ_real| * |dZ_hat|` is 0: no motion, or a zero prediction.
     ZeroNorm,
+    /// Stillness: a motion floor `m` is configured and both `|dZ_real| < m` and `|dZ_hat| < m`, so the
+    /// two directions are noise (docs/design.md section 2).
+    Still,
     /// `|dZ_real| * |dZ_hat|` is not finite.
     NotFinite,
     /// The host said so (for example, no latent this step).
     External,
+}
+
+/// The two norms a score comes from, both in f64 over all `L * D` numbers: what a host calibrates a
+/// motion floor on (docs/design.md section 2).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Norms {
+    /// `|u| = |Z_t - Z_{t-k}|`, the motion that happened.
+    pub motion: f64,
+    /// `|v| = |dZ_hat|`, the motion predicted at `t - k`.
+    pub prediction: f64,
+}
+
+/// A step's score together with the norms it came from (`None` where no score was computed, e.g.
+/// before `t = k`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Deviation {
+    /// `E_t`, or why it is undefined.
+    pub score: Score,
+    /// `|u|` and `|v|`.
+    pub norms: Option<Norms>,
 }
 
 /// Slices that should have one length do not.
@@ -61,11 +84,32 @@ const LANES: usize = 8;
 /// `E = 1 - dot(u, v) / (|u| |v|)` with `u = current - lagged` (in f64) and `v = predicted`, all
 /// `L * D` numbers flattened (docs/design.md section 2). Products and sums are in f64.
 ///
-/// The score is [`Score::Undefined`] when `|u| |v|` is 0 or not finite; it is not clamped.
+/// The score is [`Score::Undefined`] when `|u| |v|` is 0 or not finite; it is not clamped. This is
+/// [`deviation`] with no motion floor, without the norms.
 ///
 /// # Errors
 /// `lagged` or `predicted` differ in length from `current`.
 pub fn deviation_score(current: &[f32], lagged: &[f32], predicted: &[f32]) -> Result<Score, ShapeError> {
+    deviation(current, lagged, predicted, None).map(|d| d.score)
+}
+
+/// The score of [`deviation_score`] and the norms `|u|`, `|v|` it divides by, from one pass over the
+/// data, with an optional motion floor `m`.
+///
+/// In this order: `|u| < m` and `|v| < m` (strictly; `m` given) is [`Undefined::Still`]; then
+/// `|u| |v| = 0` is [`Undefined::ZeroNorm`]; `|u| |v|` or the dot product not finite is
+/// [`Undefined::NotFinite`]; else `E = 1 - dot / (|u| |v|)`. A NaN norm (a NaN prediction) is never
+/// under the floor, and `m = 0` cuts nothing. The norms are always reported (as computed, possibly
+/// infinite or NaN).
+///
+/// # Errors
+/// `lagged` or `predicted` differ in length from `current`.
+pub fn deviation(
+    current: &[f32],
+    lagged: &[f32],
+    predicted: &[f32],
+    motion_floor: Option<f64>,
+) -> Result<Deviation, ShapeError> {
     let n = current.len();
     for (what, got) in [("lagged latent", lagged.len()), ("prediction", predicted.len())] {
         if got != n {
@@ -94,15 +138,20 @@ pub fn deviation_score(current: &[f32], lagged: &[f32], predicted: &[f32]) -> Re
         uu[0] += u * u;
         vv[0] += v * v;
     }
-    let denom = libm::sqrt(uu.iter().sum()) * libm::sqrt(vv.iter().sum());
+    let norms = Norms { motion: libm::sqrt(uu.iter().sum()), prediction: libm::sqrt(vv.iter().sum()) };
+    let denom = norms.motion * norms.prediction;
     let dot: f64 = dot.iter().sum();
-    Ok(if denom == 0.0 {
+    let still = motion_floor.is_some_and(|m| norms.motion < m && norms.prediction < m);
+    let score = if still {
+        Score::Undefined(Undefined::Still)
+    } else if denom == 0.0 {
         Score::Undefined(Undefined::ZeroNorm)
     } else if !denom.is_finite() || !dot.is_finite() {
         Score::Undefined(Undefined::NotFinite)
     } else {
         Score::Defined(1.0 - dot / denom)
-    })
+    };
+    Ok(Deviation { score, norms: Some(norms) })
 }
 
 #[cfg(test)]
@@ -129,6 +178,28 @@ mod tests {
         let z = [0.5f32; 4];
         let p = [f32::NAN, 0.0, 0.0, 1.0];
         assert_eq!(deviation_score(&[1.0; 4], &z, &p), Ok(Score::Undefined(Undefined::NotFinite)));
+    }
+
+    #[test]
+    fn the_motion_floor_cuts_only_when_both_norms_are_under_it() {
+        // |u| = 5, |v| = 3 (exact in f64): under a floor of 6 the step is still; at 5 (|u| not
+        // strictly under) or with the floor off it is scored.
+        let (lagged, current, predicted) = ([0.0f32; 3], [3.0f32, 4.0, 0.0], [0.0f32, 0.0, 3.0]);
+        let norms = Some(Norms { motion: 5.0, prediction: 3.0 });
+        let at = |m| deviation(&current, &lagged, &predicted, m).unwrap();
+        assert_eq!(at(Some(6.0)), Deviation { score: Score::Undefined(Undefined::Still), norms });
+        assert_eq!(at(Some(5.0)), Deviation { score: Score::Defined(1.0), norms });
+        assert_eq!(at(None), at(Some(0.0)));
+        assert_eq!(at(None).score, deviation_score(&current, &lagged, &predicted).unwrap());
+        // Both zero: still under any positive floor, a zero norm without one.
+        assert_eq!(deviation(&lagged, &lagged, &lagged, Some(1e-9)).unwrap().score, Score::Undefined(Undefined::Still));
+        assert_eq!(
+            deviation(&lagged, &lagged, &lagged, Some(0.0)).unwrap().score,
+            Score::Undefined(Undefined::ZeroNorm)
+        );
+        // A NaN prediction is never under the floor.
+        let nan = [f32::NAN, 0.0, 0.0];
+        assert_eq!(deviation(&lagged, &lagged, &nan, Some(1e9)).unwrap().score, Score::Undefined(Undefined::NotFinite));
     }
 
     #[test]

@@ -1,12 +1,13 @@
 //! Replays the golden traces written by the numpy reference (`fixtures/gen_golden.py`, format in
-//! `fixtures/TRACE_FORMAT.md`) through the Rust detector and monitor, step by step.
+//! `fixtures/TRACE_FORMAT.md`) through the Rust detector and monitor, step by step; in the traces with
+//! a motion floor, the score's norms and which steps the floor cut too.
 
 use std::fs;
 use std::path::{Path, PathBuf};
 
 use vla_corrector_core::{
-    CounterRule, Detector, DetectorConfig, Event, HardRetrigger, HistoryMode, LagDims, Monitor, Predictor, Report,
-    Score, State, StepError, Undefined,
+    CounterRule, Detector, DetectorConfig, Event, HardRetrigger, HistoryMode, LagDims, Monitor, Norms, Predictor,
+    Report, Score, State, StepError, Undefined,
 };
 
 const CAPACITY: usize = 64;
@@ -53,6 +54,9 @@ struct Step {
     p: Vec<f32>,
     outcome: Outcome,
     target: Option<Vec<f32>>,
+    /// The `n` line of a trace with a motion floor: the norms (`None` before `t = k`) and whether the
+    /// floor cut the step.
+    norms: Option<(Option<Norms>, bool)>,
 }
 
 #[derive(Debug)]
@@ -80,7 +84,7 @@ fn floats(tokens: &[&str]) -> Vec<f32> {
 }
 
 fn parse_config(tokens: &[&str]) -> DetectorConfig {
-    const KEYS: [&str; 19] = [
+    const KEYS: [&str; 20] = [
         "window",
         "lambda_on",
         "lambda_off",
@@ -100,9 +104,10 @@ fn parse_config(tokens: &[&str]) -> DetectorConfig {
         "cooldown",
         "hard_margin",
         "hard_steps",
+        "motion_floor",
     ];
     let pairs: Vec<(&str, &str)> = tokens.chunks(2).map(|c| (c[0], c[1])).collect();
-    assert_eq!(pairs.len(), 19, "config line must have 19 key/value pairs: {tokens:?}");
+    assert!(matches!(pairs.len(), 19 | 20), "config line must have 19 or 20 key/value pairs: {tokens:?}");
     for (i, (key, _)) in pairs.iter().enumerate() {
         assert_eq!(*key, KEYS[i], "config key {i}");
     }
@@ -140,7 +145,14 @@ fn parse_config(tokens: &[&str]) -> DetectorConfig {
         reset_steps: u(15),
         cooldown: u(16),
         hard_retrigger: (hard_steps > 0).then(|| HardRetrigger { margin: f(17), steps: hard_steps }),
+        motion_floor: (pairs.len() == 20).then(|| f(19)),
     }
+}
+
+fn parse_norms(tokens: &[&str]) -> (Option<Norms>, bool) {
+    assert_eq!(tokens.len(), 3, "norms line: {tokens:?}");
+    let norms = (tokens[0] != "u").then(|| Norms { motion: parse_f64(tokens[0]), prediction: parse_f64(tokens[1]) });
+    (norms, tokens[2] == "still")
 }
 
 fn parse_report(tokens: &[&str]) -> Expected {
@@ -200,6 +212,7 @@ fn parse_trace(path: &Path) -> Trace {
             p: vec![],
             outcome: Outcome::Error(String::new()),
             target: None,
+            norms: None,
         };
         match line[0] {
             "s" => {
@@ -219,11 +232,17 @@ fn parse_trace(path: &Path) -> Trace {
             "r" => pending.as_mut().expect("r after input").outcome = Outcome::Report(parse_report(&line[1..])),
             "x" => pending.as_mut().expect("x after input").outcome = Outcome::Error(line[1].to_string()),
             "g" => pending.as_mut().expect("g after r").target = Some(floats(&line[1..])),
+            "n" => pending.as_mut().expect("n after r").norms = Some(parse_norms(&line[1..])),
             other => panic!("{}: unknown record {other}", path.display()),
         }
     }
     steps.extend(pending);
     assert_eq!(steps.len(), count, "{}: step count", path.display());
+    let floored = config.motion_floor.is_some();
+    for (i, step) in steps.iter().enumerate() {
+        let reported = matches!(step.outcome, Outcome::Report(_));
+        assert_eq!(step.norms.is_some(), floored && reported, "{} step {i}: n line", path.display());
+    }
     Trace { path: path.to_path_buf(), kind, preset, config, dims, steps }
 }
 
@@ -257,6 +276,24 @@ fn compare(trace: &Trace, i: usize, got: &Report, want: &Expected, tol: f64) {
     assert_eq!((got.counter, got.state, got.event), (want.counter, want.state, want.event), "{at}");
 }
 
+/// The norms within 1e-12 relative (the sums run in another order), bit for bit where the reference's
+/// norm is exactly the floor, and `Undefined::Still` exactly on the steps the reference cut.
+fn compare_norms(trace: &Trace, i: usize, got: &Report, want: Option<Norms>, still: bool) {
+    let at = format!("{} step {i}", trace.path.display());
+    match (got.norms, want) {
+        (Some(g), Some(w)) => {
+            for (g, w) in [(g.motion, w.motion), (g.prediction, w.prediction)] {
+                assert!(close(g, w, 1e-12 * w.abs()), "{at}: norm {g} vs {w}");
+                // A norm the reference puts exactly on the floor (exact latents) is exact here too.
+                assert!(trace.config.motion_floor != Some(w) || g == w, "{at}: norm {g} vs {w} on the floor");
+            }
+        }
+        (None, None) => {}
+        (g, w) => panic!("{at}: norms {g:?} vs {w:?}"),
+    }
+    assert_eq!(got.score == Score::Undefined(Undefined::Still), still, "{at}: still");
+}
+
 fn check_preset(trace: &Trace) {
     match trace.preset.as_str() {
         "paper" => assert_eq!(trace.config, DetectorConfig::paper(), "{}", trace.path.display()),
@@ -288,7 +325,7 @@ fn detector_traces_match_the_numpy_reference() {
 #[test]
 fn monitor_traces_match_the_numpy_reference() {
     let all = traces("monitor");
-    let mut guided = 0;
+    let (mut guided, mut floored) = (0, 0);
     for trace in &all {
         check_preset(trace);
         let dims = trace.dims.expect("monitor dims");
@@ -300,7 +337,13 @@ fn monitor_traces_match_the_numpy_reference() {
             let before = monitor.steps();
             let result = monitor.step(&step.z, &step.a);
             match (&step.outcome, result) {
-                (Outcome::Report(want), Ok(got)) => compare(trace, i, &got, want, 1e-9),
+                (Outcome::Report(want), Ok(got)) => {
+                    compare(trace, i, &got, want, 1e-9);
+                    if let Some((norms, still)) = step.norms {
+                        compare_norms(trace, i, &got, norms, still);
+                        floored += 1;
+                    }
+                }
                 (Outcome::Error(kind), Err(err)) => {
                     let matches = matches!(
                         (kind.as_str(), &err),
@@ -333,4 +376,5 @@ fn monitor_traces_match_the_numpy_reference() {
         }
     }
     assert!(guided > 0, "no monitor trace exercised the guidance payload");
+    assert!(floored > 0, "no monitor trace has a motion floor");
 }

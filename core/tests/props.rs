@@ -1,13 +1,16 @@
-//! Property tests of the detector state machine and the monitor (docs/design.md section 3 invariants).
+//! Property tests of the detector state machine and the monitor (docs/design.md section 3 invariants),
+//! and of the motion floor (docs/design.md section 2).
 //!
-//! Every property runs `PROPTEST_CASES` cases (10,000 unless the variable says otherwise).
+//! Every property runs `PROPTEST_CASES` cases (10,000 unless the variable says otherwise), except the
+//! motion-floor properties over whole monitor episodes, which run a quarter of them (they run up to three
+//! monitors per case; a quarter keeps them within the suite's time budget).
 
 use proptest::prelude::*;
 use proptest::test_runner::Config;
 
 use vla_corrector_core::{
-    CounterRule, Detector, DetectorConfig, Event, HardRetrigger, HistoryMode, LagDims, Monitor, Predictor, Report,
-    Score, State, Undefined,
+    CounterRule, Detector, DetectorConfig, Event, HardRetrigger, HistoryMode, LagDims, MAX_MAGNITUDE, Monitor,
+    Predictor, Report, Score, State, Undefined, deviation,
 };
 
 const W: usize = 32;
@@ -15,6 +18,12 @@ const W: usize = 32;
 fn cases() -> Config {
     let cases = std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(10_000);
     Config { cases, failure_persistence: None, ..Config::default() }
+}
+
+/// A quarter of [`cases`], at least one: the motion-floor properties' episodes are whole monitor runs.
+fn floor_cases() -> Config {
+    let all = cases();
+    Config { cases: (all.cases / 4).max(1), ..all }
 }
 
 /// Valid configurations over the whole option space.
@@ -55,6 +64,7 @@ fn valid_config() -> impl Strategy<Value = DetectorConfig> {
                 reset_steps,
                 cooldown,
                 hard_retrigger: hard.map(|(margin, steps)| HardRetrigger { margin, steps }),
+                motion_floor: None,
             }
         },
     )
@@ -198,6 +208,7 @@ proptest! {
             reset_steps: counts[2],
             cooldown: counts[3],
             hard_retrigger: hard.then_some(HardRetrigger { margin: numbers[0], steps: counts[3] }),
+            motion_floor: hard.then_some(numbers[5]),
         };
         if let Ok(mut d) = Detector::<W>::new(config) {
             prop_assert!(config.validate(W).is_ok());
@@ -225,6 +236,142 @@ proptest! {
             prop_assert_eq!(tested.steps(), twin.steps());
             prop_assert_eq!(tested.guidance().map(|g| g.target.to_vec()), twin.guidance().map(|g| g.target.to_vec()));
         }
+    }
+}
+
+/// The monitor of the motion-floor properties: `k = 2`, `L = 2`, `D = 3`, and the action is the
+/// prediction ([`Echo`]), so a step is `(Z_t, dZ_hat for t + k)`.
+const FLOOR_DIMS: (usize, usize, usize) = (2, 2, 3);
+
+/// Episodes with still stretches: each step's motion and prediction are noise of scale 1 or, for
+/// a still arm (independently for the motion and the prediction, mostly together), 1e-3 or 0.
+fn still_episode() -> impl Strategy<Value = Vec<(Vec<f32>, Vec<f32>)>> {
+    let scale = || prop_oneof![3 => Just(1.0f32), 2 => Just(1e-3f32), 1 => Just(0.0f32)];
+    let step = (
+        scale(),
+        any::<bool>(),
+        scale(),
+        proptest::array::uniform6(-1.0..1.0f32),
+        proptest::array::uniform6(-1.0..1.0f32),
+    );
+    proptest::collection::vec(step, 0..60).prop_map(|steps| {
+        let mut z = [0.5f32; 6];
+        steps
+            .into_iter()
+            .map(|(motion, together, prediction, dz, dp)| {
+                let prediction = if together { motion } else { prediction };
+                z.iter_mut().zip(dz).for_each(|(z, d)| *z += motion * d);
+                (z.to_vec(), dp.iter().map(|d| prediction * d).collect())
+            })
+            .collect()
+    })
+}
+
+/// Floors around the norms of [`still_episode`]: 0, the still scale, the moving scale.
+fn motion_floor() -> impl Strategy<Value = f64> {
+    prop_oneof![Just(0.0), 0.0..0.01f64, 0.0..3.0f64]
+}
+
+/// A predictor that returns the action: the test chooses every prediction.
+struct Echo;
+
+impl Predictor for Echo {
+    type Error = core::convert::Infallible;
+
+    fn predict(&mut self, _z: &[f32], a: &[f32], out: &mut [f32]) -> Result<(), Self::Error> {
+        out.copy_from_slice(a);
+        Ok(())
+    }
+}
+
+/// The reports of a monitor with `config` over `episode`, and after each step its detector's state
+/// (as its exact `Debug` text: every float round-trips).
+fn run_monitor(config: DetectorConfig, episode: &[(Vec<f32>, Vec<f32>)]) -> Vec<(Report, String)> {
+    let (k, tokens, dim) = FLOOR_DIMS;
+    let dims = LagDims::new(k, tokens, dim, tokens * dim).unwrap();
+    let mut monitor = Monitor::<_, _, W>::new(dims, config, Echo, vec![0.0; dims.monitor_storage_len()]).unwrap();
+    episode
+        .iter()
+        .map(|(z, p)| {
+            let report = monitor.step(z, p).expect("finite inputs of the right length");
+            (report, format!("{:?}", monitor.detector()))
+        })
+        .collect()
+}
+
+proptest! {
+    #![proptest_config(floor_cases())]
+
+    #[test]
+    fn motion_floor_none_is_the_plain_score(config in valid_config(), episode in still_episode()) {
+        // The monitor without a floor is the f64 score of docs/design.md section 2 fed to a detector,
+        // bit for bit, with the norms that score divides by.
+        let k = FLOOR_DIMS.0;
+        let mut detector = Detector::<W>::new(config).unwrap();
+        for (t, (report, _)) in run_monitor(config, &episode).into_iter().enumerate() {
+            let want = match t.checked_sub(k) {
+                Some(s) => deviation(&episode[t].0, &episode[s].0, &episode[s].1, None).unwrap(),
+                None => vla_corrector_core::Deviation { score: Score::Undefined(Undefined::BeforeLag), norms: None },
+            };
+            prop_assert_eq!(report.norms, want.norms);
+            let plain = vla_corrector_core::deviation_score(&episode[t].0, &episode[t.max(k) - k].0, &episode[t.max(k) - k].1);
+            if t >= k {
+                prop_assert_eq!(Ok(want.score), plain);
+            }
+            prop_assert_eq!(Report { norms: None, ..report }, detector.step(want.score).unwrap());
+        }
+    }
+
+    #[test]
+    fn motion_floor_zero_is_no_floor(config in valid_config(), episode in still_episode()) {
+        // The reports, not the states: a detector's state holds its configuration.
+        let reports = |c| run_monitor(c, &episode).into_iter().map(|(r, _)| r).collect::<Vec<_>>();
+        prop_assert_eq!(reports(DetectorConfig { motion_floor: Some(0.0), ..config }), reports(config));
+    }
+
+    #[test]
+    fn still_steps_change_no_detector_state(config in valid_config(), floor in motion_floor(), episode in still_episode()) {
+        // A step is still exactly when both norms are under the floor; it leaves the detector as it
+        // was, so the floored monitor is the plain one's scores with the still steps undefined.
+        let with_floor = DetectorConfig { motion_floor: Some(floor), ..config };
+        let floored = run_monitor(with_floor, &episode);
+        let plain = run_monitor(config, &episode);
+        let mut detector = Detector::<W>::new(config).unwrap();
+        let mut before = format!("{:?}", Detector::<W>::new(with_floor).unwrap());
+        for ((got, state), (bare, _)) in floored.iter().zip(&plain) {
+            let still = got.norms.is_some_and(|n| n.motion < floor && n.prediction < floor);
+            prop_assert_eq!(got.score == Score::Undefined(Undefined::Still), still);
+            prop_assert_eq!(got.norms, bare.norms);
+            if still {
+                prop_assert_eq!(state, &before);
+            }
+            let score = if still { Score::Undefined(Undefined::Still) } else { bare.score };
+            prop_assert_eq!(Report { norms: None, ..*got }, detector.step(score).unwrap());
+            before.clone_from(state);
+        }
+    }
+
+    #[test]
+    fn a_higher_floor_never_scores_what_a_lower_one_cuts(
+        config in valid_config(), a in motion_floor(), b in motion_floor(), episode in still_episode()
+    ) {
+        let (low, high) = (a.min(b), a.max(b));
+        let at = |m: f64| run_monitor(DetectorConfig { motion_floor: Some(m), ..config }, &episode);
+        for ((l, _), (h, _)) in at(low).iter().zip(&at(high)) {
+            if let Score::Defined(v) = h.score {
+                prop_assert_eq!(l.score, Score::Defined(v));
+            }
+            if l.score == Score::Undefined(Undefined::Still) {
+                prop_assert_eq!(h.score, Score::Undefined(Undefined::Still));
+            }
+        }
+    }
+
+    #[test]
+    fn motion_floor_is_validated(m in prop_oneof![any::<f64>(), 0.0..10.0f64, Just(f64::NAN), Just(f64::INFINITY), Just(1e101)]) {
+        let config = DetectorConfig { motion_floor: Some(m), ..DetectorConfig::paper() };
+        prop_assert_eq!(config.validate(W).is_ok(), m.is_finite() && (0.0..=MAX_MAGNITUDE).contains(&m));
+        prop_assert_eq!(Detector::<W>::new(config).is_ok(), config.validate(W).is_ok());
     }
 }
 
