@@ -13,10 +13,11 @@
 //! interrupt event cut off after the last report is not expected).
 
 use std::collections::BTreeMap;
-use std::fmt;
+use std::fmt::{self, Write};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 use tracing::info;
 use vla_corrector_core::LagDims;
 
@@ -36,6 +37,19 @@ pub enum ModelSpec {
     ActionTiled(f32),
 }
 
+impl ModelSpec {
+    /// A corrector's [`corrector_sha256`]; `None` for other models.
+    ///
+    /// # Errors
+    /// A corrector file cannot be read.
+    pub fn sha256(&self) -> Result<Option<BTreeMap<String, String>>, ReplayError> {
+        match self {
+            Self::Corrector(dir) => corrector_sha256(dir).map(Some),
+            Self::ActionTiled(_) => Ok(None),
+        }
+    }
+}
+
 /// Everything that decides a run's reports; stored in every recording.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -50,8 +64,14 @@ pub struct RunSettings {
     pub action: usize,
     /// The detector, every option spelled out.
     pub detector: DetectorSettings,
-    /// The model.
+    /// The model (a corrector folder's path as it was given).
     pub model: ModelSpec,
+    /// The SHA-256 (hex) of each of the corrector's files ([`CORRECTOR_FILES`]), as `sha256sum`
+    /// prints it: which model made a recording, wherever the folder is now. A replay with the
+    /// recorded corrector refuses a folder whose files differ. Absent for other models and in
+    /// recordings made before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub corrector_sha256: Option<BTreeMap<String, String>>,
     /// Pending messages kept per input.
     pub max_pending: usize,
     /// The pending horizon in seconds ([`Engine::with_max_ahead`]); absent in recordings made
@@ -108,6 +128,7 @@ impl RunSettings {
             Some(v) => Ok(v),
             None => Ok(from),
         };
+        let corrector_sha256 = spec.sha256()?;
         let settings = Self {
             k: config.k.unwrap_or(k_step),
             tokens: config.tokens,
@@ -115,6 +136,7 @@ impl RunSettings {
             action: pick("action", config.action, action_dim)?,
             detector: DetectorSettings::explicit(&config.detector.resolve()),
             model: spec,
+            corrector_sha256,
             max_pending: config.max_pending,
             max_ahead: config.max_ahead.get(),
         };
@@ -169,6 +191,29 @@ impl RunSettings {
     }
 }
 
+/// The files of a corrector folder that decide its predictions.
+pub const CORRECTOR_FILES: [&str; 2] = ["config.json", "model.safetensors"];
+
+/// The SHA-256 (lowercase hex) of each of [`CORRECTOR_FILES`] in `dir`.
+///
+/// # Errors
+/// A file cannot be read.
+pub fn corrector_sha256(dir: &Path) -> Result<BTreeMap<String, String>, ReplayError> {
+    CORRECTOR_FILES
+        .iter()
+        .map(|name| {
+            let path = dir.join(name);
+            let bytes = std::fs::read(&path)
+                .map_err(|e| ReplayError::Settings(format!("corrector {}: {e}", path.display())))?;
+            let hex = Sha256::digest(&bytes).iter().fold(String::with_capacity(64), |mut s, b| {
+                let _ = write!(s, "{b:02x}");
+                s
+            });
+            Ok(((*name).to_string(), hex))
+        })
+        .collect()
+}
+
 /// What to change for a replay.
 #[derive(Clone, Debug, Default)]
 pub struct ReplayOptions {
@@ -210,18 +255,38 @@ pub fn replay(input: &Path, options: &ReplayOptions) -> Result<ReplayOutcome, Re
     replay_recording(&recording, options)
 }
 
-/// [`replay`] on a recording already read.
-///
-/// # Errors
-/// As [`replay`].
-pub fn replay_recording(recording: &Recording, options: &ReplayOptions) -> Result<ReplayOutcome, ReplayError> {
+/// The recorded settings with `options` applied; with the recorded corrector, its files must have
+/// the recorded hashes.
+fn replay_settings(recording: &Recording, options: &ReplayOptions) -> Result<RunSettings, ReplayError> {
     let mut settings = RunSettings::from_info(&recording.info)?;
     if let Some(d) = &options.detector {
         settings.detector = DetectorSettings::explicit(&d.resolve());
     }
     if let Some(m) = &options.model {
         settings.model = m.clone();
+        settings.corrector_sha256 = m.sha256()?;
+    } else if let (ModelSpec::Corrector(dir), Some(recorded)) = (&settings.model, &settings.corrector_sha256) {
+        let now = corrector_sha256(dir)?;
+        for (name, hash) in recorded {
+            if now.get(name) != Some(hash) {
+                return Err(ReplayError::Settings(format!(
+                    "the corrector at {} is not the one the recording was made with: its {name} has sha256 {}, the \
+                     recording's {hash} (pass --corrector to replay with it anyway)",
+                    dir.display(),
+                    now.get(name).map_or("(missing)", String::as_str)
+                )));
+            }
+        }
     }
+    Ok(settings)
+}
+
+/// [`replay`] on a recording already read.
+///
+/// # Errors
+/// As [`replay`].
+pub fn replay_recording(recording: &Recording, options: &ReplayOptions) -> Result<ReplayOutcome, ReplayError> {
+    let settings = replay_settings(recording, options)?;
     let mut engine = settings.engine(settings.load_model()?)?;
     let mut recorder = match &options.output {
         Some(path) => {

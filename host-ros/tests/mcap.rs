@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use vla_corrector_core::LagDims;
 use vla_corrector_ros::cdr;
-use vla_corrector_ros::config::{DetectorSettings, Preset, Record, Topics};
+use vla_corrector_ros::config::{DetectorSettings, NodeConfig, Preset, Record, Topics};
 use vla_corrector_ros::engine::{Engine, Model};
 use vla_corrector_ros::mcap_io::{Kind, Recorder, read_recording, read_recording_bytes, recover};
 use vla_corrector_ros::msg::{ExecutedAction, Header, LatentFrame, StepReport, Time};
@@ -114,6 +114,7 @@ fn a_corrector_recording_with_bad_inputs_replays_exactly() {
         action: 7,
         detector: DetectorSettings::explicit(&DetectorSettings::default().resolve()),
         model: ModelSpec::Corrector(corrector.clone()),
+        corrector_sha256: None,
         max_pending: 8,
         max_ahead: Some(10.0),
     };
@@ -388,6 +389,51 @@ fn a_recording_cut_anywhere_replays_its_reported_steps_and_recovers_into_a_file_
         assert_eq!(v["profile"], "ros2");
         assert!(v["metadata"]["vla_corrector"]["settings"].as_str().unwrap().contains("detector"));
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_settings_name_the_corrector_by_its_path_as_given_and_its_content() {
+    // The path as given (relative here: the tests run in host-ros/), not made absolute.
+    let given = PathBuf::from("../fixtures/golden/corrector/tiny");
+    let config = NodeConfig { corrector: Some(given.clone()), tokens: 4, ..NodeConfig::default() };
+    let (settings, _) = RunSettings::from_node(&config).unwrap();
+    assert_eq!(settings.model, ModelSpec::Corrector(given.clone()));
+    let yaml = settings.to_info(&[]).unwrap().remove("settings").unwrap();
+    assert!(yaml.contains("model: !corrector ../fixtures/golden/corrector/tiny\n"), "{yaml}");
+    // Each file's SHA-256, as coreutils' sha256sum computes it.
+    let hashes = settings.corrector_sha256.clone().expect("no corrector hashes");
+    for file in ["config.json", "model.safetensors"] {
+        let out = Command::new("sha256sum").arg(given.join(file)).output().unwrap();
+        let hex = String::from_utf8(out.stdout).unwrap().split_whitespace().next().unwrap().to_string();
+        assert_eq!(hashes.get(file), Some(&hex), "{file}");
+        assert!(yaml.contains(&hex), "{yaml}");
+    }
+    assert_eq!(hashes.len(), 2);
+
+    // A recording made with a copy of it replays; once the copy's weights change, the replay with
+    // the recorded settings refuses, naming the file.
+    let dir = common::temp_dir("hash");
+    let copy = dir.join("corrector");
+    std::fs::create_dir_all(&copy).unwrap();
+    for file in ["config.json", "model.safetensors"] {
+        std::fs::copy(given.join(file), copy.join(file)).unwrap();
+    }
+    let (settings, _) =
+        RunSettings::from_node(&NodeConfig { corrector: Some(copy.clone()), tokens: 4, ..NodeConfig::default() })
+            .unwrap();
+    let path = dir.join("made.mcap");
+    Recorder::create(&path, &Topics::default(), &Record::default(), &settings.to_info(&[]).unwrap())
+        .unwrap()
+        .finish()
+        .unwrap();
+    assert!(replay(&path, &ReplayOptions::default()).unwrap().identical);
+    let mut weights = std::fs::read(copy.join("model.safetensors")).unwrap();
+    let last = weights.len() - 1;
+    weights[last] ^= 1;
+    std::fs::write(copy.join("model.safetensors"), weights).unwrap();
+    let e = replay(&path, &ReplayOptions::default()).unwrap_err().to_string();
+    assert!(e.contains("model.safetensors") && e.contains("sha256"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -241,6 +241,7 @@ fn run(command: Command) -> Result<(), String> {
                     &DetectorSettings { preset: Preset::ReferenceEval, ..DetectorSettings::default() }.resolve(),
                 ),
                 model: ModelSpec::ActionTiled(gain),
+                corrector_sha256: None,
                 max_pending: 64,
                 max_ahead: Some(10.0),
             };
