@@ -182,6 +182,13 @@ fn c_program_replays_every_golden_trace() {
     let guided: u64 =
         stdout.lines().filter_map(|l| l.split(", ").nth(1)?.split_whitespace().next()?.parse::<u64>().ok()).sum();
     assert!(guided > 0, "the C program checked no guidance payload:\n{stdout}");
+    let normed: u64 =
+        stdout.lines().filter_map(|l| l.split(", ").nth(2)?.split_whitespace().next()?.parse::<u64>().ok()).sum();
+    assert!(normed > 0, "the C program checked no motion norms:\n{stdout}");
+    assert!(
+        stdout.contains("motion_floor rules hold"),
+        "the C program did not check the motion floor's rules:\n{stdout}"
+    );
 }
 
 /// The C block of README.md after `<!-- readme-c-example -->`, as a user would paste it.

@@ -59,7 +59,11 @@ static int replay_predict(void *ctx, const float *z, size_t z_len, const float *
     return 0;
 }
 
+/* Whether the config line just parsed has the key motion_floor (then every report has an `n` line). */
+static int floor_key;
+
 static void parse_config(VlacConfig *c) {
+    floor_key = 0;
     for (size_t i = 1; i + 1 < ntok; i += 2) {
         const char *k = tok[i], *v = tok[i + 1];
         if (!strcmp(k, "window")) c->window = (uint32_t)num(v);
@@ -82,6 +86,7 @@ static void parse_config(VlacConfig *c) {
         else if (!strcmp(k, "cooldown")) c->cooldown = (uint32_t)num(v);
         else if (!strcmp(k, "hard_margin")) c->hard_margin = num(v);
         else if (!strcmp(k, "hard_steps")) c->hard_steps = (uint32_t)num(v);
+        else if (!strcmp(k, "motion_floor")) c->motion_floor = num(v), floor_key = 1;
         else {
             fprintf(stderr, "unknown config key %s\n", k);
             exit(2);
@@ -97,7 +102,8 @@ static int same_config(const VlacConfig *a, const VlacConfig *b) {
            a->clip_history_in_alert == b->clip_history_in_alert && a->counter_rule == b->counter_rule &&
            a->trigger_margin == b->trigger_margin && a->patience == b->patience &&
            a->jump_trigger == b->jump_trigger && a->reset_steps == b->reset_steps && a->cooldown == b->cooldown &&
-           a->hard_steps == b->hard_steps && (a->hard_steps == 0 || a->hard_margin == b->hard_margin);
+           a->hard_steps == b->hard_steps && (a->hard_steps == 0 || a->hard_margin == b->hard_margin) &&
+           a->motion_floor == b->motion_floor;
 }
 
 static const char *state_name(VlacState s) {
@@ -122,6 +128,21 @@ static int check_report(const VlacReport *r, double tol, const char *where, long
     return ok;
 }
 
+/* Compares the norms of a report with the `n` line in tok (within tol relative; `u u` = none computed) and
+ * the still kind with its third token. Returns 1 when they agree. */
+static int check_norms(const VlacReport *r, const char *where, long step) {
+    int none = !strcmp(tok[1], "u");
+    int still = !strcmp(tok[3], "still");
+    int ok = none ? isnan(r->motion_norm) && isnan(r->prediction_norm)
+                  : same(r->motion_norm, num(tok[1]), 1e-12 * fabs(num(tok[1]))) &&
+                        same(r->prediction_norm, num(tok[2]), 1e-12 * fabs(num(tok[2])));
+    ok = ok && (r->score_kind == VLAC_SCORE_STILL) == still;
+    if (!ok)
+        fprintf(stderr, "%s step %ld: got norms %.17g %.17g kind %d; want %s %s %s\n", where, step, r->motion_norm,
+                r->prediction_norm, (int)r->score_kind, tok[1], tok[2], tok[3]);
+    return ok;
+}
+
 static float *floats(size_t *len) {
     float *v = malloc((ntok - 1) * sizeof(float) + 1);
     for (size_t i = 1; i < ntok; i++) v[i - 1] = (float)num(tok[i]);
@@ -137,7 +158,7 @@ static int replay(const char *path) {
         return 1;
     }
     int monitor_kind = 0, failures = 0;
-    long steps = 0, step = 0, guided = 0;
+    long steps = 0, step = 0, guided = 0, normed = 0, reported = 0;
     size_t k = 0, tokens = 0, dim = 0, action = 0;
     VlacConfig cfg;
     memset(&cfg, 0, sizeof cfg);
@@ -214,6 +235,7 @@ static int replay(const char *path) {
                     failures++;
                 } else {
                     failures += !check_report(&r, monitor_kind ? 1e-9 : 1e-12, path, step);
+                    reported++;
                 }
             } else {
                 VlacStatus expected = !strcmp(tok[1], "nonfinite_latent")   ? VLAC_ERR_NONFINITE_LATENT
@@ -225,6 +247,9 @@ static int replay(const char *path) {
                 }
             }
             step++;
+        } else if (kind == 'n') {
+            failures += !check_norms(&r, path, step - 1);
+            normed++;
         } else if (kind == 'g') {
             VlacGuidance g;
             size_t len;
@@ -252,7 +277,39 @@ static int replay(const char *path) {
     }
     free(z), free(a), free(p), free(storage);
     fclose(f);
-    printf("%s %s: %ld steps, %ld guidance payloads\n", failures ? "FAIL" : "ok  ", path, step, guided);
+    if (floor_key && normed != reported) {
+        fprintf(stderr, "%s: %ld norms lines for %ld reports of a trace with a motion floor\n", path, normed, reported);
+        failures++;
+    }
+    printf("%s %s: %ld steps, %ld guidance payloads, %ld norms\n", failures ? "FAIL" : "ok  ", path, step, guided,
+           normed);
+    return failures;
+}
+
+/* The motion floor through the C ABI: off (0) in both presets; NaN, infinite or negative is a config error;
+ * 0 and a positive floor are accepted. Returns the number of rules broken. */
+static int check_motion_floor_rules(void) {
+    alignas(64) static unsigned char mem[1 << 16];
+    VlacDetector *det;
+    VlacConfig paper, reval;
+    vlac_config_paper(&paper);
+    vlac_config_reference_eval(&reval);
+    int failures = (paper.motion_floor != 0.0) + (reval.motion_floor != 0.0);
+    const struct {
+        double floor;
+        VlacStatus status;
+    } cases[] = {{-1e-9, VLAC_ERR_CONFIG}, {NAN, VLAC_ERR_CONFIG}, {INFINITY, VLAC_ERR_CONFIG},
+                 {1e101, VLAC_ERR_CONFIG}, {0.0, VLAC_OK}, {0.25, VLAC_OK}, {1e100, VLAC_OK}};
+    for (size_t i = 0; i < sizeof cases / sizeof cases[0]; i++) {
+        VlacConfig c = paper;
+        c.motion_floor = cases[i].floor;
+        VlacStatus st = vlac_detector_init(mem, sizeof mem, &c, &det);
+        if (st != cases[i].status) {
+            fprintf(stderr, "motion_floor %g: %s\n", cases[i].floor, vlac_status_message(st));
+            failures++;
+        }
+    }
+    if (!failures) printf("motion_floor rules hold\n");
     return failures;
 }
 
@@ -261,7 +318,7 @@ int main(int argc, char **argv) {
         fprintf(stderr, "usage: %s TRACE...\n", argv[0]);
         return 2;
     }
-    int failures = 0;
+    int failures = check_motion_floor_rules();
     for (int i = 1; i < argc; i++) failures += replay(argv[i]);
     printf("%d traces, %s\n", argc - 1, failures ? "FAILED" : "all steps match");
     return failures ? 1 : 0;

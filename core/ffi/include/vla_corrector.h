@@ -58,6 +58,8 @@ typedef enum VlacScoreKind {
   VLAC_SCORE_NOT_FINITE = 3,
   // The caller passed no score.
   VLAC_SCORE_EXTERNAL = 4,
+  // Stillness: both norms are under the configured `motion_floor`.
+  VLAC_SCORE_STILL = 5,
 } VlacScoreKind;
 
 // Detector state.
@@ -127,6 +129,9 @@ typedef struct VlacConfig {
   double hard_margin;
   // Hard retrigger steps; 0 = off.
   uint32_t hard_steps;
+  // Motion floor `m`: a monitor step whose `motion_norm` and `prediction_norm` are both `< m` has
+  // no score (`VLAC_SCORE_STILL`); finite, `>= 0`; 0 = off (cuts nothing), the presets' value.
+  double motion_floor;
 } VlacConfig;
 
 // What a step decided.
@@ -147,6 +152,10 @@ typedef struct VlacReport {
   enum VlacState state;
   // The step's event.
   enum VlacEvent event;
+  // `|Z_t - Z_{t-k}|` of the score (monitor steps from `t = k` on); NaN when none was computed.
+  double motion_norm;
+  // `|dZ_hat|` of the score (monitor steps from `t = k` on); NaN when none was computed.
+  double prediction_norm;
 } VlacReport;
 
 // The predictor callback: write `M(z, a)` (`out_len = L * D` floats) and return 0, or return non-zero

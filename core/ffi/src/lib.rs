@@ -110,6 +110,8 @@ pub enum VlacScoreKind {
     VlacScoreNotFinite = 3,
     /// The caller passed no score.
     VlacScoreExternal = 4,
+    /// Stillness: both norms are under the configured `motion_floor`.
+    VlacScoreStill = 5,
 }
 
 /// Every detector option of docs/design.md section 3. Fill it with `vlac_config_paper` or
@@ -155,6 +157,9 @@ pub struct VlacConfig {
     pub hard_margin: f64,
     /// Hard retrigger steps; 0 = off.
     pub hard_steps: u32,
+    /// Motion floor `m`: a monitor step whose `motion_norm` and `prediction_norm` are both `< m` has
+    /// no score (`VLAC_SCORE_STILL`); finite, `>= 0`; 0 = off (cuts nothing), the presets' value.
+    pub motion_floor: f64,
 }
 
 /// What a step decided.
@@ -177,6 +182,10 @@ pub struct VlacReport {
     pub state: VlacState,
     /// The step's event.
     pub event: VlacEvent,
+    /// `|Z_t - Z_{t-k}|` of the score (monitor steps from `t = k` on); NaN when none was computed.
+    pub motion_norm: f64,
+    /// `|dZ_hat|` of the score (monitor steps from `t = k` on); NaN when none was computed.
+    pub prediction_norm: f64,
 }
 
 /// The Online Gradient Guidance payload after an Interrupt; the pointers stay valid until the next
@@ -266,6 +275,8 @@ fn to_config(c: &VlacConfig) -> Result<DetectorConfig, VlacStatus> {
         reset_steps: c.reset_steps,
         cooldown: c.cooldown,
         hard_retrigger,
+        // 0 cuts nothing (`|u| < 0` never holds): it is the floor off.
+        motion_floor: (c.motion_floor != 0.0).then_some(c.motion_floor),
     };
     config.validate(CAPACITY).map_err(|_| VlacStatus::VlacErrConfig)?;
     Ok(config)
@@ -296,6 +307,7 @@ fn from_config(c: &DetectorConfig) -> VlacConfig {
         cooldown: c.cooldown,
         hard_margin: c.hard_retrigger.map_or(f64::INFINITY, |h| h.margin),
         hard_steps: c.hard_retrigger.map_or(0, |h| h.steps),
+        motion_floor: c.motion_floor.unwrap_or(0.0),
     }
 }
 
@@ -306,6 +318,7 @@ fn to_report(r: &Report) -> VlacReport {
         Score::Undefined(Undefined::ZeroNorm) => (VlacScoreKind::VlacScoreZeroNorm, f64::NAN),
         Score::Undefined(Undefined::NotFinite) => (VlacScoreKind::VlacScoreNotFinite, f64::NAN),
         Score::Undefined(Undefined::External) => (VlacScoreKind::VlacScoreExternal, f64::NAN),
+        Score::Undefined(Undefined::Still) => (VlacScoreKind::VlacScoreStill, f64::NAN),
     };
     VlacReport {
         score_kind,
@@ -324,6 +337,8 @@ fn to_report(r: &Report) -> VlacReport {
             Event::Interrupt => VlacEvent::VlacEventInterrupt,
             Event::Recovered => VlacEvent::VlacEventRecovered,
         },
+        motion_norm: r.norms.map_or(f64::NAN, |n| n.motion),
+        prediction_norm: r.norms.map_or(f64::NAN, |n| n.prediction),
     }
 }
 
