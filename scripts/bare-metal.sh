@@ -23,68 +23,7 @@ target=thumbv7em-none-eabihf
 symbol=vla_bare_metal_error_a_panic_path_is_reachable
 qemu_dir=target/qemu
 
-# apt's plan for installing qemu-system-arm without recommends (a simulation: it changes nothing).
-apt_plan() {
-  apt-get -s install --no-install-recommends qemu-system-arm
-}
-
-# The lines of an apt plan that touch an installed package: a removal, or an "Inst" of a package that is
-# installed already (apt writes its installed version in brackets: an upgrade or a downgrade).
-plan_changes() {
-  grep -E '^(Remv |Inst [^ ]+ \[)' <<<"$1" || true
-}
-
-# Installs qemu-system-arm through apt (as root) after printing apt's plan, which must only add packages.
-# Returns 1, saying why, when the plan changes an installed package: the caller then unpacks a copy.
-install_system_qemu() {
-  local plan changes
-  plan=$(apt_plan)
-  echo "apt's plan (apt-get -s install --no-install-recommends qemu-system-arm):"
-  grep -E '^(Inst|Remv) ' <<<"$plan" | sed 's/^/  /'
-  changes=$(plan_changes "$plan")
-  if [[ -n $changes ]]; then
-    echo "refusing to install qemu-system-arm system-wide: apt would change installed packages:"
-    sed 's/^/  /' <<<"$changes"
-    return 1
-  fi
-  DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends --no-remove qemu-system-arm
-}
-
-# Writes $qemu_dir/bin/qemu-system-arm: runs the binary unpacked under the absolute root $1 with the
-# libraries unpacked beside it (every directory there that holds a shared object).
-write_qemu_wrapper() {
-  local root=$1 libs
-  libs=$(find "$root" -name '*.so*' -printf '%h\n' | sort -u | paste -sd:)
-  {
-    echo '#!/bin/sh'
-    echo '# qemu-system-arm as scripts/bare-metal.sh unpacked it, with the libraries it brought along.'
-    echo "LD_LIBRARY_PATH=\"$libs\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}\" exec \"$root/usr/bin/qemu-system-arm\" \"\$@\""
-  } >"$qemu_dir/bin/qemu-system-arm"
-  chmod +x "$qemu_dir/bin/qemu-system-arm"
-}
-
-# Downloads the packages apt's plan would install (`apt-get download`, no root needed) and unpacks them
-# under $qemu_dir/root with a wrapper in $qemu_dir/bin: no package is installed, removed or upgraded.
-unpack_private_qemu() {
-  local plan packages deb
-  plan=$(apt_plan)
-  # "Inst name (version ...)", or "Inst name [installed] (version ...)" for an upgrade.
-  packages=$(awk '/^Inst /{ v = ($3 ~ /^\[/) ? $4 : $3; print $2 "=" substr(v, 2) }' <<<"$plan")
-  if [[ -z $packages ]]; then
-    echo "error: apt's plan for qemu-system-arm installs nothing, so there is nothing to unpack:" >&2
-    echo "$plan" >&2
-    exit 1
-  fi
-  echo "downloading into $qemu_dir/debs and unpacking into $qemu_dir/root (nothing is installed):" $packages
-  rm -rf "$qemu_dir"
-  mkdir -p "$qemu_dir/debs" "$qemu_dir/root" "$qemu_dir/bin"
-  # shellcheck disable=SC2086  # one word per package
-  (cd "$qemu_dir/debs" && apt-get download $packages)
-  for deb in "$qemu_dir"/debs/*.deb; do
-    dpkg-deb -x "$deb" "$qemu_dir/root"
-  done
-  write_qemu_wrapper "$(cd "$qemu_dir/root" && pwd)"
-}
+source scripts/lib/system-packages.sh
 
 # Finds qemu-system-arm (on PATH, or unpacked by an earlier run) and puts it on PATH. When it is missing:
 # provides it if CI=true or VLAC_INSTALL_SYSTEM=1 (system-wide as root when apt only adds packages, else
@@ -107,11 +46,12 @@ provide_qemu() {
   if [[ $(id -u) -eq 0 ]]; then
     echo "qemu-system-arm is missing: apt-get update, then apt's plan"
     apt-get update
-    if install_system_qemu; then
+    if sp_install_adding_only qemu-system-arm; then
       return
     fi
   fi
-  unpack_private_qemu
+  sp_unpack "$qemu_dir" qemu-system-arm
+  sp_wrapper "$qemu_dir" qemu-system-arm
   PATH=$(cd "$qemu_dir/bin" && pwd):$PATH
 }
 

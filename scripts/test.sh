@@ -10,7 +10,11 @@
 #      C replay program, README's C example),
 #   5. the core and the C ABI for a bare-metal target, and a firmware run on QEMU (scripts/bare-metal.sh;
 #      skipped, saying so, when qemu-system-arm is missing, unless CI=true or VLAC_INSTALL_SYSTEM=1 asks
-#      the script to provide it: it never removes or upgrades a system package).
+#      the script to provide it: it never removes or upgrades a system package),
+#   6. the core's tests cross-compiled for aarch64-unknown-linux-gnu and run under qemu-aarch64, the C
+#      ABI library for aarch64 and README's C example under the emulator (scripts/aarch64.sh; skipped,
+#      saying so, without qemu-user and the cross toolchain unless CI=true or VLAC_INSTALL_SYSTEM=1,
+#      the same way).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -57,4 +61,6 @@ cargo test -p vla-corrector-core --features faer --locked --doc
 
 section "Bare metal (thumbv7em-none-eabihf)"
 scripts/bare-metal.sh
+section "aarch64 under QEMU user-mode emulation: the core's tests, the C ABI, README's C example"
+scripts/aarch64.sh
 section "done"
