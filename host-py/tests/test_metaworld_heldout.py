@@ -39,9 +39,10 @@ def test_the_smoke_report_has_every_variant_statistic_and_bound(tmp_path):
     docs = tmp_path / "docs"
     text = (docs / "results.md").read_text()
     for section in ("## What limits the gain", "## Paired comparisons against open loop", "## Upper bound: the oracle trigger",
-                    "## Detection", "- **Oracle latent**: the corrector on privileged state"):
+                    "## Detection", "- **Oracle latent**: the corrector on privileged state",
+                    "## What the latents carry (the probe)"):
         assert section in text, section
-    for name in ("paired.csv", "summary.csv", "summary.json", "roc.png", "score_hist.png"):
+    for name in ("paired.csv", "summary.csv", "summary.json", "roc.png", "score_hist.png", "probe.json"):
         assert (docs / name).is_file(), name
     summary = json.loads((docs / "summary.json").read_text())
     variants = {(r["disturbance"], r["variant"]) for r in summary["rows"]}
@@ -51,6 +52,14 @@ def test_the_smoke_report_has_every_variant_statistic_and_bound(tmp_path):
     assert all(r["episodes"] == SMOKE.episodes for r in summary["rows"])
     assert all(p["pairs"] == SMOKE.episodes for p in summary["paired"])
     assert {r["variant"] for r in summary["detection"]["rows"]} == set(monitored)
+    probe = json.loads((docs / "probe.json").read_text())
+    assert set(probe["tasks"]) == set(SMOKE.tasks) and set(probe["mean"]) >= {"r2_hand", "r2_object", "r2_goal"}
+    # the comparison command reads the report back
+    compared = subprocess.run([vlac, "metaworld", "compare", str(docs), "--names", "smoke", "--out",
+                               str(tmp_path / "compare.md")], env=env, capture_output=True, text=True, timeout=120)
+    assert compared.returncode == 0, compared.stderr[-3000:]
+    table = (tmp_path / "compare.md").read_text()
+    assert "| smoke | undisturbed |" in table and "| smoke | object-at-grasp | push-v3 |" in table
     seeds = {json.loads(line)["seed"] for line in (next((tmp_path / "w" / "heldout").glob("*/episodes.jsonl")))
              .read_text().splitlines()}
     assert seeds == {4_000_000, 4_000_001}

@@ -271,7 +271,7 @@ def test_tune_calibrates_the_detector_on_observe_only_tuning_episodes(smoke):
     from vla_corrector.experiments.metaworld.tune import Stream, TuneParams, assess, config_to_dict, run_tune
 
     workdir, cfg, _ = smoke
-    params = TuneParams(horizon=10, episodes=1, disturbed_episodes=1, budget=1.0)
+    params = TuneParams(horizon=10, episodes=1, disturbed_episodes=1, budget=1.0, motion_quantiles=(0.2,))
     tuned = run_tune(workdir, cfg, params, workers=1, progress=False)
     data = np.load(tuned.path / "tune_data.npz")
     assert all(s in TUNE_SEEDS for s in data["seed"].tolist())  # never an evaluation seed
@@ -283,8 +283,9 @@ def test_tune_calibrates_the_detector_on_observe_only_tuning_episodes(smoke):
     # episodes end at their success: each stream is its first `steps` values (NaN padding after them)
     assert all(1 <= n <= cfg.eval.episode_length and np.isnan(s[n:]).all()
                for s, n in zip(data["score"], data["steps"], strict=True))
-    streams = [Stream(s[:n], e[:n], None if j < 0 else int(j))
-               for s, e, j, n in zip(data["score"], data["smoothed"], data["jump"], data["steps"], strict=True)]
+    streams = [Stream(s[:n], e[:n], None if j < 0 else int(j), m[:n])
+               for s, e, j, n, m in zip(data["score"], data["smoothed"], data["jump"], data["steps"], data["motion"],
+                                        strict=True)]
     candidates = json.loads((tuned.path / "candidates.json").read_text())
     preset = detector_config(str(tuned.path / "preset.json"))
     mine = assess(config_to_dict(preset), streams)
@@ -298,3 +299,29 @@ def test_tune_calibrates_the_detector_on_observe_only_tuning_episodes(smoke):
     assert tuned.summary["calibration"] == expected
     assert (tuned.path / "tune.png").stat().st_size > 0
     assert run_tune(workdir, cfg, params, workers=1, progress=False).cached
+    # the motion floor: tuned apart among the candidates that have one, written beside the preset
+    moving = detector_config(str(tuned.path / "preset_motion.json"))
+    assert moving.motion_floor is not None and preset.motion_floor is None
+    assert moving.motion_floor == pytest.approx(float(np.nanquantile(
+        np.concatenate([m[: (n if j < 0 else j)] for m, n, j in zip(data["motion"], data["steps"], data["jump"],
+                                                                     strict=True)]), 0.2)))
+    again = assess(config_to_dict(moving), streams)
+    assert (again.rate, again.detected) == (tuned.summary["motion"]["rate"], tuned.summary["motion"]["detected"])
+    # a shipped run with it evaluates the motion-floor variants beside the ablation's
+    from vla_corrector.experiments.metaworld.demo import Shipped, ship
+    from vla_corrector.experiments.metaworld.heldout import HeldoutParams, heldout_cells
+
+    policy = run_train_policy(workdir, cfg, progress=False)
+    corrector = run_train_corrector(workdir, cfg, progress=False)
+    provenance = {"task": cfg.collect.tasks[0], "horizon": 10, "eta": 1.0, "image_size": cfg.collect.image_size,
+                  "episode_length": cfg.eval.episode_length}
+    shipped = Shipped.load(ship(policy.path, corrector.path, provenance, tuned.path / "preset.json",
+                                workdir / "shipped-motion"))
+    assert shipped.motion_preset is not None
+    cells = heldout_cells(shipped, HeldoutParams(tasks=cfg.collect.tasks, episodes=1, block=1, oracle_latent=False))
+    variants = {(c.variant, c.disturbance) for c in cells}
+    assert {("truncation_motion", None), ("truncation_ogg_motion", "goal-after-grasp")} <= variants
+    assert all(c.preset == shipped.motion_preset for c in cells if c.variant.endswith("_motion"))
+    plain = heldout_cells(shipped, HeldoutParams(tasks=cfg.collect.tasks, episodes=1, block=1, oracle_latent=False,
+                                                 variants=("open_loop", "truncation")))
+    assert {c.variant for c in plain} == {"open_loop", "truncation", "truncation_motion", "oracle_trigger"}

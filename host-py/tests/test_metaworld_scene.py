@@ -126,3 +126,14 @@ def test_the_scene_head_trains_with_the_policy(tmp_path):
     assert len(history["aux_loss"]) == cfg.policy.steps
     assert (res.path / "scene_head.safetensors").is_file()
     assert res.summary["last_scene_loss"] < res.summary["first_scene_loss"]
+
+
+def test_compare_names_what_is_not_a_report(tmp_path, capsys):
+    from vla_corrector.experiments.metaworld.cli import main
+
+    assert main(["compare", str(tmp_path)]) == 2
+    assert "not a held-out report" in capsys.readouterr().err
+    assert main(["compare", str(tmp_path), str(tmp_path), "--names", "one"]) == 2
+    assert "one per report folder" in capsys.readouterr().err
+    assert main(["heldout", "--workdir", str(tmp_path / "w"), "--models", str(tmp_path)]) == 2
+    assert "incomplete" in capsys.readouterr().err

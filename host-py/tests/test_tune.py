@@ -17,6 +17,7 @@ from vla_corrector.experiments.metaworld.tune import (
     RATE_STEPS,
     WINDOWS,
     Stream,
+    TuneParams,
     assess,
     choose,
     config_to_dict,
@@ -85,7 +86,7 @@ def test_choose_takes_the_most_detections_within_the_budget():
         streams.append(smoothed_stream(noise, jump))
     base = vc.DetectorConfig.reference_eval()
     budget = 1.0
-    chosen, candidates, calibration = choose(base, streams, budget, k=LAG)
+    chosen, candidates, calibration, moving = choose(base, streams, budget, k=LAG)
     assert calibration == "disturbances"
     assert len(candidates) == len(FLOOR_QUANTILES) * len(WINDOWS) * len(LAMBDAS_ON) * len(PATIENCES)
     within = [c for c in candidates if c.rate <= budget]
@@ -94,12 +95,13 @@ def test_choose_takes_the_most_detections_within_the_budget():
     assert chosen.rate <= budget and chosen.detected == best
     assert chosen.rate == min(c.rate for c in within if c.detected == best)
     assert chosen == assess(chosen.options, streams)  # what it reports is what it replays
+    assert moving is None  # no motion quantiles: no motion-floor candidate
     # without a disturbed stream only the floor is tuned: the lowest within the budget
     quiet = [Stream(s.scores, s.smoothed, None) for s in streams[:3]]
-    chosen, candidates, calibration = choose(base, quiet, budget, k=LAG)
+    chosen, candidates, calibration, moving = choose(base, quiet, budget, k=LAG)
     assert calibration == "floor within the alarm budget"
     assert len(candidates) == len(FLOOR_QUANTILES)
-    assert all(set(c.options) == set(config_to_dict(base)) for c in candidates)
+    assert all(set(c.options) == set(config_to_dict(base)) and c.options["motion_floor"] is None for c in candidates)
     assert {k: v for k, v in chosen.options.items() if k != "floor"} == \
         {k: v for k, v in without_stale_retrigger(config_to_dict(base), LAG).items() if k != "floor"}
     floors = [c.options["floor"] for c in candidates]
@@ -133,8 +135,42 @@ def test_the_hard_rule_is_off_where_it_could_only_fire_on_stale_evidence():
     assert len(calm) < len(steps) and all(b - a > base["cooldown"] for a, b in zip(calm, calm[1:]))
     # and every candidate that choose() replays has it off (the replay cannot see after a first Interrupt)
     streams = [stream([(LAG, 0.2)], None), stream([(LAG, 0.2), (150, 1.0)], 150)]
-    _, candidates, _ = choose(vc.DetectorConfig.reference_eval(), streams, 1.0, k=LAG)
+    _, candidates, _, _ = choose(vc.DetectorConfig.reference_eval(), streams, 1.0, k=LAG)
     assert all(c.options["hard_retrigger"] is None for c in candidates)
-    _, candidates, _ = choose(vc.DetectorConfig.reference_eval(), streams, 1.0, k=5)
+    _, candidates, _, _ = choose(vc.DetectorConfig.reference_eval(), streams, 1.0, k=5)
     assert all(c.options["hard_retrigger"] == [0.08, 3] for c in candidates)
 
+
+
+def test_a_motion_floor_leaves_still_steps_unscored_and_is_chosen_apart():
+    """Stillness: the score is high while the arm stands still (both norms tiny); a disturbance moves
+    the latents. Without a motion floor the still stretch alarms; with one below the moving steps'
+    norms it cannot, and the jump is still detected."""
+    rng = np.random.default_rng(3)
+    streams = []
+    for i in range(8):
+        scores = 0.2 + 0.05 * rng.standard_normal(300)
+        motion = np.full(300, 1.0) + 0.1 * rng.standard_normal(300)
+        scores[200:260], motion[200:260] = 1.6, 0.01  # the arm stands still
+        jump = None if i < 4 else 120
+        if jump is not None:
+            scores[jump:jump + 30] += 1.0  # and the jump moves the latents (motion stays high)
+        s = smoothed_stream(scores, jump)
+        streams.append(Stream(s.scores, s.smoothed, jump, motion))
+    still = streams[0]
+    np.testing.assert_array_equal(still.scores_with(None), still.scores)
+    assert np.isnan(still.scores_with(0.1)[200:260]).all() and not np.isnan(still.scores_with(0.1)[LAG:200]).any()
+    config = config_from_dict(base_options())
+    assert first_interrupt(config, still.scores) is not None  # the paper's score alarms on stillness
+    assert first_interrupt(config, still.scores_with(0.1)) is None
+    base = vc.DetectorConfig.reference_eval()
+    chosen, candidates, _, moving = choose(base, streams, 0.5, k=LAG, motion_quantiles=(0.1, 0.2))
+    assert len(candidates) == 3 * len(FLOOR_QUANTILES) * len(WINDOWS) * len(LAMBDAS_ON) * len(PATIENCES)
+    assert chosen.options["motion_floor"] is None and moving is not None
+    assert 0.01 < moving.options["motion_floor"] < 1.0
+    assert moving.rate <= 0.5 and moving.detected == 4 and moving.detected > chosen.detected
+    assert moving == assess(moving.options, streams)
+    with pytest.raises(ValueError, match="norms"):
+        Stream(still.scores, still.smoothed, None).scores_with(0.1)
+    with pytest.raises(ValueError, match="quantiles"):
+        TuneParams(motion_quantiles=(1.0,))

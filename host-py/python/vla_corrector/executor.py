@@ -659,6 +659,8 @@ class AdaptiveHorizonExecutor:
                 smoothed=math.nan if report is None else _nan(report.smoothed),
                 t_on=math.nan if report is None else report.t_on,
                 t_off=math.nan if report is None else report.t_off,
+                motion_norm=math.nan if report is None else _nan(report.motion_norm),
+                prediction_norm=math.nan if report is None else _nan(report.prediction_norm),
                 counter=-1 if report is None else report.counter,
                 state="" if report is None else report.state,
                 event="none" if report is None else report.event,

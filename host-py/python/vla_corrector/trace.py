@@ -19,6 +19,9 @@ Columns (``nan`` marks "not defined" in float columns):
 - ``smoothed`` (float64): ``e_t = alpha E_t + (1 - alpha) e_{t-1}``; nan before any score or no monitor
 - ``t_on`` (float64): ``T_on`` reported at this step (``+inf`` in the paper preset's warm-up); nan: no monitor
 - ``t_off`` (float64): ``T_off``, likewise
+- ``motion_norm`` (float64): ``|Z_t - Z_{t-k}|``, the norm the score divides by; nan before ``t = k`` or no monitor
+- ``prediction_norm`` (float64): ``|dZ_hat|`` of the prediction made at ``t - k``, likewise (a motion floor
+  leaves a step unscored when both are below it)
 - ``counter`` (int32): the over-counter ``c`` after the step; -1 without a monitor
 - ``state`` (<U6): ``"warmup"``, ``"normal"``, ``"alert"``; ``""`` without a monitor
 - ``event`` (<U9): ``"none"``, ``"interrupt"``, ``"recovered"``
@@ -68,6 +71,8 @@ TRACE_DTYPE: np.dtype[Any] = np.dtype(
         ("smoothed", np.float64),
         ("t_on", np.float64),
         ("t_off", np.float64),
+        ("motion_norm", np.float64),
+        ("prediction_norm", np.float64),
         ("counter", np.int32),
         ("state", "<U6"),
         ("event", "<U9"),
@@ -101,6 +106,8 @@ class TraceRow:
     smoothed: float
     t_on: float
     t_off: float
+    motion_norm: float
+    prediction_norm: float
     counter: int
     state: str
     event: str

@@ -355,6 +355,10 @@ def _tune_args(p: argparse.ArgumentParser) -> None:
                    help=f"disturbed tuning episodes per task and disturbance it has [{t.disturbed_episodes}]")
     g.add_argument("--tune-budget", type=float, default=t.budget,
                    help=f"Interrupts per 300 undisturbed steps the tuned detector may give [{t.budget}]")
+    g.add_argument("--tune-motion", type=_floats, default=t.motion_quantiles, metavar="QUANTILES",
+                   help="also tune a motion floor (no score where both |Z_t - Z_t-k| and |dZ_hat| are below it), "
+                   "the candidates at these quantiles of the larger norm on undisturbed steps, and write "
+                   "preset_motion.json beside preset.json [none]")
 
 
 def _run_tune(args: argparse.Namespace) -> int:
@@ -362,7 +366,8 @@ def _run_tune(args: argparse.Namespace) -> int:
 
     cfg = _pipeline_config(args)
     params = TuneParams(horizon=args.tune_horizon, episodes=args.tune_episodes,
-                        disturbed_episodes=args.tune_disturbed_episodes, budget=args.tune_budget, base=cfg.eval.preset)
+                        disturbed_episodes=args.tune_disturbed_episodes, budget=args.tune_budget, base=cfg.eval.preset,
+                        motion_quantiles=tuple(args.tune_motion))
     res = run_tune(args.workdir, cfg, params, workers=args.workers, progress=not args.no_progress, force=args.force)
     _print_done(res)
     print(f"preset: {res.path / 'preset.json'}  (use it with --preset)")
@@ -438,9 +443,18 @@ def _heldout_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--disturbances", type=_names, default=h.disturbances,
                    help=f"the suite's disturbances, or 'none' [{','.join(h.disturbances)}]")
     p.add_argument("--no-oracle", action="store_true", help="leave out the oracle-trigger variants")
+    p.add_argument("--variants", type=lambda t: tuple(x.strip() for x in t.split(",") if x.strip()),
+                   default=h.variants,
+                   help=f"the ablation's variants; the motion-floor and oracle-trigger ones follow them (their "
+                   f"OGG variants only with truncation_ogg) [{','.join(h.variants)}]")
     p.add_argument("--no-oracle-latent", action="store_true",
                    help="leave out the oracle-latent variant (the monitor on privileged state)")
     p.add_argument("--no-probe", action="store_true", help="leave out the latent probe (what Z carries)")
+    p.add_argument("--no-motion", action="store_true",
+                   help="leave out the motion-floor variants (run where the models have preset_motion.json)")
+    p.add_argument("--etas", type=_floats, default=h.etas,
+                   help="OGG strengths besides the models' own, for truncation + OGG on the disturbed cells "
+                   "(the eta sweep) [none]")
     p.add_argument("--models", default=None,
                    help="a folder of models as `ship --to` writes it (policy/, corrector/, preset, provenance.json) "
                    "[the shipped ones]")
@@ -462,13 +476,30 @@ def _run_heldout(args: argparse.Namespace) -> int:
     params = SMOKE if args.smoke else HeldoutParams(
         tasks=resolve_tasks(args.tasks), horizons=tuple(args.horizons), episodes=args.episodes,
         seed_offset=args.seed_offset, disturbances=tuple(args.disturbances), oracle=not args.no_oracle,
-        oracle_latent=not args.no_oracle_latent, probe=not args.no_probe,
+        oracle_latent=not args.no_oracle_latent, probe=not args.no_probe, motion=not args.no_motion,
+        etas=tuple(args.etas), variants=tuple(args.variants),
         block=args.block, episode_length=args.episode_length, full_length=args.full_length, shift=args.jump_min,
         near=args.phase_near, moved=args.phase_moved)
     models = None if args.models is None else Shipped.load(Path(args.models))
     res = run_heldout(args.workdir, params, workers=args.workers, ray_address=args.ray, progress=_progress(args),
                       force=args.force, docs=args.docs, command=_command_line(), models=models)
     print(f"heldout: {'cached' if res.cached else 'done'} -> {res.path / 'results.md'}")
+    return 0
+
+
+def _compare_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("reports", nargs="+", help="held-out report folders (what `heldout --docs DIR` writes)")
+    p.add_argument("--names", type=lambda t: tuple(x.strip() for x in t.split(",")), default=None,
+                   help="comma-separated candidate names, one per folder [the folder names]")
+    p.add_argument("--out", default=None, help="also write the tables to this markdown file")
+
+
+def _run_compare(args: argparse.Namespace) -> int:
+    from vla_corrector.experiments.metaworld.compare import run_compare
+
+    folders = [Path(f) for f in args.reports]
+    names = args.names or tuple(f.name for f in folders)
+    print(run_compare(folders, names, None if args.out is None else Path(args.out), _command_line()), end="")
     return 0
 
 
@@ -491,6 +522,7 @@ def _run_ship(args: argparse.Namespace) -> int:
     provenance = {"task": resolve_tasks(args.demo_task)[0], "horizon": args.demo_horizon, "eta": cfg.eval.etas[0],
                   "image_size": cfg.collect.image_size, "episode_length": cfg.eval.episode_length,
                   "mesh_faces": cfg.collect.mesh_faces, "run": {"train-policy": policy.key, "train-corrector": corrector.key},
+                  "summary": {"train-policy": policy.summary, "train-corrector": corrector.summary},
                   "config": asdict(cfg), "command": _command_line()}
     root = demo.ship(policy.path, corrector.path, provenance, cfg.eval.preset,
                      Path(args.to) if args.to else demo.SHIPPED)
@@ -523,10 +555,12 @@ _STAGES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callabl
              _tune_args, _run_tune),
     "demo": ("VLA-Corrector vs open loop on one task with the shipped policy and corrector, paired episodes on "
              "held-out seeds (prints the table and the paired statistics)", _demo_args, _run_demo),
-    "heldout": ("the report of the shipped models on held-out seeds: paired statistics, detection metrics and the "
+    "heldout": ("the report of the shipped models (or --models DIR) on held-out seeds: paired statistics, detection metrics and the "
                 "oracle-trigger bound, per task and disturbance (docs/heldout)", _heldout_args, _run_heldout),
     "ship": ("copy a pipeline run's policy and corrector into the package as the demo's defaults",
              _ship_args, _run_ship),
+    "compare": ("held-out reports of several model candidates side by side: probe, paired outcomes, oracle "
+                "bound, efficiency and detection", _compare_args, _run_compare),
 }
 
 
@@ -546,7 +580,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         return _STAGES[stage][2](args)
-    except ValueError as exc:
+    except (ValueError, FileNotFoundError) as exc:
         print(f"metaworld {stage}: error: {exc}", file=sys.stderr)
         return 2
 

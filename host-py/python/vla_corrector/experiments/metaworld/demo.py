@@ -36,6 +36,9 @@ __all__ = ["SHIPPED", "DEMO_EPISODES", "Shipped", "ship", "demo_cells", "run_dem
 #: Where the shipped models live inside the package.
 SHIPPED = Path(__file__).parent / "shipped"
 
+#: The file name of the preset with a motion floor, beside ``preset.json`` (``tune`` writes both).
+MOTION_PRESET: Final = "preset_motion.json"
+
 
 @dataclass(frozen=True)
 class Shipped:
@@ -57,6 +60,13 @@ class Shipped:
             if not (root / name).is_file():
                 raise FileNotFoundError(f"{root / name}: the shipped models are incomplete (reinstall the package)")
         return cls(root, json.loads((root / "provenance.json").read_text()))
+
+    @property
+    def motion_preset(self) -> str | None:
+        """The preset with a motion floor (``tune``'s ``preset_motion.json``, the motion variants'),
+        or ``None`` where the models have none."""
+        path = self.root / MOTION_PRESET
+        return str(path) if path.is_file() else None
 
     @property
     def preset(self) -> str:
@@ -81,6 +91,9 @@ def ship(policy_dir: Path, corrector_dir: Path, provenance: dict[str, Any], pres
     if Path(preset).is_file():
         shutil.copy2(preset, root / "preset.json")
         preset_name = "preset.json"
+        motion = Path(preset).with_name(MOTION_PRESET)
+        if motion.is_file():
+            shutil.copy2(motion, root / MOTION_PRESET)
     (root / "provenance.json").write_text(json.dumps(provenance | {"preset": preset_name}, indent=1) + "\n")
     return root
 

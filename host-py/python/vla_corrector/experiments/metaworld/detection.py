@@ -41,7 +41,7 @@ FAST: Final = 10
 #: Distance that makes a step critical (fingers to object, object to goal), metres.
 CRITICAL: Final = 0.05
 #: The variants whose own detector fires (on the policy's latents, and on privileged state).
-MONITORED: Final = ("truncation", "truncation_ogg", "oracle_latent")
+MONITORED: Final = ("truncation", "truncation_ogg", "truncation_motion", "truncation_ogg_motion", "oracle_latent")
 
 F64 = npt.NDArray[np.float64]
 

@@ -48,7 +48,7 @@ from typing import Any, Final, TypeVar
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["VARIANTS", "ORACLE_VARIANTS", "ORACLE_LATENT", "ALL_VARIANTS", "GUIDED_VARIANTS", "EvalCell", "make_executor", "muted", "CellResult", "config_from_dict", "detector_config", "policy_state_layout",
+__all__ = ["VARIANTS", "MOTION_VARIANTS", "ORACLE_VARIANTS", "ORACLE_LATENT", "ALL_VARIANTS", "GUIDED_VARIANTS", "EvalCell", "make_executor", "muted", "CellResult", "config_from_dict", "detector_config", "policy_state_layout",
            "preset_identity", "run_cell", "run_episode", "run_cells", "run_cached_cells", "process_map", "raise_on_failures", "trace_key"]
 
 #: The variants of the ablation, in report order.
@@ -61,11 +61,16 @@ ORACLE_VARIANTS: Final = ("oracle_trigger", "oracle_trigger_ogg")
 #: cells' ``corrector_dir`` is the corrector trained on that state).
 ORACLE_LATENT: Final = "oracle_latent"
 
+#: Truncation and truncation + OGG with the detector preset that has a motion floor (docs/design.md,
+#: section 2: no score where both the motion and the prediction are below it); their cells' ``preset``
+#: is that preset, calibrated by ``tune`` (``preset_motion.json``).
+MOTION_VARIANTS: Final = ("truncation_motion", "truncation_ogg_motion")
+
 #: Every variant a cell can run, in report order.
-ALL_VARIANTS: Final = (*VARIANTS, ORACLE_LATENT, *ORACLE_VARIANTS)
+ALL_VARIANTS: Final = (*VARIANTS, *MOTION_VARIANTS, ORACLE_LATENT, *ORACLE_VARIANTS)
 
 #: The variants whose replans are guided by OGG.
-GUIDED_VARIANTS: Final = ("truncation_ogg", "oracle_trigger_ogg")
+GUIDED_VARIANTS: Final = ("truncation_ogg", "truncation_ogg_motion", "oracle_trigger_ogg")
 
 #: The ``patience`` of the muted detector of the oracle variants: no episode is this long, so the
 #: counter never reaches it (the jump and hard rules are off too).
@@ -267,7 +272,8 @@ def make_executor(cell: EvalCell, adapter: Any, corrector: Any, env: Any) -> Any
 
 #: The per-step columns of an episode's trace: the executor's, then the task phase after the step
 #: (finger-centre to object and object to goal distances, metres).
-TRACE_COLUMNS: Final = ("score", "smoothed", "t_on", "t_off", "interrupt", "calls", "guided")
+TRACE_COLUMNS: Final = ("score", "smoothed", "t_on", "t_off", "motion_norm", "prediction_norm", "interrupt", "calls",
+                         "guided")
 PHASE_COLUMNS: Final = ("gripper_obj_dist", "obj_goal_dist")
 
 

@@ -30,6 +30,8 @@ from vla_corrector.experiments.metaworld.collect import HELDOUT_SEEDS
 from vla_corrector.experiments.metaworld.disturb import KINDS, TASKS_OF
 from vla_corrector.experiments.metaworld.evaluate import (
     ALL_VARIANTS,
+    GUIDED_VARIANTS,
+    MOTION_VARIANTS,
     ORACLE_LATENT,
     ORACLE_VARIANTS,
     VARIANTS,
@@ -81,10 +83,20 @@ class HeldoutParams:
     variants: tuple[str, ...] = VARIANTS
     #: Also run the latent probe (:mod:`.probe`) on the models and give it a section.
     probe: bool = True
+    #: Also run the motion-floor variants (:data:`~.evaluate.MOTION_VARIANTS`) where the models have a
+    #: preset with a motion floor (``preset_motion.json``).
+    motion: bool = True
+    #: OGG strengths besides the models' own for ``truncation_ogg`` on the disturbed cells (the eta
+    #: sweep that says whether OGG adds over truncation at another strength); empty: none.
+    etas: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if self.episodes < 1 or self.block < 1:
             raise ValueError(f"episodes / block: expected >= 1, got {self.episodes} / {self.block}")
+        if any(not eta > 0 for eta in self.etas):
+            raise ValueError(f"etas: expected OGG strengths > 0, got {self.etas}")
+        if not self.variants or any(v not in VARIANTS for v in self.variants):
+            raise ValueError(f"variants: expected some of {VARIANTS}, got {self.variants}")
         for kind in self.disturbances:
             if kind not in KINDS:
                 raise ValueError(f"disturbances: expected kinds of {KINDS}, got {kind!r}")
@@ -112,21 +124,31 @@ def heldout_cells(models: Any, params: HeldoutParams, oracle_corrector: Path | N
     seeds = HELDOUT_SEEDS.seeds(params.episodes, params.seed_offset)
     blocks = [tuple(seeds[i:i + params.block]) for i in range(0, len(seeds), params.block)]
     runs: list[tuple[str, int, str, str | None]] = []
+    # The motion-floor and oracle-trigger variants mirror the monitored ones run: OGG's only with OGG.
+    mirror = dict(zip(("truncation", "truncation_ogg"), MOTION_VARIANTS, strict=True))
+    motion = (tuple(mirror[v] for v in params.variants if v in mirror)
+              if params.motion and models.motion_preset is not None else ())
+    guided = "truncation_ogg" in params.variants
+    oracle = tuple(v for v in ORACLE_VARIANTS if guided or v not in GUIDED_VARIANTS) if params.oracle else ()
     for task in params.tasks:
         for horizon in params.horizons:
             latent = (ORACLE_LATENT,) if params.oracle_latent else ()
-            runs += [(task, horizon, v, None) for v in (*params.variants, *latent)]
+            runs += [(task, horizon, v, None) for v in (*params.variants, *motion, *latent)]
             for kind in params.disturbances:
                 if task in TASKS_OF[kind]:
-                    extra = ORACLE_VARIANTS if params.oracle else ()
-                    runs += [(task, horizon, v, kind) for v in (*params.variants, *latent, *extra)]
+                    runs += [(task, horizon, v, kind) for v in (*params.variants, *motion, *latent, *oracle)]
+    own = float(prov["eta"])
+    sweep = [(task, h, "truncation_ogg", kind, eta) for task, h, v, kind in runs if v == "truncation_ogg" and kind
+             for eta in params.etas if eta != own]
+    runs_eta = [(task, h, v, kind, own) for task, h, v, kind in runs] + sweep
     corrector = {v: str(models.root / "corrector") for v in ALL_VARIANTS} | {ORACLE_LATENT: str(oracle_corrector)}
+    preset = {v: models.motion_preset if v in MOTION_VARIANTS else models.preset for v in ALL_VARIANTS}
     return [EvalCell(task=task, horizon=h, variant=v, seeds=block, policy_dir=str(models.root / "policy"),
-                     corrector_dir=corrector[v], preset=None if v == "open_loop" else models.preset,
-                     eta=float(prov["eta"]), image_size=int(prov["image_size"]), episode_length=params.episode_length,
+                     corrector_dir=corrector[v], preset=None if v == "open_loop" else preset[v],
+                     eta=eta, image_size=int(prov["image_size"]), episode_length=params.episode_length,
                      mesh_faces=prov.get("mesh_faces"), disturbance=kind, full_length=params.full_length,
                      shift=params.shift, near=params.near, moved=params.moved)
-            for task, h, v, kind in runs for block in blocks]
+            for task, h, v, kind, eta in runs_eta for block in blocks]
 
 
 def _models_key(models: Any) -> str:
@@ -172,6 +194,9 @@ def run_heldout(workdir: str | Path, params: HeldoutParams, *, workers: int = 2,
                                ray_address=ray_address, progress=progress, stage="heldout")
         seconds = time.perf_counter() - began
         probe = None if probed is None else json.loads((probed.path / "probe.json").read_text())
+        if probe is not None:
+            (out / "probe.json").write_text(json.dumps(probe, indent=1) + "\n")
+        (out / "provenance.json").write_text(json.dumps(models.provenance, indent=1) + "\n")
         build_heldout_report(out, params, models, command, seconds, None if oracle is None else oracle.summary, probe)
         return ran | {"seconds": seconds}
 

@@ -84,19 +84,19 @@ SMOKE = ProbeParams(episodes=3, reset_episodes=3, stride=5, max_steps=20, jump_e
 # ----------------------------------------------------------------------------------------- ridge
 
 
-def _ridge_fit(x: F64, y: F64, alphas: Sequence[float]) -> list[tuple[F64, F64, F64, F64]]:
-    """Per alpha, ``(mean_x, scale_x, coef, mean_y)`` of ridge on standardized ``x`` (one SVD for all)."""
-    mx, sx = x.mean(0), x.std(0)
+def _ridge_predict(x_train: F64, y_train: F64, x_test: F64, alphas: Sequence[float]) -> list[F64]:
+    """Per alpha, ridge predictions for ``x_test`` from ``x`` standardized on the training part, in the
+    dual form (``N << L*D`` samples): ``y_hat = m_y + X_test X^T Q diag(1 / (lambda + alpha)) Q^T (y - m_y)``
+    with ``X X^T = Q diag(lambda) Q^T``, one eigendecomposition of the ``N x N`` Gram matrix for all alphas."""
+    mx, sx = x_train.mean(0), x_train.std(0)
     sx = np.where(sx > 0, sx, 1.0)
-    my = y.mean(0)
-    u, s, vt = np.linalg.svd((x - mx) / sx, full_matrices=False)
-    uty = u.T @ (y - my)
-    return [(mx, sx, vt.T @ ((s / (s * s + a))[:, None] * uty), my) for a in alphas]
-
-
-def _predict(model: tuple[F64, F64, F64, F64], x: F64) -> F64:
-    mx, sx, coef, my = model
-    return np.asarray(((x - mx) / sx) @ coef + my, dtype=np.float64)
+    a, b = (x_train - mx) / sx, (x_test - mx) / sx
+    my = y_train.mean(0)
+    lam, q = np.linalg.eigh(a @ a.T)
+    lam = np.clip(lam, 0.0, None)
+    qty = q.T @ (y_train - my)
+    cross = b @ a.T @ q
+    return [np.asarray(cross @ (qty / (lam + alpha)[:, None]) + my, dtype=np.float64) for alpha in alphas]
 
 
 def _folds(groups: npt.NDArray[np.int64], folds: int) -> list[npt.NDArray[np.bool_]]:
@@ -117,13 +117,12 @@ def grouped_ridge_r2(x: F64, y: F64, groups: npt.NDArray[np.int64], folds: int, 
     each, ``alpha`` minimizes the inner grouped cross-validation's squared error on the training part."""
     pred = np.empty_like(y)
     for test in _folds(groups, folds):
-        train = ~test
+        xt, yt, gt = x[~test], y[~test], groups[~test]
         inner = np.zeros(len(alphas))
-        for itest in _folds(groups[train], folds):
-            models = _ridge_fit(x[train][~itest], y[train][~itest], alphas)
-            inner += [float(((_predict(m, x[train][itest]) - y[train][itest]) ** 2).sum()) for m in models]
-        best = _ridge_fit(x[train], y[train], [alphas[int(np.argmin(inner))]])[0]
-        pred[test] = _predict(best, x[test])
+        for itest in _folds(gt, folds):
+            preds = _ridge_predict(xt[~itest], yt[~itest], xt[itest], alphas)
+            inner += [float(((p - yt[itest]) ** 2).sum()) for p in preds]
+        pred[test] = _ridge_predict(xt, yt, x[test], [alphas[int(np.argmin(inner))]])[0]
     return _r2(y, pred)
 
 

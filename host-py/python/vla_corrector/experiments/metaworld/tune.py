@@ -69,7 +69,7 @@ __all__ = ["OPTIONS", "OBSERVE_FLOOR", "FLOOR_QUANTILES", "WINDOWS", "LAMBDAS_ON
 OPTIONS: Final = ("window", "lambda_on", "lambda_off", "mad_scale", "mad_min", "floor", "min_scores",
                   "warmup_threshold", "ewma_alpha", "window_includes_current", "clip_history_in_alert",
                   "counter_rule", "trigger_margin", "patience", "jump_trigger", "reset_steps", "cooldown",
-                  "hard_retrigger")
+                  "hard_retrigger", "motion_floor")
 
 #: The observe-only floor: ``E_t = 1 - cos`` lies in ``[0, 2]``, so ``e_t`` (a running mean of them)
 #: never exceeds ``T_on >= 2``, and neither the counter, the jump rule nor the hard rule can fire.
@@ -97,22 +97,39 @@ class TuneParams:
     disturbed_episodes: int = 5
     budget: float = 2.0
     base: str = "reference_eval"
+    #: Motion floors to try, as quantiles of ``max(|u|, |v|)`` (the larger of the two norms the score
+    #: divides by) over the undisturbed steps; empty: no motion floor and no ``preset_motion.json``.
+    motion_quantiles: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.budget >= 0.0:
             raise ValueError(f"budget: expected a number >= 0, got {self.budget}")
+        if any(not 0.0 < q < 1.0 for q in self.motion_quantiles):
+            raise ValueError(f"motion_quantiles: expected quantiles in (0, 1), got {self.motion_quantiles}")
         if self.episodes < 1 or self.horizon < 1 or self.disturbed_episodes < 0:
             raise ValueError("episodes and horizon must be >= 1, disturbed_episodes >= 0")
 
 
 @dataclass(frozen=True)
 class Stream:
-    """One observe-only episode: its raw and smoothed scores (``NaN``: undefined step) and the step of
-    its disturbance's jump (``None``: undisturbed, or its phase never came)."""
+    """One observe-only episode: its raw and smoothed scores (``NaN``: undefined step), the step of
+    its disturbance's jump (``None``: undisturbed, or its phase never came) and, per step, the larger
+    of the score's two norms ``max(|Z_t - Z_{t-k}|, |dZ_hat|)`` (``NaN`` where none was computed;
+    ``None``: not recorded), which a motion floor compares."""
 
     scores: npt.NDArray[np.float64]
     smoothed: npt.NDArray[np.float64]
     jump: int | None
+    motion: npt.NDArray[np.float64] | None = None
+
+    def scores_with(self, motion_floor: float | None) -> npt.NDArray[np.float64]:
+        """The raw scores as a monitor with ``motion_floor`` gives them: undefined (``NaN``) where both
+        norms are below it (``max < floor``)."""
+        if motion_floor is None:
+            return self.scores
+        if self.motion is None:
+            raise ValueError("a motion floor needs the streams' norms (record them with the executor's trace)")
+        return np.where(self.motion < motion_floor, np.nan, self.scores)
 
     @property
     def quiet(self) -> int:
@@ -171,7 +188,7 @@ def assess(options: dict[str, Any], streams: Sequence[Stream]) -> Candidate:
     config = config_from_dict(options)
     alarms = at_risk = detected = disturbed = 0
     for stream in streams:
-        first = first_interrupt(config, stream.scores)
+        first = first_interrupt(config, stream.scores_with(options.get("motion_floor")))
         if first is not None and first < stream.quiet:
             alarms += 1
             at_risk += first + 1
@@ -198,21 +215,44 @@ def without_stale_retrigger(options: dict[str, Any], k: int) -> dict[str, Any]:
     return options
 
 
-def _grid(base: dict[str, Any], floors: Sequence[float], *, floor_only: bool) -> list[dict[str, Any]]:
-    """The candidates' options, floors first (ascending), each ``lambda_off`` kept at most ``lambda_on``."""
+def _grid(base: dict[str, Any], floors: Sequence[float], *, floor_only: bool,
+          motion_floors: Sequence[float | None] = (None,)) -> list[dict[str, Any]]:
+    """The candidates' options, motion floors first (``None``: none), then floors (ascending), each
+    ``lambda_off`` kept at most ``lambda_on``."""
     if floor_only:
-        return [base | {"floor": f} for f in floors]
-    return [base | {"floor": floor, "window": window, "lambda_on": lambda_on,
+        return [base | {"motion_floor": m, "floor": f} for m in motion_floors for f in floors]
+    return [base | {"motion_floor": m, "floor": floor, "window": window, "lambda_on": lambda_on,
                     "lambda_off": min(base["lambda_off"], lambda_on), "patience": patience}
-            for floor, window, lambda_on, patience in itertools.product(floors, WINDOWS, LAMBDAS_ON, PATIENCES)]
+            for m, floor, window, lambda_on, patience in itertools.product(motion_floors, floors, WINDOWS,
+                                                                           LAMBDAS_ON, PATIENCES)]
 
 
-def choose(base: Any, streams: Sequence[Stream], budget: float, *, k: int,
-           progress: bool = False) -> tuple[Candidate, list[Candidate], str]:
-    """``(chosen, candidates, calibration)``: every candidate of the grid around ``base`` (the hard rule
-    off where :func:`without_stale_retrigger` says, for a corrector of lag ``k``) on ``streams`` and the
-    choice of step 3 of the module doc; ``calibration`` is ``"disturbances"`` or, with no disturbed
-    stream, ``"floor within the alarm budget"``."""
+def _pick(candidates: Sequence[Candidate], budget: float, floor_only: bool) -> Candidate:
+    """Step 3 of the module doc among ``candidates``."""
+    within = [c for c in candidates if c.rate <= budget]
+    if floor_only:
+        return within[0] if within else candidates[-1]  # the lowest floor within the budget
+    pool = within or [min(candidates, key=lambda c: c.rate)]
+    return max(pool, key=lambda c: (c.detected, -c.rate))  # max keeps the first of equals
+
+
+def motion_floors(streams: Sequence[Stream], quantiles: Sequence[float]) -> list[float]:
+    """The motion-floor candidates: ``quantiles`` of ``max(|u|, |v|)`` over the undisturbed steps."""
+    values = np.concatenate([s.motion[: s.quiet] for s in streams if s.motion is not None] or [np.zeros(0)])
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        raise RuntimeError("tune: no recorded norm on any undisturbed step (motion floors need them)")
+    return [float(np.quantile(values, q)) for q in quantiles]
+
+
+def choose(base: Any, streams: Sequence[Stream], budget: float, *, k: int, progress: bool = False,
+           motion_quantiles: Sequence[float] = ()) -> tuple[Candidate, list[Candidate], str, Candidate | None]:
+    """``(chosen, candidates, calibration, chosen_motion)``: every candidate of the grid around ``base``
+    (the hard rule off where :func:`without_stale_retrigger` says, for a corrector of lag ``k``; with
+    ``motion_quantiles``, each also with the motion floors of :func:`motion_floors`) on ``streams`` and
+    the choice of step 3 of the module doc, among the candidates without a motion floor (``chosen``)
+    and among those with one (``chosen_motion``, ``None`` without ``motion_quantiles``);
+    ``calibration`` is ``"disturbances"`` or, with no disturbed stream, ``"floor within the alarm budget"``."""
     from tqdm.auto import tqdm  # type: ignore[import-untyped]
 
     smoothed = np.concatenate([s.smoothed[: s.quiet] for s in streams])
@@ -221,15 +261,14 @@ def choose(base: Any, streams: Sequence[Stream], budget: float, *, k: int,
         raise RuntimeError("tune: no defined score on any undisturbed step")
     floors = [float(np.quantile(smoothed, q)) for q in FLOOR_QUANTILES]
     floor_only = not any(s.jump is not None for s in streams)
-    grid = _grid(without_stale_retrigger(config_to_dict(base), k), floors, floor_only=floor_only)
+    motion: list[float | None] = [None, *motion_floors(streams, motion_quantiles)] if motion_quantiles else [None]
+    grid = _grid(without_stale_retrigger(config_to_dict(base), k), floors, floor_only=floor_only, motion_floors=motion)
     candidates = [assess(o, streams) for o in tqdm(grid, desc="tune candidates", disable=not progress)]
-    within = [c for c in candidates if c.rate <= budget]
-    if floor_only:
-        chosen = within[0] if within else candidates[-1]  # the lowest floor within the budget
-        return chosen, candidates, "floor within the alarm budget"
-    pool = within or [min(candidates, key=lambda c: c.rate)]
-    chosen = max(pool, key=lambda c: (c.detected, -c.rate))  # max keeps the first of equals
-    return chosen, candidates, "disturbances"
+    plain = [c for c in candidates if c.options["motion_floor"] is None]
+    moving = [c for c in candidates if c.options["motion_floor"] is not None]
+    calibration = "floor within the alarm budget" if floor_only else "disturbances"
+    return (_pick(plain, budget, floor_only), candidates, calibration,
+            _pick(moving, budget, floor_only) if moving else None)
 
 
 def _plot(candidates: Sequence[Candidate], chosen: Candidate, base: Candidate, budget: float, path: Path) -> None:
@@ -290,18 +329,26 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
         episodes = [(e, t) for r in results for e, t in zip(r.episodes, r.traces, strict=True)]
         if any(np.any(t["interrupt"]) for _, t in episodes):
             raise RuntimeError("tune: an observe-only episode had an Interrupt")
-        streams = [Stream(np.asarray(t["score"], np.float64), np.asarray(t["smoothed"], np.float64), e["disturbed_at"])
+        streams = [Stream(np.asarray(t["score"], np.float64), np.asarray(t["smoothed"], np.float64), e["disturbed_at"],
+                          np.fmax(np.asarray(t["motion_norm"], np.float64), np.asarray(t["prediction_norm"], np.float64)))
                    for e, t in episodes]
-        chosen, candidates, calibration = choose(base, streams, params.budget, k=cfg.corrector.k, progress=progress)
+        chosen, candidates, calibration, chosen_motion = choose(base, streams, params.budget, k=cfg.corrector.k,
+                                                                progress=progress, motion_quantiles=params.motion_quantiles)
         base_result = assess(base_options, streams)
         tuned = config_from_dict(chosen.options)
         (out / "preset.json").write_text(json.dumps(config_to_dict(tuned), indent=1) + "\n")
+        if chosen_motion is not None:
+            from vla_corrector.experiments.metaworld.demo import MOTION_PRESET
+
+            moving = config_to_dict(config_from_dict(chosen_motion.options))
+            (out / MOTION_PRESET).write_text(json.dumps(moving, indent=1) + "\n")
         (out / "candidates.json").write_text(json.dumps([c.to_dict() for c in candidates], indent=1) + "\n")
         _plot(candidates, chosen, base_result, params.budget, out / "tune.png")
         success = np.array([bool(e["success"]) for e, _ in episodes])
         # Episodes end at their success, so the streams differ in length: stored NaN-padded, with ``steps``.
         np.savez_compressed(out / "tune_data.npz", score=_padded([s.scores for s in streams]),
                             smoothed=_padded([s.smoothed for s in streams]),
+                            motion=_padded([s.motion for s in streams if s.motion is not None]),
                             steps=np.array([len(s.scores) for s in streams]),
                             jump=np.array([-1 if s.jump is None else s.jump for s in streams]),
                             disturbance=np.array([e["disturbance"] or "" for e, _ in episodes]),
@@ -313,16 +360,19 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
                     "disturbed": c.disturbed}
 
         changed = {k: v for k, v in chosen.options.items() if v != base_options[k]}
-        return {"calibration": calibration, "options": changed, "floor": tuned.floor, "base_floor": base.floor,
+        motion = {} if chosen_motion is None else {
+            "motion": outcome(chosen_motion) | {"options": {k: v for k, v in chosen_motion.options.items()
+                                                            if v != base_options[k]}}}
+        return motion | {"calibration": calibration, "options": changed, "floor": tuned.floor, "base_floor": base.floor,
                 "budget": params.budget, "chosen": outcome(chosen), "base": outcome(base_result),
                 "candidates": len(candidates), "within_budget": sum(c.rate <= params.budget for c in candidates),
                 "episodes": len(episodes), "disturbed_episodes": sum(s.jump is not None for s in streams),
                 "successes": int(success.sum()), "seconds": time.perf_counter() - began}
 
     # Version 2: the hard rule off where it could only act on stale evidence (without_stale_retrigger);
-    # 3: episodes end at the success (no post-success stillness in the calibration).
+    # 3: episodes end at the success (no post-success stillness in the calibration); 4: the norms recorded.
     return run_stage(workdir, "tune", asdict(params), work,
-                     upstream={"train-policy": policy, "train-corrector": corrector}, force=force, version="3")
+                     upstream={"train-policy": policy, "train-corrector": corrector}, force=force, version="4")
 
 
 def _padded(rows: Sequence[npt.NDArray[np.float64]]) -> npt.NDArray[np.float64]:
