@@ -123,6 +123,7 @@ named! {
     ewma_alpha: f64 = real;
     trigger_margin: f64 = real;
     jump_trigger: Option<f64> = optional_real;
+    motion_floor: Option<f64> = optional_real;
     window_includes_current: bool = boolean;
     clip_history_in_alert: bool = boolean;
 }

@@ -14,6 +14,8 @@ pub const CAPACITY: usize = 64;
 /// Each defined score `E_t` is smoothed, `e_t = alpha E_t + (1 - alpha) e_{t-1}`, and compared against
 /// `T_on = max(floor, M + lambda_on MAD)` and `T_off = min(T_on, max(floor, M + lambda_off MAD))`, with
 /// `M` the median of the last `window` history values and `MAD = max(mad_min, mad_scale median|x - M|)`.
+/// With `motion_floor = m` a monitor step whose `|Z_t - Z_{t-k}|` and `|dZ_hat|` are both `< m` has no
+/// score (docs/design.md section 2).
 #[pyclass(name = "DetectorConfig", module = "vla_corrector._native", frozen, from_py_object)]
 #[derive(Clone, Copy, Debug)]
 pub struct PyDetectorConfig {
@@ -40,7 +42,8 @@ impl PyDetectorConfig {
     /// Builds a configuration from keywords; the defaults are the `paper` preset.
     ///
     /// `jump_trigger=None` (or `inf`) and `hard_retrigger=None` turn those rules off;
-    /// `hard_retrigger=(margin, steps)` turns the hard rule on. `counter_rule` is `"hysteresis"` or
+    /// `hard_retrigger=(margin, steps)` turns the hard rule on; `motion_floor=None` is no floor (a
+    /// number: finite, `>= 0`; 0 cuts nothing). `counter_rule` is `"hysteresis"` or
     /// `"consecutive"`. Raises `ValueError` naming the option for any invalid value.
     #[new]
     #[pyo3(signature = (
@@ -63,6 +66,7 @@ impl PyDetectorConfig {
         reset_steps = 5,
         cooldown = 10,
         hard_retrigger = None,
+        motion_floor = None,
     ))]
     #[allow(clippy::too_many_arguments, clippy::fn_params_excessive_bools)]
     fn new(
@@ -84,6 +88,7 @@ impl PyDetectorConfig {
         #[pyo3(from_py_with = args::reset_steps)] reset_steps: i64,
         #[pyo3(from_py_with = args::cooldown)] cooldown: i64,
         hard_retrigger: Option<(f64, i64)>,
+        #[pyo3(from_py_with = args::motion_floor)] motion_floor: Option<f64>,
     ) -> PyResult<Self> {
         let history = match (window_includes_current, clip_history_in_alert) {
             (true, false) => HistoryMode::IncludesCurrent,
@@ -129,6 +134,7 @@ impl PyDetectorConfig {
             reset_steps: count("reset_steps", reset_steps)?,
             cooldown: count("cooldown", cooldown)?,
             hard_retrigger,
+            motion_floor,
         })
     }
 
@@ -255,6 +261,12 @@ impl PyDetectorConfig {
         self.inner.hard_retrigger.map(|h| (h.margin, h.steps))
     }
 
+    /// The motion floor `m` (a monitor step with both norms `< m` has no score), or `None` when off.
+    #[getter]
+    const fn motion_floor(&self) -> Option<f64> {
+        self.inner.motion_floor
+    }
+
     /// Two configurations are equal when every option is.
     fn __eq__(&self, other: &Self) -> bool {
         self.inner == other.inner
@@ -265,11 +277,12 @@ impl PyDetectorConfig {
         let c = &self.inner;
         let hard = self.hard_retrigger().map_or_else(|| "None".to_owned(), |(m, s)| format!("({m:?}, {s})"));
         let jump = c.jump_trigger.map_or_else(|| "None".to_owned(), |j| format!("{j:?}"));
+        let motion_floor = c.motion_floor.map_or_else(|| "None".to_owned(), |m| format!("{m:?}"));
         format!(
             "DetectorConfig(window={}, lambda_on={:?}, lambda_off={:?}, mad_scale={:?}, mad_min={:?}, floor={:?}, \
              min_scores={}, warmup_threshold={}, ewma_alpha={:?}, window_includes_current={}, \
              clip_history_in_alert={}, counter_rule='{}', trigger_margin={:?}, patience={}, jump_trigger={jump}, \
-             reset_steps={}, cooldown={}, hard_retrigger={hard})",
+             reset_steps={}, cooldown={}, hard_retrigger={hard}, motion_floor={motion_floor})",
             c.window,
             c.lambda_on,
             c.lambda_off,

@@ -17,13 +17,15 @@ CONFIG_KEYS = [
     "ewma_alpha", "window_includes_current", "clip_history_in_alert", "counter_rule", "trigger_margin",
     "patience", "jump_trigger", "reset_steps", "cooldown", "hard_margin", "hard_steps",
 ]
+#: The 20th key, present only in traces whose motion floor is on.
+FLOOR_KEY = "motion_floor"
 
 
 def trace_config(tokens):
     """The ``DetectorConfig`` of a trace's ``config`` line (its tokens after ``config``)."""
     pairs = list(zip(tokens[0::2], tokens[1::2]))
-    assert [k for k, _ in pairs] == CONFIG_KEYS
     v = dict(pairs)
+    assert [k for k, _ in pairs] == CONFIG_KEYS + ([FLOOR_KEY] if FLOOR_KEY in v else [])
     hard_steps = int(v["hard_steps"])
     return vc.DetectorConfig(
         window=int(v["window"]),
@@ -44,13 +46,14 @@ def trace_config(tokens):
         reset_steps=int(v["reset_steps"]),
         cooldown=int(v["cooldown"]),
         hard_retrigger=(float(v["hard_margin"]), hard_steps) if hard_steps > 0 else None,
+        motion_floor=float(v[FLOOR_KEY]) if FLOOR_KEY in v else None,
     )
 
 
 def read_trace(path):
     """``(header, steps)``: header has ``kind``, ``preset``, ``config``, ``dims``; each step is a dict
     with the input (``s`` or ``z``/``a``/``p``), ``r`` (the report tokens) or ``x`` (the error kind),
-    and ``g`` (the guidance target) when present."""
+    ``g`` (the guidance target) and ``n`` (the norms tokens, traces with a motion floor) when present."""
     lines = [l.split() for l in Path(path).read_text().splitlines() if l.strip() and not l.lstrip().startswith("#")]
     assert lines[0] == ["vlac-trace", "1"]
     it = iter(lines[1:])
@@ -70,8 +73,8 @@ def read_trace(path):
             steps[-1]["s"] = None if rest[0] == "u" else float(rest[0])
         elif tag in ("z", "a", "p", "g"):
             steps[-1][tag] = np.array([float(t) for t in rest], dtype=np.float32)
-        elif tag == "r":
-            steps[-1]["r"] = rest
+        elif tag in ("r", "n"):
+            steps[-1][tag] = rest
         elif tag == "x":
             steps[-1]["x"] = rest[0]
         else:
@@ -105,6 +108,20 @@ def check_report(where, got, want, tol):
     assert close(got.t_on, float(t_on), tol), f"{where}: T_on {got.t_on} vs {t_on}"
     assert close(got.t_off, float(t_off), tol), f"{where}: T_off {got.t_off} vs {t_off}"
     assert (got.counter, got.state, got.event) == (int(c), state, event), f"{where}: {got!r} vs {want}"
+
+
+def check_norms(where, got, want, floor):
+    """Compares a monitor ``Report``'s norms with the tokens of an ``n`` line (1e-12 relative), and that
+    the step was cut (``score`` None with both norms under ``floor``) exactly when the line says ``still``."""
+    nu, nv, still = want
+    if nu == "u":
+        assert got.motion_norm is None and got.prediction_norm is None, f"{where}: norms before t = k"
+        return
+    for name, value, token in (("|u|", got.motion_norm, nu), ("|v|", got.prediction_norm, nv)):
+        want_value = float(token)
+        assert value is not None and close(value, want_value, 1e-12 * abs(want_value)), f"{where}: {name} {value} vs {token}"
+    cut = got.score is None and got.motion_norm < floor and got.prediction_norm < floor
+    assert cut == (still == "still"), f"{where}: cut {cut} vs {still}"
 
 
 def read_safetensors(path):

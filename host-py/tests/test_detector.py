@@ -40,8 +40,15 @@ def test_presets_and_defaults():
     assert (ref.floor, ref.ewma_alpha, ref.mad_min, ref.counter_rule) == (0.25, 0.35, 1e-6, "consecutive")
     assert (ref.window_includes_current, ref.clip_history_in_alert) == (False, True)
     assert ref.jump_trigger == 0.06 and ref.hard_retrigger == (0.08, 3)
+    assert paper.motion_floor is None and ref.motion_floor is None
     rebuilt = eval(repr(ref), {"DetectorConfig": vc.DetectorConfig})
     assert rebuilt == ref
+    floored = vc.DetectorConfig(motion_floor=0.125)
+    assert floored.motion_floor == 0.125 and "motion_floor=0.125" in repr(floored)
+    assert eval(repr(floored), {"DetectorConfig": vc.DetectorConfig}) == floored != paper
+    assert vc.DetectorConfig(motion_floor=0) != paper and vc.DetectorConfig(motion_floor=0).motion_floor == 0.0
+    with pytest.raises(TypeError, match="motion_floor"):
+        vc.DetectorConfig(motion_floor="0.1")
 
 
 @pytest.mark.parametrize(
@@ -68,6 +75,10 @@ def test_presets_and_defaults():
         ("cooldown", -2),
         ("hard_retrigger", (0.1, 0)),
         ("hard_retrigger", (float("nan"), 3)),
+        ("motion_floor", -0.1),
+        ("motion_floor", float("nan")),
+        ("motion_floor", float("inf")),
+        ("motion_floor", 1e101),
     ],
 )
 def test_invalid_option_is_a_value_error_naming_it(option, value):
@@ -101,7 +112,7 @@ def test_report_repr_is_readable():
     r = vc.Detector(vc.DetectorConfig.paper()).step(0.25)
     assert repr(r) == (
         "Report(score=0.25, smoothed=0.25, t_on=float('inf'), t_off=float('inf'), counter=0, "
-        "state='warmup', event='none')"
+        "state='warmup', event='none', motion_norm=None, prediction_norm=None)"
     )
     with pytest.raises(AttributeError):
         r.score = 1.0

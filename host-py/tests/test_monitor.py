@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import vla_corrector as vc
-from _golden import GOLDEN, check_report, traces
+from _golden import GOLDEN, check_norms, check_report, traces
 
 
 class Replay:
@@ -38,6 +38,8 @@ def test_monitor_trace_with_a_callable_predictor(path, header, steps):
             continue
         report = monitor.step(z, step["a"])
         check_report(f"{path.name} step {i}", report, step["r"], 1e-9)
+        if header["config"].motion_floor is not None:
+            check_norms(f"{path.name} step {i}", report, step["n"], header["config"].motion_floor)
         assert monitor.steps == before + 1
         g = monitor.guidance()
         if "g" in step:
@@ -53,6 +55,42 @@ def test_monitor_trace_with_a_callable_predictor(path, header, steps):
 
 def test_some_monitor_trace_exercises_the_guidance():
     assert any("g" in s for _, _, steps in traces("monitor") for s in steps)
+
+
+def test_some_monitor_trace_has_a_motion_floor_that_cuts_steps():
+    floored = [steps for _, h, steps in traces("monitor") if h["config"].motion_floor]
+    cut = [s for steps in floored for s in steps if s.get("n", [None])[-1] == "still"]
+    assert len(cut) > 10
+
+
+def test_the_motion_floor_cuts_still_steps_and_the_report_has_the_norms():
+    """``motion_floor=m``: a step whose ``|Z_t - Z_{t-1}|`` and ``|dZ_hat|`` are both under ``m`` has no
+    score and changes nothing; the norms are numpy's (f64); ``None`` equals no floor, 0 cuts nothing."""
+    rng = np.random.default_rng(8)
+    zs = np.cumsum(rng.standard_normal((40, 2, 3)), axis=0).astype(np.float32)
+    zs[15:25] = zs[14] + (1e-3 * rng.standard_normal((10, 2, 3))).astype(np.float32)  # standing still
+    preds = [(zs[min(t + 1, 39)] - zs[t] + 1e-3 * rng.standard_normal((2, 3))).astype(np.float32) for t in range(40)]
+    runs = {}
+    for floor in (None, 0.0, 0.05):
+        it = iter(preds)
+        config = vc.DetectorConfig(min_scores=5, motion_floor=floor)
+        monitor = vc.Monitor(1, 2, 3, 1, config, lambda z, a: next(it))
+        runs[floor] = [monitor.step(z, np.zeros(1, np.float32)) for z in zs]
+    assert runs[None][0].motion_norm is None and runs[None][0].prediction_norm is None
+    for t in range(1, 40):
+        r = runs[None][t]
+        assert r.motion_norm == pytest.approx(np.linalg.norm(zs[t].astype(np.float64) - zs[t - 1]), rel=1e-12)
+        assert r.prediction_norm == pytest.approx(np.linalg.norm(preds[t - 1].astype(np.float64)), rel=1e-12)
+    assert [repr(r) for r in runs[0.0]] == [repr(r) for r in runs[None]]
+    cut = [t for t, r in enumerate(runs[0.05]) if r.score is None and t >= 1]
+    assert cut == [t for t, r in enumerate(runs[None]) if t >= 1 and max(r.motion_norm, r.prediction_norm) < 0.05]
+    assert len(cut) >= 5
+    # The cut steps change nothing: the floored run is a detector fed the plain scores, cut ones as None.
+    detector = vc.Detector(vc.DetectorConfig(min_scores=5))
+    want = [detector.step(None if t in cut else r.score) for t, r in enumerate(runs[None])]
+    strip = lambda r: (r.score, r.smoothed, r.t_on, r.t_off, r.counter, r.state, r.event)  # noqa: E731
+    assert [strip(r) for r in runs[0.05]] == [strip(r) for r in want]
+    assert all(r.motion_norm is None for r in want)
 
 
 def drift_world(monitor, step_fn, steps=60, seed=5, l=3, d=12, a_dim=4, flip=40):

@@ -17,7 +17,8 @@ class DetectorConfig:
 
     ``T_on = max(floor, M + lambda_on * MAD)``, ``T_off = min(T_on, max(floor, M + lambda_off * MAD))``,
     ``MAD = max(mad_min, mad_scale * median(|x - M|))``, ``e_t = ewma_alpha * E_t + (1 - ewma_alpha) * e_{t-1}``.
-    Invalid values raise ``ValueError`` naming the option.
+    ``motion_floor=m``: a monitor step with ``|Z_t - Z_{t-k}| < m`` and ``|dZ_hat| < m`` has no score
+    (``None``, the default, is off).  Invalid values raise ``ValueError`` naming the option.
     """
 
     def __init__(
@@ -41,6 +42,7 @@ class DetectorConfig:
         reset_steps: int = 5,
         cooldown: int = 10,
         hard_retrigger: tuple[float, int] | None = None,
+        motion_floor: float | None = None,
     ) -> None: ...
     @classmethod
     def paper(cls) -> DetectorConfig:
@@ -84,9 +86,12 @@ class DetectorConfig:
     def cooldown(self) -> int: ...
     @property
     def hard_retrigger(self) -> tuple[float, int] | None: ...
+    @property
+    def motion_floor(self) -> float | None: ...
 
 class Report:
-    """What one step decided: ``E_t`` (None if undefined), ``e_t``, ``T_on``, ``T_off``, ``c``, state, event."""
+    """What one step decided: ``E_t`` (None if undefined), ``e_t``, ``T_on``, ``T_off``, ``c``, state, event,
+    and from a monitor the norms ``|Z_t - Z_{t-k}|`` and ``|dZ_hat|`` of the score."""
 
     @property
     def score(self) -> float | None: ...
@@ -107,6 +112,12 @@ class Report:
     @property
     def interrupt(self) -> bool:
         """``event == "interrupt"``."""
+    @property
+    def motion_norm(self) -> float | None:
+        """``|Z_t - Z_{t-k}|`` (f64); ``None`` before ``t = k`` and from a ``Detector``."""
+    @property
+    def prediction_norm(self) -> float | None:
+        """``|dZ_hat|`` of the prediction made at ``t - k``; ``None`` before ``t = k`` and from a ``Detector``."""
 
 class Detector:
     """The median/MAD hysteresis detector (window capacity 64)."""
