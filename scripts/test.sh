@@ -58,6 +58,8 @@ section "Rust core with std and faer: the safetensors loader, the end-to-end LVM
 PROPTEST_CASES=1000 cargo test -p vla-corrector-core --features faer --locked \
   --test corrector_golden --test corrector_props --test corrector_loader --test lvm
 cargo test -p vla-corrector-core --features faer --locked --doc
+# The monitor on the compensated-f32 score: every golden monitor trace's decisions, the bound.
+cargo test -p vla-corrector-core --features score-f32 --locked --test golden --test score_f32
 
 section "Bare metal (thumbv7em-none-eabihf)"
 scripts/bare-metal.sh

@@ -15,8 +15,9 @@
 //!
 //! * [`Detector`]: the event-triggered truncation state machine of docs/design.md section 3, with a window
 //!   capacity fixed at compile time and every option validated at construction ([`DetectorConfig`]).
-//! * [`deviation_score`]: the cosine deviation score of docs/design.md section 2, accumulated in f64;
-//!   [`deviation`]: the same with its norms and the optional motion floor ([`Undefined::Still`]).
+//! * [`deviation_score`]: the cosine deviation score of docs/design.md section 2, accumulated in f64
+//!   (in compensated f32 with the feature `score-f32`: [`Arithmetic`]); [`deviation`]: the same with
+//!   its norms and the optional motion floor ([`Undefined::Still`]).
 //! * [`LatentLag`]: `Z_{t-k} ..= Z_t` and the pending predictions over storage of the caller's type
 //!   (`&mut [f32]`, a `static` buffer, a `Vec<f32>`: any `AsRef<[f32]> + AsMut<[f32]>`).
 //! * [`Monitor`]: lag + detector + a [`Predictor`], one [`Monitor::step`] per control step, and the
@@ -76,4 +77,7 @@ pub use detector::{Detector, Event, Report, ScoreError, State};
 pub use kernels::{Blocked, Matmul};
 pub use lag::{DimsError, LagDims, LatentLag, StorageError};
 pub use monitor::{Guidance, Monitor, MonitorError, Predictor, ScoreErrorKind, StepError};
-pub use score::{Deviation, Norms, Score, ShapeError, Undefined, deviation, deviation_score};
+pub use score::{
+    Arithmetic, COMPENSATED_F32_BOUND, Deviation, Norms, Score, ShapeError, Undefined, deviation, deviation_score,
+    deviation_with,
+};

@@ -2,6 +2,39 @@
 
 use core::fmt;
 
+mod compensated;
+
+pub use compensated::COMPENSATED_F32_BOUND;
+
+/// How the score's three sums `dot(u, v)`, `|u|²`, `|v|²` are computed; the rest (square roots,
+/// quotient, classification) is the same `f64` code for both.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Arithmetic {
+    /// `u = f64(current) - f64(lagged)`, products and sums in `f64`: within about `n 2^-53` of the
+    /// exact score, the arithmetic of the references (golden traces at 1e-12).
+    F64,
+    /// `f32` differences and products with Kahan-compensated `f32` sums (scaled by powers of two
+    /// where the norms are huge or tiny): within [`COMPENSATED_F32_BOUND`] (`9 · 2^-24` ≈ 5.4e-7,
+    /// absolute) of the exact and of the `f64` score for up to `2^20` numbers, whatever the
+    /// cancellation or the magnitudes; the same undefined cases. For cores with a single-precision
+    /// FPU only (Cortex-M4F: 19.8 instead of 785 instructions per latent number, README).
+    CompensatedF32,
+}
+
+impl Arithmetic {
+    /// What [`deviation`], [`deviation_score`] and so the monitor use: [`Arithmetic::CompensatedF32`]
+    /// with the cargo feature `score-f32`, else [`Arithmetic::F64`].
+    pub const CONFIGURED: Self = if cfg!(feature = "score-f32") { Self::CompensatedF32 } else { Self::F64 };
+}
+
+/// `dot(u, v)`, `|u|²` and `|v|²` as an [`Arithmetic`] computed them.
+#[derive(Clone, Copy, Debug)]
+struct Sums {
+    dot: f64,
+    uu: f64,
+    vv: f64,
+}
+
 /// A step's raw score `E_t`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Score {
@@ -81,8 +114,9 @@ impl core::error::Error for ShapeError {}
 /// within about `n * 2^-53` of the exact value (1e-10 relative at `n = 2^19`).
 const LANES: usize = 8;
 
-/// `E = 1 - dot(u, v) / (|u| |v|)` with `u = current - lagged` (in f64) and `v = predicted`, all
-/// `L * D` numbers flattened (docs/design.md section 2). Products and sums are in f64.
+/// `E = 1 - dot(u, v) / (|u| |v|)` with `u = current - lagged` and `v = predicted`, all `L * D`
+/// numbers flattened (docs/design.md section 2), in the [`Arithmetic::CONFIGURED`] arithmetic (`f64`
+/// products and sums unless the feature `score-f32` is on).
 ///
 /// The score is [`Score::Undefined`] when `|u| |v|` is 0 or not finite; it is not clamped. This is
 /// [`deviation`] with no motion floor, without the norms.
@@ -94,7 +128,20 @@ pub fn deviation_score(current: &[f32], lagged: &[f32], predicted: &[f32]) -> Re
 }
 
 /// The score of [`deviation_score`] and the norms `|u|`, `|v|` it divides by, from one pass over the
-/// data, with an optional motion floor `m`.
+/// data, with an optional motion floor `m`: [`deviation_with`] in [`Arithmetic::CONFIGURED`].
+///
+/// # Errors
+/// `lagged` or `predicted` differ in length from `current`.
+pub fn deviation(
+    current: &[f32],
+    lagged: &[f32],
+    predicted: &[f32],
+    motion_floor: Option<f64>,
+) -> Result<Deviation, ShapeError> {
+    deviation_with(Arithmetic::CONFIGURED, current, lagged, predicted, motion_floor)
+}
+
+/// [`deviation`] with the sums computed in `arithmetic`.
 ///
 /// In this order: `|u| < m` and `|v| < m` (strictly; `m` given) is [`Undefined::Still`]; then
 /// `|u| |v| = 0` is [`Undefined::ZeroNorm`]; `|u| |v|` or the dot product not finite is
@@ -104,7 +151,8 @@ pub fn deviation_score(current: &[f32], lagged: &[f32], predicted: &[f32]) -> Re
 ///
 /// # Errors
 /// `lagged` or `predicted` differ in length from `current`.
-pub fn deviation(
+pub fn deviation_with(
+    arithmetic: Arithmetic,
     current: &[f32],
     lagged: &[f32],
     predicted: &[f32],
@@ -116,6 +164,32 @@ pub fn deviation(
             return Err(ShapeError { what, expected: n, got });
         }
     }
+    let sums = match arithmetic {
+        Arithmetic::F64 => f64_sums(current, lagged, predicted),
+        // Non-finite inputs: the f64 sums, so that the norms are reported exactly as there.
+        Arithmetic::CompensatedF32 => {
+            compensated::sums(current, lagged, predicted).unwrap_or_else(|| f64_sums(current, lagged, predicted))
+        }
+    };
+    let norms = Norms { motion: libm::sqrt(sums.uu), prediction: libm::sqrt(sums.vv) };
+    let denom = norms.motion * norms.prediction;
+    let dot = sums.dot;
+    let still = motion_floor.is_some_and(|m| norms.motion < m && norms.prediction < m);
+    let score = if still {
+        Score::Undefined(Undefined::Still)
+    } else if denom == 0.0 {
+        Score::Undefined(Undefined::ZeroNorm)
+    } else if !denom.is_finite() || !dot.is_finite() {
+        Score::Undefined(Undefined::NotFinite)
+    } else {
+        Score::Defined(1.0 - dot / denom)
+    };
+    Ok(Deviation { score, norms: Some(norms) })
+}
+
+/// The sums of [`Arithmetic::F64`] (`current`, `lagged`, `predicted` of one length).
+fn f64_sums(current: &[f32], lagged: &[f32], predicted: &[f32]) -> Sums {
+    let n = current.len();
     let mut dot = [0.0f64; LANES];
     let mut uu = [0.0f64; LANES];
     let mut vv = [0.0f64; LANES];
@@ -138,20 +212,7 @@ pub fn deviation(
         uu[0] += u * u;
         vv[0] += v * v;
     }
-    let norms = Norms { motion: libm::sqrt(uu.iter().sum()), prediction: libm::sqrt(vv.iter().sum()) };
-    let denom = norms.motion * norms.prediction;
-    let dot: f64 = dot.iter().sum();
-    let still = motion_floor.is_some_and(|m| norms.motion < m && norms.prediction < m);
-    let score = if still {
-        Score::Undefined(Undefined::Still)
-    } else if denom == 0.0 {
-        Score::Undefined(Undefined::ZeroNorm)
-    } else if !denom.is_finite() || !dot.is_finite() {
-        Score::Undefined(Undefined::NotFinite)
-    } else {
-        Score::Defined(1.0 - dot / denom)
-    };
-    Ok(Deviation { score, norms: Some(norms) })
+    Sums { dot: dot.iter().sum(), uu: uu.iter().sum(), vv: vv.iter().sum() }
 }
 
 #[cfg(test)]

@@ -1,6 +1,8 @@
 //! Replays the golden traces written by the numpy reference (`fixtures/gen_golden.py`, format in
 //! `fixtures/TRACE_FORMAT.md`) through the Rust detector and monitor, step by step; in the traces with
-//! a motion floor, the score's norms and which steps the floor cut too.
+//! a motion floor, the score's norms and which steps the floor cut too. With the feature `score-f32`
+//! the monitor's score is the compensated-f32 one: its decisions (events, states, counters, the steps
+//! the floor cut) must still be the reference's exactly, its numbers within the stated bound.
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -11,6 +13,16 @@ use vla_corrector_core::{
 };
 
 const CAPACITY: usize = 64;
+
+/// Monitor traces: scores, smoothed scores and thresholds. In f64 the sums only run in another order;
+/// with `score-f32` each score is within `COMPENSATED_F32_BOUND` of the f64 one, and a smoothed score, a
+/// median or a MAD-based threshold (`M + lambda * scale * MAD`, lambda * scale below 10 in every trace)
+/// within 20 times that.
+const MONITOR_TOL: f64 =
+    if cfg!(feature = "score-f32") { 20.0 * vla_corrector_core::COMPENSATED_F32_BOUND } else { 1e-9 };
+/// The norms, relative: another summation order in f64, `3 * 2^-24` (plus the f64 rounding) with
+/// `score-f32`.
+const NORM_TOL: f64 = if cfg!(feature = "score-f32") { 3.5 / 16_777_216.0 } else { 1e-12 };
 
 /// The replay predictor: returns the `p` vector recorded for the current step.
 struct Replay {
@@ -276,14 +288,14 @@ fn compare(trace: &Trace, i: usize, got: &Report, want: &Expected, tol: f64) {
     assert_eq!((got.counter, got.state, got.event), (want.counter, want.state, want.event), "{at}");
 }
 
-/// The norms within 1e-12 relative (the sums run in another order), bit for bit where the reference's
+/// The norms within `NORM_TOL` relative (the sums run in another order), bit for bit where the reference's
 /// norm is exactly the floor, and `Undefined::Still` exactly on the steps the reference cut.
 fn compare_norms(trace: &Trace, i: usize, got: &Report, want: Option<Norms>, still: bool) {
     let at = format!("{} step {i}", trace.path.display());
     match (got.norms, want) {
         (Some(g), Some(w)) => {
             for (g, w) in [(g.motion, w.motion), (g.prediction, w.prediction)] {
-                assert!(close(g, w, 1e-12 * w.abs()), "{at}: norm {g} vs {w}");
+                assert!(close(g, w, NORM_TOL * w.abs()), "{at}: norm {g} vs {w}");
                 // A norm the reference puts exactly on the floor (exact latents) is exact here too.
                 assert!(trace.config.motion_floor != Some(w) || g == w, "{at}: norm {g} vs {w} on the floor");
             }
@@ -338,7 +350,7 @@ fn monitor_traces_match_the_numpy_reference() {
             let result = monitor.step(&step.z, &step.a);
             match (&step.outcome, result) {
                 (Outcome::Report(want), Ok(got)) => {
-                    compare(trace, i, &got, want, 1e-9);
+                    compare(trace, i, &got, want, MONITOR_TOL);
                     if let Some((norms, still)) = step.norms {
                         compare_norms(trace, i, &got, norms, still);
                         floored += 1;
