@@ -145,6 +145,10 @@ pub struct DetectorSettings {
     /// A number, or `off`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub jump_trigger: Option<Switch<f64>>,
+    /// A number (`E_t` is undefined when both `|Z_t - Z_{t-k}|` and `|dZ_hat|` are below it), or
+    /// `off` (both presets).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub motion_floor: Option<Switch<f64>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reset_steps: Option<u32>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -183,6 +187,9 @@ impl DetectorSettings {
         if let Some(j) = self.jump_trigger {
             c.jump_trigger = j.get();
         }
+        if let Some(m) = self.motion_floor {
+            c.motion_floor = m.get();
+        }
         if let Some(h) = self.hard_retrigger {
             c.hard_retrigger = h.get().map(|h| HardRetrigger { margin: h.margin, steps: h.steps });
         }
@@ -216,6 +223,7 @@ impl DetectorSettings {
             trigger_margin: Some(config.trigger_margin),
             patience: Some(config.patience),
             jump_trigger: Some(Switch::from_option(config.jump_trigger)),
+            motion_floor: Some(Switch::from_option(config.motion_floor)),
             reset_steps: Some(config.reset_steps),
             cooldown: Some(config.cooldown),
             hard_retrigger: Some(Switch::from_option(
@@ -445,8 +453,21 @@ mod tests {
     }
 
     #[test]
+    fn the_motion_floor_is_off_unless_given() {
+        assert_eq!(NodeConfig::default().detector.resolve().motion_floor, None);
+        let on = NodeConfig::from_yaml("detector: {motion_floor: 0.01}", &[]).unwrap();
+        assert_eq!(on.detector.resolve().motion_floor, Some(0.01));
+        let set = NodeConfig::from_yaml("", &["detector.motion_floor=0.5".into()]).unwrap();
+        assert_eq!(set.detector.resolve().motion_floor, Some(0.5));
+        let off = NodeConfig::from_yaml("detector: {preset: paper, motion_floor: off}", &[]).unwrap();
+        assert_eq!(off.detector.resolve().motion_floor, None);
+        assert!(NodeConfig::from_yaml("detector: {motion_floor: low}", &[]).is_err());
+    }
+
+    #[test]
     fn explicit_settings_resolve_to_the_same_config() {
-        for c in [DetectorConfig::paper(), DetectorConfig::reference_eval()] {
+        let floored = DetectorConfig { motion_floor: Some(0.25), ..DetectorConfig::reference_eval() };
+        for c in [DetectorConfig::paper(), DetectorConfig::reference_eval(), floored] {
             let s = DetectorSettings::explicit(&c);
             let yaml = serde_yaml::to_string(&s).unwrap();
             let back: DetectorSettings = serde_yaml::from_str(&yaml).unwrap();

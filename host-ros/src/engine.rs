@@ -612,6 +612,7 @@ pub fn report_msg(header: Header, step: u64, r: &Report) -> StepReport {
                 Undefined::ZeroNorm => StepReport::SCORE_ZERO_NORM,
                 Undefined::NotFinite => StepReport::SCORE_NOT_FINITE,
                 Undefined::External => StepReport::SCORE_EXTERNAL,
+                Undefined::Still => StepReport::SCORE_STILL,
             },
         ),
     };

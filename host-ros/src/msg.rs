@@ -123,6 +123,8 @@ impl StepReport {
     pub const SCORE_NOT_FINITE: u8 = 3;
     /// Undefined for a reason given by the host.
     pub const SCORE_EXTERNAL: u8 = 4;
+    /// Stillness: `|dZ_real|` and `|dZ_hat|` are both below the detector's `motion_floor`.
+    pub const SCORE_STILL: u8 = 5;
 }
 
 /// `vla_corrector_msgs/msg/InterruptEvent`: what a policy server needs for the guided replan.

@@ -4,7 +4,7 @@
 use vla_corrector_core::LagDims;
 use vla_corrector_ros::config::DetectorSettings;
 use vla_corrector_ros::engine::{Engine, Model, Rejected};
-use vla_corrector_ros::msg::{EpisodeReset, ExecutedAction, Header, LatentFrame, Time};
+use vla_corrector_ros::msg::{EpisodeReset, ExecutedAction, Header, LatentFrame, StepReport, Time};
 
 fn engine(max_pending: usize) -> Engine {
     let dims = LagDims::new(1, 2, 3, 2).unwrap();
@@ -172,4 +172,18 @@ fn future_stamps_do_not_stay_pending_forever() {
     for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
         assert!(engine(2).with_max_ahead(Some(bad)).is_err(), "{bad}");
     }
+}
+
+#[test]
+fn a_step_under_the_motion_floor_reports_still() {
+    let dims = LagDims::new(1, 2, 3, 2).unwrap();
+    let settings: DetectorSettings = serde_yaml::from_str("motion_floor: 1.0e9").unwrap();
+    let mut e = Engine::new(dims, settings.resolve(), Model::ActionTiled { gain: 1.0 }, 4).unwrap();
+    let statuses: Vec<u8> = (1..4)
+        .map(|t| {
+            e.on_latent(lat(t)).unwrap();
+            e.on_action(act(t)).unwrap().unwrap().report.score_status
+        })
+        .collect();
+    assert_eq!(statuses, [StepReport::SCORE_BEFORE_LAG, StepReport::SCORE_STILL, StepReport::SCORE_STILL]);
 }

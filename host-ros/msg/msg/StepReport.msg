@@ -17,6 +17,8 @@ uint8 SCORE_BEFORE_LAG=1
 uint8 SCORE_ZERO_NORM=2
 uint8 SCORE_NOT_FINITE=3
 uint8 SCORE_EXTERNAL=4
+# Both |Z_t - Z_{t-k}| and |dZ_hat| are below the detector's motion_floor (docs/design.md section 2).
+uint8 SCORE_STILL=5
 
 std_msgs/Header header
 
