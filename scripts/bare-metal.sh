@@ -5,7 +5,8 @@
 #      what it runs), and a live control shows that the check does catch a reachable panic;
 #   3. the firmware runs on QEMU's mps2-an386 board with -icount shift=0: it checks the detector, the
 #      monitor and the score against the host bit for bit and prints their cost per step in instructions;
-#   4. the firmware with the feature `corrector` (without panic-never: the corrector's layers and kernels
+#   4. the same with the feature `score-f32`: the monitor on the compensated-f32 score (panic-never too);
+#   5. the firmware with the feature `corrector` (without panic-never: the corrector's layers and kernels
 #      still have reachable bounds-check panics) runs the golden corrector cases of the torch reference
 #      on QEMU, bit for bit against the host's portable kernel.
 # Adds the rustup target when missing, and never removes or upgrades a system package. QEMU
@@ -91,6 +92,14 @@ if [[ -n $qemu_skip ]]; then
   echo "skip: the firmware run on QEMU ($qemu_skip)"
 else
   RUSTFLAGS="-D warnings" timeout 300 cargo run --locked --release --features panic-never
+fi
+
+echo "== Firmware with the feature score-f32 (the monitor on the compensated-f32 score), panic-never, on QEMU"
+if [[ -n $qemu_skip ]]; then
+  RUSTFLAGS="-D warnings" cargo build --locked --release --features panic-never,score-f32
+  echo "skip: the score-f32 run on QEMU ($qemu_skip)"
+else
+  RUSTFLAGS="-D warnings" timeout 300 cargo run --locked --release --features panic-never,score-f32
 fi
 
 echo "== Firmware with the golden correctors (feature corrector, no panic-never) on QEMU mps2-an386"

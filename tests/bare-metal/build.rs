@@ -14,7 +14,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use vla_corrector_core::kernels::KernelChoice;
-use vla_corrector_core::{Blocked, ChunkShape, DetectorConfig, TensorView};
+use vla_corrector_core::{Arithmetic, Blocked, ChunkShape, DetectorConfig, TensorView};
 
 #[allow(dead_code)] // Only part of the workload is run on the host.
 #[path = "src/workload.rs"]
@@ -49,7 +49,17 @@ fn main() {
         workload::detector_run(DetectorConfig::reference_eval(), &mut ()).expect("reference_eval on the host");
     let mut storage = [0.0f32; workload::MONITOR_STORAGE];
     let monitor = workload::monitor_run(&mut storage, &mut ()).expect("monitor on the host");
-    let score = workload::standalone_score().expect("standalone score on the host");
+    let scores: Vec<String> = workload::SCORE_RUNS
+        .iter()
+        .map(|(arithmetic, still, _)| {
+            let bits = workload::standalone_score(*arithmetic, *still).expect("standalone score on the host");
+            format!("{bits:#018x}")
+        })
+        .collect();
+    // The firmware's feature score-f32 must reach the core of this build script too, or the monitor
+    // digests of host and target would come from different arithmetics.
+    let f32_score = env::var_os("CARGO_FEATURE_SCORE_F32").is_some();
+    assert_eq!(Arithmetic::CONFIGURED == Arithmetic::CompensatedF32, f32_score, "score-f32 on the host's core");
     // Both presets and the monitor must see Interrupts and Recoveries, or the check proves little.
     for (name, tally) in [("paper", &paper), ("reference_eval", &reference), ("monitor", &monitor)] {
         assert!(tally.interrupts > 0 && tally.recoveries > 0, "{name}: the workload fires no events: {tally:?}");
@@ -59,8 +69,13 @@ fn main() {
     text += &constant("PAPER", "`Detector::<15>`, preset `paper`, over `SCORES`.", &paper);
     text += &constant("REFERENCE_EVAL", "`Detector::<15>`, preset `reference_eval`, over `SCORES`.", &reference);
     text += &constant("MONITOR", "The monitor run (`workload::monitor_run`).", &monitor);
-    writeln!(text, "/// The bits of the standalone score.\npub const SCORE_BITS: u64 = {:#018x};", score.to_bits())
-        .expect("write to a String");
+    writeln!(
+        text,
+        "/// The bits of the standalone scores, `workload::SCORE_RUNS` in order.\npub const SCORE_BITS: [u64; {}] = [{}];",
+        scores.len(),
+        scores.join(", ")
+    )
+    .expect("write to a String");
     fs::write(out.join("expected.rs"), text).expect("write expected.rs");
     corrector_cases(&out);
 }

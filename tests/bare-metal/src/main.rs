@@ -357,24 +357,28 @@ fn main() -> ! {
     detector(&mut out, &clock, "paper", DetectorConfig::paper(), &expected::PAPER);
     detector(&mut out, &clock, "reference_eval", DetectorConfig::reference_eval(), &expected::REFERENCE_EVAL);
 
-    let start = Clock::now();
-    for _ in 0..SCORE_CALLS {
-        match workload::standalone_score() {
-            Ok(score) if score.to_bits() == expected::SCORE_BITS => {}
-            Ok(_) => fail(&mut out, "the standalone score differs from the host's"),
-            Err(e) => fail(&mut out, e.message()),
+    for ((arithmetic, still, what), host) in workload::SCORE_RUNS.into_iter().zip(expected::SCORE_BITS) {
+        let start = Clock::now();
+        for _ in 0..SCORE_CALLS {
+            match workload::standalone_score(arithmetic, still) {
+                Ok(bits) if bits == host => {}
+                Ok(_) => fail(&mut out, "the standalone score differs from the host's"),
+                Err(e) => fail(&mut out, e.message()),
+            }
         }
+        let per_call = clock.tenths(Clock::ticks_since(start)) / u64::from(SCORE_CALLS);
+        Line::new()
+            .text("score 1 x ")
+            .uint(workload::SCORE_LEN as u64)
+            .text(" (")
+            .text(what)
+            .text("): ")
+            .tenths(per_call)
+            .text(" instructions/call, ")
+            .tenths(per_call / workload::SCORE_LEN as u64)
+            .text(" per latent number")
+            .print(&mut out);
     }
-    let per_call = clock.tenths(Clock::ticks_since(start)) / u64::from(SCORE_CALLS);
-    Line::new()
-        .text("score 1 x ")
-        .uint(workload::SCORE_LEN as u64)
-        .text(" (f64 sums): ")
-        .tenths(per_call)
-        .text(" instructions/call, ")
-        .tenths(per_call / workload::SCORE_LEN as u64)
-        .text(" per latent number")
-        .print(&mut out);
 
     let Some(storage) = cortex_m::singleton!(: [f32; workload::MONITOR_STORAGE] = [0.0; workload::MONITOR_STORAGE])
     else {

@@ -9,7 +9,8 @@
 use core::convert::Infallible;
 
 use vla_corrector_core::{
-    Detector, DetectorConfig, Event, LagDims, Monitor, Predictor, Report, Score, State, Undefined, deviation_score,
+    Arithmetic, Detector, DetectorConfig, Event, LagDims, Monitor, Predictor, Report, Score, State, Undefined,
+    deviation_with,
 };
 
 /// Scores each detector preset runs over.
@@ -172,7 +173,7 @@ pub enum Failure {
     MonitorNew,
     /// A monitor step failed.
     MonitorStep,
-    /// The score of the standalone measurement was an error or undefined.
+    /// The score of the standalone measurement was an error.
     Score,
     /// A call of a golden corrector case failed, or its buffer was too short.
     #[cfg_attr(not(feature = "corrector"), allow(dead_code, reason = "only the corrector workload fails so"))]
@@ -187,7 +188,7 @@ impl Failure {
             Self::DetectorStep => "Detector::step returned an error",
             Self::MonitorNew => "Monitor::new refused the dimensions or the storage",
             Self::MonitorStep => "Monitor::step returned an error",
-            Self::Score => "deviation_score gave an error or an undefined score",
+            Self::Score => "deviation_with gave an error",
             Self::CorrectorCase => "a corrector call of a golden case failed",
         }
     }
@@ -219,15 +220,25 @@ pub fn detector_run(config: DetectorConfig, watch: &mut impl Stopwatch) -> Resul
     Ok(tally)
 }
 
-/// The score of [`SCORE_INPUTS`].
+/// The standalone score measurements: an arithmetic, whether the latent stood still
+/// (`current = lagged`: no motion, the compensated score's scaled passes), and what the firmware says.
+pub const SCORE_RUNS: [(Arithmetic, bool, &str); 3] = [
+    (Arithmetic::F64, false, "f64 sums"),
+    (Arithmetic::CompensatedF32, false, "compensated f32"),
+    (Arithmetic::CompensatedF32, true, "compensated f32, zero motion: two passes"),
+];
+
+/// The bits of the score of [`SCORE_INPUTS`] in `arithmetic` (`u64::MAX` when undefined), with
+/// `current = lagged` when `still`.
 ///
 /// # Errors
-/// The score was an error or undefined (neither can happen for these inputs).
-pub fn standalone_score() -> Result<f64, Failure> {
+/// The score was an error (cannot happen for these inputs).
+pub fn standalone_score(arithmetic: Arithmetic, still: bool) -> Result<u64, Failure> {
     let [current, lagged, predicted] = &SCORE_INPUTS;
-    match deviation_score(current, lagged, predicted) {
-        Ok(Score::Defined(score)) => Ok(score),
-        Ok(Score::Undefined(_)) | Err(_) => Err(Failure::Score),
+    let current = if still { lagged } else { current };
+    match deviation_with(arithmetic, current, lagged, predicted, None) {
+        Ok(deviation) => Ok(deviation.score.value().map_or(u64::MAX, f64::to_bits)),
+        Err(_) => Err(Failure::Score),
     }
 }
 
