@@ -198,6 +198,12 @@ multiversion! {
 
 #[inline(always)]
 fn silu_rows_body(u: &[f32], y: &mut [f32]) {
+    // On aarch64 the whole 4-lane chunks on NEON (the same bits), the rest here.
+    #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+    let (u, y) = {
+        let done = crate::kernels::neon_elementwise::silu_rows(u, y);
+        (&u[done..], &mut y[done..])
+    };
     for (yv, uv) in y.iter_mut().zip(u) {
         *yv = uv * sigmoid(*uv);
     }
@@ -210,6 +216,12 @@ multiversion! {
 
 #[inline(always)]
 fn silu_back_in_place_body(g: &mut [f32], u: &[f32]) {
+    // On aarch64 the whole 4-lane chunks on NEON (the same bits), the rest here.
+    #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+    let (g, u) = {
+        let done = crate::kernels::neon_elementwise::silu_back_in_place(g, u);
+        (&mut g[done..], &u[done..])
+    };
     for (gv, uv) in g.iter_mut().zip(u) {
         let s = sigmoid(*uv);
         *gv *= s * (1.0 + uv * (1.0 - s));
@@ -339,6 +351,16 @@ mod tests {
         }
     }
 
+    /// The elementwise formulas one float at a time, `exp_f32` scalar (on aarch64 the passes run
+    /// their whole 4-lane chunks on NEON): every level's `SiLU` and `SiLU'` must give these bits.
+    fn silu_scalar(u: &[f32], y: &mut [f32], g: &mut [f32]) {
+        for ((yv, gv), uv) in y.iter_mut().zip(g.iter_mut()).zip(u) {
+            let s = super::sigmoid(*uv);
+            *yv = uv * s;
+            *gv *= s * (1.0 + uv * (1.0 - s));
+        }
+    }
+
     #[test]
     fn silu_paths_agree_bit_for_bit() {
         let mut seed = 0x2545_F491_4F6C_DD1D;
@@ -353,6 +375,10 @@ mod tests {
                     (y, g)
                 };
                 let reference = run(SimdLevel::Portable);
+                let (mut y_scalar, mut g_scalar) = ([0.0; 4096], g0);
+                silu_scalar(&u[..n], &mut y_scalar[..n], &mut g_scalar[..n]);
+                assert!(bits(&reference.0[..n]).eq(bits(&y_scalar[..n])), "SiLU {rows}x{w} scale {scale}");
+                assert!(bits(&reference.1[..n]).eq(bits(&g_scalar[..n])), "SiLU' {rows}x{w} scale {scale}");
                 for level in levels() {
                     let got = run(level);
                     assert!(bits(&got.0[..n]).eq(bits(&reference.0[..n])), "{level:?} SiLU {rows}x{w} scale {scale}");

@@ -28,6 +28,8 @@ mod engine;
 mod faer_backend;
 #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
 mod neon;
+#[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+pub(crate) mod neon_elementwise;
 mod portable;
 
 pub use blocking::Blocking;
