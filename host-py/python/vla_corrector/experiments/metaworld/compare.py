@@ -43,8 +43,16 @@ def load_report(folder: Path) -> dict[str, Any]:
     return out
 
 
+def _tasks(report: Mapping[str, Any]) -> list[str]:
+    return sorted({p["task"] for p in report["paired"] if p["task"] != "all"})
+
+
 def _pooled(report: Mapping[str, Any], disturbance: str | None, variant: str,
             task: str = "all") -> Mapping[str, Any] | None:
+    """The paired row of ``variant`` (OGG at eta 1) under ``disturbance`` for ``task``; ``"all"`` is the
+    pooled row, or the one task's where a report has a single task (it has no pooled row then)."""
+    if task == "all" and len(_tasks(report)) == 1:
+        task = _tasks(report)[0]
     return next((p for p in report["paired"] if p["task"] == task and p["disturbance"] == disturbance
                  and p["variant"] == variant and p["eta"] in (None, 1.0)), None)
 
@@ -115,7 +123,7 @@ def compare_markdown(reports: Sequence[tuple[str, Mapping[str, Any]]]) -> str:
               "| candidate | condition | task | truncation | truncation + OGG | motion floor | motion floor + OGG | "
               "oracle trigger |", "|---|---|---|---|---|---|---|---|"]
     for name, r in reports:
-        tasks = sorted({p["task"] for p in r["paired"] if p["task"] != "all"})
+        tasks = _tasks(r)
         for kind in kinds:
             for task in tasks:
                 cells = [_diff(_pooled(r, kind, v, task)) for v in (*MONITORED, "oracle_trigger")]

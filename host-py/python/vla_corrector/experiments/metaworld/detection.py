@@ -1,7 +1,8 @@
 """Detection measured as a detector is: delays, false alarms, the ROC of the smoothed score.
 
 Read from the monitored episodes of an evaluation (``truncation``, ``truncation_ogg`` and
-``oracle_latent``: their detector runs; the oracle-trigger variants' is muted) and their per-step
+``oracle_latent``, and the motion-floor variants: their detector runs; the oracle-trigger variants' is
+muted) and their per-step
 traces:
 
 - per disturbed episode (the jump made at step ``j``): detected within :data:`FAST` and within
@@ -74,6 +75,8 @@ def detection_summary(episodes: Sequence[Mapping[str, Any]], traces: Mapping[str
                       variants: Sequence[str] = MONITORED) -> dict[str, Any]:
     """The metrics of the module doc for the episodes of ``variants``, per (disturbance, variant) and
     the score samples behind the ROC and the E_t distributions (``samples``, for the plots)."""
+    ran = {e["variant"] for e in episodes}
+    variants = [v for v in variants if v in ran]  # the variants the evaluation ran, in their order
     rows: list[dict[str, Any]] = []
     samples: dict[str, dict[str, list[float]]] = {}
     groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
