@@ -174,3 +174,11 @@ def test_a_motion_floor_leaves_still_steps_unscored_and_is_chosen_apart():
         Stream(still.scores, still.smoothed, None).scores_with(0.1)
     with pytest.raises(ValueError, match="quantiles"):
         TuneParams(motion_quantiles=(1.0,))
+
+
+def test_the_detection_window_is_the_calibrations_target():
+    late = stream([(0, 0.3), (100 + 15, 1.5)], 100)  # an Interrupt 15 steps after the jump
+    assert assess(base_options(), [late]).detected == 1  # within the default 25 steps
+    assert assess(base_options(), [late], within=10).detected == 0
+    with pytest.raises(ValueError, match="within"):
+        TuneParams(within=0)

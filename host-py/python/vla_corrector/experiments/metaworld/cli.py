@@ -355,6 +355,9 @@ def _tune_args(p: argparse.ArgumentParser) -> None:
                    help=f"disturbed tuning episodes per task and disturbance it has [{t.disturbed_episodes}]")
     g.add_argument("--tune-budget", type=float, default=t.budget,
                    help=f"Interrupts per 300 undisturbed steps the tuned detector may give [{t.budget}]")
+    g.add_argument("--tune-within", type=int, default=t.within, metavar="STEPS",
+                   help=f"an Interrupt at most this many steps after a jump detects it (what the choice maximizes) "
+                   f"[{t.within}]")
     g.add_argument("--tune-motion", type=_floats, default=t.motion_quantiles, metavar="QUANTILES",
                    help="also tune a motion floor (no score where both |Z_t - Z_t-k| and |dZ_hat| are below it), "
                    "the candidates at these quantiles of the larger norm on undisturbed steps, and write "
@@ -367,7 +370,7 @@ def _run_tune(args: argparse.Namespace) -> int:
     cfg = _pipeline_config(args)
     params = TuneParams(horizon=args.tune_horizon, episodes=args.tune_episodes,
                         disturbed_episodes=args.tune_disturbed_episodes, budget=args.tune_budget, base=cfg.eval.preset,
-                        motion_quantiles=tuple(args.tune_motion))
+                        motion_quantiles=tuple(args.tune_motion), within=args.tune_within)
     res = run_tune(args.workdir, cfg, params, workers=args.workers, progress=not args.no_progress, force=args.force)
     _print_done(res)
     print(f"preset: {res.path / 'preset.json'}  (use it with --preset)")

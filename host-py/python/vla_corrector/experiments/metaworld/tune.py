@@ -100,8 +100,12 @@ class TuneParams:
     #: Motion floors to try, as quantiles of ``max(|u|, |v|)`` (the larger of the two norms the score
     #: divides by) over the undisturbed steps; empty: no motion floor and no ``preset_motion.json``.
     motion_quantiles: tuple[float, ...] = ()
+    #: Steps after a jump within which an Interrupt counts as detecting it (the calibration's target).
+    within: int = DETECTION_STEPS
 
     def __post_init__(self) -> None:
+        if not 1 <= self.within <= 300:
+            raise ValueError(f"within: expected 1 to 300 steps, got {self.within}")
         if not self.budget >= 0.0:
             raise ValueError(f"budget: expected a number >= 0, got {self.budget}")
         if any(not 0.0 < q < 1.0 for q in self.motion_quantiles):
@@ -183,8 +187,9 @@ def replay_interrupts(config: Any, streams: Sequence[npt.NDArray[np.float64]]) -
     return [sum(1 for _ in _interrupt_steps(config, scores)) for scores in streams]
 
 
-def assess(options: dict[str, Any], streams: Sequence[Stream]) -> Candidate:
-    """``options`` replayed on ``streams`` up to each stream's first Interrupt (see the module doc)."""
+def assess(options: dict[str, Any], streams: Sequence[Stream], within: int = DETECTION_STEPS) -> Candidate:
+    """``options`` replayed on ``streams`` up to each stream's first Interrupt (see the module doc); a
+    disturbance counts as detected by an Interrupt at most ``within`` steps after its jump."""
     config = config_from_dict(options)
     alarms = at_risk = detected = disturbed = 0
     for stream in streams:
@@ -196,7 +201,7 @@ def assess(options: dict[str, Any], streams: Sequence[Stream]) -> Candidate:
             at_risk += stream.quiet
         if stream.jump is not None:
             disturbed += 1
-            detected += first is not None and stream.jump <= first <= stream.jump + DETECTION_STEPS
+            detected += first is not None and stream.jump <= first <= stream.jump + within
     rate = alarms / at_risk * RATE_STEPS if at_risk else 0.0
     return Candidate(options, rate, alarms, at_risk, detected, disturbed)
 
@@ -246,13 +251,15 @@ def motion_floors(streams: Sequence[Stream], quantiles: Sequence[float]) -> list
 
 
 def choose(base: Any, streams: Sequence[Stream], budget: float, *, k: int, progress: bool = False,
-           motion_quantiles: Sequence[float] = ()) -> tuple[Candidate, list[Candidate], str, Candidate | None]:
+           motion_quantiles: Sequence[float] = (), within: int = DETECTION_STEPS
+           ) -> tuple[Candidate, list[Candidate], str, Candidate | None]:
     """``(chosen, candidates, calibration, chosen_motion)``: every candidate of the grid around ``base``
     (the hard rule off where :func:`without_stale_retrigger` says, for a corrector of lag ``k``; with
     ``motion_quantiles``, each also with the motion floors of :func:`motion_floors`) on ``streams`` and
     the choice of step 3 of the module doc, among the candidates without a motion floor (``chosen``)
     and among those with one (``chosen_motion``, ``None`` without ``motion_quantiles``);
-    ``calibration`` is ``"disturbances"`` or, with no disturbed stream, ``"floor within the alarm budget"``."""
+    ``calibration`` is ``"disturbances"`` or, with no disturbed stream, ``"floor within the alarm budget"``;
+    a disturbance counts as detected within ``within`` steps of its jump."""
     from tqdm.auto import tqdm  # type: ignore[import-untyped]
 
     smoothed = np.concatenate([s.smoothed[: s.quiet] for s in streams])
@@ -263,7 +270,7 @@ def choose(base: Any, streams: Sequence[Stream], budget: float, *, k: int, progr
     floor_only = not any(s.jump is not None for s in streams)
     motion: list[float | None] = [None, *motion_floors(streams, motion_quantiles)] if motion_quantiles else [None]
     grid = _grid(without_stale_retrigger(config_to_dict(base), k), floors, floor_only=floor_only, motion_floors=motion)
-    candidates = [assess(o, streams) for o in tqdm(grid, desc="tune candidates", disable=not progress)]
+    candidates = [assess(o, streams, within) for o in tqdm(grid, desc="tune candidates", disable=not progress)]
     plain = [c for c in candidates if c.options["motion_floor"] is None]
     moving = [c for c in candidates if c.options["motion_floor"] is not None]
     calibration = "floor within the alarm budget" if floor_only else "disturbances"
@@ -271,7 +278,8 @@ def choose(base: Any, streams: Sequence[Stream], budget: float, *, k: int, progr
             _pick(moving, budget, floor_only) if moving else None)
 
 
-def _plot(candidates: Sequence[Candidate], chosen: Candidate, base: Candidate, budget: float, path: Path) -> None:
+def _plot(candidates: Sequence[Candidate], chosen: Candidate, base: Candidate, budget: float, path: Path,
+          within: int = DETECTION_STEPS) -> None:
     """Detections against alarm rate, one dot per candidate; the choice, the base and the budget marked."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -285,7 +293,7 @@ def _plot(candidates: Sequence[Candidate], chosen: Candidate, base: Candidate, b
     ax.scatter([chosen.rate], [share(chosen)], marker="*", s=160, color="tab:red", label="chosen")
     ax.axvline(budget, color="tab:red", linestyle="--", linewidth=1, label="alarm budget")
     ax.set_xlabel(f"Interrupts per {RATE_STEPS} undisturbed steps")
-    ax.set_ylabel(f"disturbances detected within {DETECTION_STEPS} steps (%)")
+    ax.set_ylabel(f"disturbances detected within {within} steps (%)")
     ax.set_title("Detector calibration on the tuning seeds")
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
@@ -333,8 +341,9 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
                           np.fmax(np.asarray(t["motion_norm"], np.float64), np.asarray(t["prediction_norm"], np.float64)))
                    for e, t in episodes]
         chosen, candidates, calibration, chosen_motion = choose(base, streams, params.budget, k=cfg.corrector.k,
-                                                                progress=progress, motion_quantiles=params.motion_quantiles)
-        base_result = assess(base_options, streams)
+                                                                progress=progress, motion_quantiles=params.motion_quantiles,
+                                                                within=params.within)
+        base_result = assess(base_options, streams, params.within)
         tuned = config_from_dict(chosen.options)
         (out / "preset.json").write_text(json.dumps(config_to_dict(tuned), indent=1) + "\n")
         if chosen_motion is not None:
@@ -343,7 +352,7 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
             moving = config_to_dict(config_from_dict(chosen_motion.options))
             (out / MOTION_PRESET).write_text(json.dumps(moving, indent=1) + "\n")
         (out / "candidates.json").write_text(json.dumps([c.to_dict() for c in candidates], indent=1) + "\n")
-        _plot(candidates, chosen, base_result, params.budget, out / "tune.png")
+        _plot(candidates, chosen, base_result, params.budget, out / "tune.png", params.within)
         success = np.array([bool(e["success"]) for e, _ in episodes])
         # Episodes end at their success, so the streams differ in length: stored NaN-padded, with ``steps``.
         np.savez_compressed(out / "tune_data.npz", score=_padded([s.scores for s in streams]),
