@@ -66,6 +66,7 @@ def scratch(tmp_path: Path) -> None:
     (repo / "scripts").mkdir(parents=True)
     (repo / "tests" / "bare-metal").mkdir(parents=True)
     shutil.copy2(SCRIPT, repo / "scripts" / "bare-metal.sh")
+    shutil.copytree(ROOT / "scripts" / "lib", repo / "scripts" / "lib")  # the apt helpers it sources
     stub_bin = tmp_path / "bin"
     stub_bin.mkdir()
     for tool in TOOLS:
@@ -103,8 +104,8 @@ def test_without_opt_in_nothing_is_installed_and_qemu_is_skipped(tmp_path: Path)
     assert proc.returncode == 0, proc.stderr
     assert not [c for c in calls if c.startswith("apt-get")]
     skips = [line for line in proc.stdout.splitlines() if line.startswith("skip:")]
-    assert skips == ["skip: the firmware run on QEMU (qemu-system-arm is not installed; "
-                     "VLAC_INSTALL_SYSTEM=1 provides it)"]
+    assert skips == [f"skip: the {run} run on QEMU (qemu-system-arm is not installed; VLAC_INSTALL_SYSTEM=1 provides it)"
+                     for run in ("firmware", "score-f32", "corrector")]
     # The builds for the target and the link checks still run; the firmware run does not.
     assert any("--target thumbv7em-none-eabihf" in c for c in calls)
     assert any(c.startswith("cargo rustc") for c in calls)

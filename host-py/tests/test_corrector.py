@@ -58,8 +58,8 @@ def test_every_forced_kernel_matches_the_reference(case, kernel):
 
 def test_kernel_names_are_checked():
     folder = GOLDEN / "corrector" / INDEX["cases"][0]
-    assert vc.Corrector.load(folder).kernel in ("portable", "avx2", "avx512")
-    with pytest.raises(ValueError, match="expected one of auto, avx512, avx2, portable"):
+    assert vc.Corrector.load(folder).kernel in ("portable", "avx2", "avx512", "neon")
+    with pytest.raises(ValueError, match="expected one of auto, avx512, avx2, neon, portable"):
         vc.Corrector.load(folder, kernel="amx")
 
 
