@@ -479,7 +479,7 @@ def _run_heldout(args: argparse.Namespace) -> int:
     params = SMOKE if args.smoke else HeldoutParams(
         tasks=resolve_tasks(args.tasks), horizons=tuple(args.horizons), episodes=args.episodes,
         seed_offset=args.seed_offset, disturbances=tuple(args.disturbances), oracle=not args.no_oracle,
-        oracle_latent=not args.no_oracle_latent, probe=not args.no_probe, motion=not args.no_motion,
+        oracle_latent=not args.no_oracle_latent, probe=None if args.no_probe else HeldoutParams().probe, motion=not args.no_motion,
         etas=tuple(args.etas), variants=tuple(args.variants),
         block=args.block, episode_length=args.episode_length, full_length=args.full_length, shift=args.jump_min,
         near=args.phase_near, moved=args.phase_moved)

@@ -23,10 +23,13 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from vla_corrector.experiments.metaworld.detection import MONITORED as DETECTED
+from vla_corrector.experiments.metaworld.evaluate import ORACLE_LATENT
+
 __all__ = ["load_report", "compare_markdown", "run_compare"]
 
 #: The monitored variants whose own detector runs on the policy's latents, in table order.
-MONITORED = ("truncation", "truncation_ogg", "truncation_motion", "truncation_ogg_motion")
+MONITORED = tuple(v for v in DETECTED if v != ORACLE_LATENT)
 
 
 def load_report(folder: Path) -> dict[str, Any]:

@@ -21,13 +21,15 @@ import hashlib
 import json
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from vla_corrector.experiments.metaworld.collect import HELDOUT_SEEDS
 from vla_corrector.experiments.metaworld.disturb import KINDS, TASKS_OF
+from vla_corrector.experiments.metaworld.probe import SMOKE as PROBE_SMOKE
+from vla_corrector.experiments.metaworld.probe import ProbeParams
 from vla_corrector.experiments.metaworld.evaluate import (
     ALL_VARIANTS,
     GUIDED_VARIANTS,
@@ -81,8 +83,8 @@ class HeldoutParams:
     near: float = 0.05
     moved: float = 0.02
     variants: tuple[str, ...] = VARIANTS
-    #: Also run the latent probe (:mod:`.probe`) on the models and give it a section.
-    probe: bool = True
+    #: The latent probe (:mod:`.probe`) run on the models and given a section; ``None``: none.
+    probe: ProbeParams | None = field(default_factory=ProbeParams)
     #: Also run the motion-floor variants (:data:`~.evaluate.MOTION_VARIANTS`) where the models have a
     #: preset with a motion floor (``preset_motion.json``).
     motion: bool = True
@@ -105,14 +107,7 @@ class HeldoutParams:
 
 #: CI's smoke run: one task, 2 pairs, both disturbances with the oracle, short episodes.
 SMOKE = HeldoutParams(tasks=("push-v3",), horizons=(50,), episodes=2, block=2, episode_length=60, oracle_episodes=4,
-                      oracle_epochs=2)
-
-
-def probe_params(params: HeldoutParams) -> Any:
-    """The probe of a held-out run: the smoke probe for the smoke run, else the default one."""
-    from vla_corrector.experiments.metaworld import probe
-
-    return probe.SMOKE if params.episode_length <= SMOKE.episode_length else probe.ProbeParams()
+                      oracle_epochs=2, probe=PROBE_SMOKE)
 
 
 def heldout_cells(models: Any, params: HeldoutParams, oracle_corrector: Path | None = None) -> list[EvalCell]:
@@ -182,10 +177,10 @@ def run_heldout(workdir: str | Path, params: HeldoutParams, *, workers: int = 2,
                                       progress=progress)
 
     probed = None
-    if params.probe:
+    if params.probe is not None:
         from vla_corrector.experiments.metaworld.probe import run_probe
 
-        probed = run_probe(workdir, models, probe_params(params), params.tasks, upstream={"models": key})
+        probed = run_probe(workdir, models, params.probe, params.tasks, upstream={"models": key})
 
     def work(out: Path) -> dict[str, Any]:
         cells = heldout_cells(models, params, None if oracle is None else oracle.path)
