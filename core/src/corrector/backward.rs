@@ -9,10 +9,11 @@
 //! * `in_proj` and `action_proj`: the action is broadcast, so only the column sum of the gradient
 //!   of `x_0` is needed: `gsum = Σ_l gx0_l`, `ge = W_in[:, D:]ᵀ gsum`, `ga = W_aᵀ ge`.
 
-use super::math::{layer_norm_back_rows, silu_back_in_place};
+use super::CorrectorError;
+use super::math::{layer_norm_back_rows, rows, silu_back_in_place};
 use super::weights::CorrectorWeights;
-use super::workspace::Buffers;
-use crate::kernels::{GemmDims, Matmul, MatmulError};
+use super::workspace::{Buffers, head, head_of};
+use crate::kernels::{GemmDims, Matmul};
 
 /// The eps of `torch.nn.functional.cosine_similarity`: each norm is clamped to at least this.
 pub const COS_EPS: f64 = 1e-8;
@@ -58,71 +59,82 @@ pub(crate) fn cosine_loss_grad(p: &[f32], t: &[f32], gp: &mut [f32]) -> f64 {
     1.0 - cos
 }
 
+/// What `forward` saved of one layer over `l` tokens.
+struct Saved<'s> {
+    /// `x̂`, `l × w`.
+    xhat: &'s [f32],
+    /// `1/σ`, `l`.
+    rstd: &'s [f32],
+    /// The pre-activation, `l × uw` (empty for `out_norm`).
+    u: &'s [f32],
+}
+
+impl<'s> Saved<'s> {
+    /// The layer's activations at the start of `s` (they are stored in this order).
+    fn at(s: &'s [f32], l: usize, w: usize, uw: usize) -> Result<Self, CorrectorError> {
+        let short = CorrectorError::Workspace { needed: l * (w + 1 + uw), given: s.len() };
+        let (xhat, rest) = s.split_at_checked(l * w).ok_or(short)?;
+        let (rstd, rest) = rest.split_at_checked(l).ok_or(short)?;
+        Ok(Self { xhat, rstd, u: head_of(rest, l * uw)? })
+    }
+}
+
 /// From `b.gp = dloss/dp` back to `grad_a = dloss/da`, using the activations `forward` saved.
 pub(crate) fn backward<K: Matmul>(
     k: &K,
     w: &CorrectorWeights<'_>,
     b: &mut Buffers<'_>,
     grad_a: &mut [f32],
-) -> Result<(), MatmulError> {
+) -> Result<(), CorrectorError> {
     let cfg = &w.config;
     let widths = cfg.widths();
-    let n = widths.len();
     let l = b.l;
     let d = cfg.token_dim();
     let saves: &[f32] = b.saves;
-    let at = |j: usize| &saves[b.offsets.start[j]..];
     let (mut gx, mut tmp): (&mut [f32], &mut [f32]) = (&mut *b.g1, &mut *b.g2);
     let gh: &mut [f32] = &mut *b.h;
 
     // out_proj, out_norm.
-    let last = widths[n - 1];
+    let last = cfg.last_width();
     let op = &w.out_proj;
-    let tmp_l = &mut tmp[..l * last];
+    let tmp_l = head(tmp, l * last)?;
     tmp_l.fill(0.0);
     k.gemm_nn(GemmDims::new(l, last, d), b.gp, d, op.weight, last, tmp_l, last, b.scratch)?;
-    let s = at(2 * n);
-    let (xhat, rstd) = (&s[..l * last], &s[l * last..l * last + l]);
-    layer_norm_back_rows(tmp_l, last, w.out_norm.weight, xhat, rstd, &mut gx[..l * last], false);
+    let s = Saved::at(b.offsets.of(saves, 2 * widths.len())?, l, last, 0)?;
+    layer_norm_back_rows(tmp_l, last, w.out_norm.weight, s.xhat, s.rstd, head(gx, l * last)?, false);
 
-    for i in (0..n).rev() {
-        let wi = widths[i];
-        if let Some(t) = &w.transitions[i] {
+    let layers = widths.iter().zip(&w.blocks).zip(&w.transitions).enumerate().rev();
+    for (i, ((&wi, block), transition)) in layers {
+        if let Some(t) = transition {
             // gx is the gradient of the transition's output (width W{i+1}).
-            let wn = widths[i + 1];
-            let s = at(2 * i + 1);
-            let (xhat, rest) = s.split_at(l * wi);
-            let (rstd, rest) = rest.split_at(l);
-            let u = &rest[..l * wn];
-            let g = &mut gx[..l * wn];
-            silu_back_in_place(g, u);
-            let ghl = &mut gh[..l * wi];
+            let wn = t.linear.out;
+            let s = Saved::at(b.offsets.of(saves, 2 * i + 1)?, l, wi, wn)?;
+            let g = head(gx, l * wn)?;
+            silu_back_in_place(g, s.u);
+            let ghl = head(gh, l * wi)?;
             ghl.fill(0.0);
             k.gemm_nn(GemmDims::new(l, wi, wn), g, wn, t.linear.weight, wi, ghl, wi, b.scratch)?;
-            layer_norm_back_rows(ghl, wi, t.norm.weight, xhat, rstd, &mut tmp[..l * wi], false);
+            layer_norm_back_rows(ghl, wi, t.norm.weight, s.xhat, s.rstd, head(tmp, l * wi)?, false);
             core::mem::swap(&mut gx, &mut tmp);
         }
-        let Some(block) = &w.blocks[i] else { continue };
-        let s = at(2 * i);
-        let (xhat, rest) = s.split_at(l * wi);
-        let (rstd, rest) = rest.split_at(l);
-        let u = &rest[..l * wi];
-        let g = &mut gx[..l * wi];
-        let gs = &mut tmp[..l * wi];
+        let Some(block) = block else { continue };
+        let s = Saved::at(b.offsets.of(saves, 2 * i)?, l, wi, wi)?;
+        let g = head(gx, l * wi)?;
+        let gs = head(tmp, l * wi)?;
         gs.fill(0.0);
         k.gemm_nn(GemmDims::new(l, wi, wi), g, wi, block.fc2.weight, wi, gs, wi, b.scratch)?;
-        silu_back_in_place(gs, u);
-        let ghl = &mut gh[..l * wi];
+        silu_back_in_place(gs, s.u);
+        let ghl = head(gh, l * wi)?;
         ghl.fill(0.0);
         k.gemm_nn(GemmDims::new(l, wi, wi), gs, wi, block.fc1.weight, wi, ghl, wi, b.scratch)?;
-        layer_norm_back_rows(ghl, wi, block.norm.weight, xhat, rstd, g, true);
+        layer_norm_back_rows(ghl, wi, block.norm.weight, s.xhat, s.rstd, g, true);
     }
 
     // in_proj (action columns only) and action_proj.
-    let w0 = widths[0];
-    let gsum = &mut b.gsum[..w0];
+    let w0 = cfg.first_width();
+    let gsum = head(b.gsum, w0)?;
     gsum.fill(0.0);
-    for row in gx[..l * w0].chunks_exact(w0) {
+    for row in rows(head_of(gx, l * w0)?, w0) {
         for (s, v) in gsum.iter_mut().zip(row) {
             *s += v;
         }
@@ -130,14 +142,14 @@ pub(crate) fn backward<K: Matmul>(
     let ip = &w.in_proj;
     let ge = &mut *b.ge;
     ge.fill(0.0);
-    for (row, g) in ip.weight.chunks_exact(ip.inp).zip(gsum.iter()) {
-        for (e, wv) in ge.iter_mut().zip(&row[d..]) {
+    for (row, g) in rows(ip.weight, ip.inp).zip(gsum.iter()) {
+        for (e, wv) in ge.iter_mut().zip(row.iter().skip(d)) {
             *e += g * wv;
         }
     }
     let ap = &w.action_proj;
     grad_a.fill(0.0);
-    for (row, g) in ap.weight.chunks_exact(ap.inp).zip(ge.iter()) {
+    for (row, g) in rows(ap.weight, ap.inp).zip(ge.iter()) {
         for (o, wv) in grad_a.iter_mut().zip(row) {
             *o += g * wv;
         }

@@ -157,7 +157,8 @@ impl CorrectorConfig {
     /// The block widths `[W0, ..., W_{n-1}]`.
     #[must_use]
     pub fn widths(&self) -> &[usize] {
-        &self.widths[..self.blocks]
+        // `blocks <= MAX_BLOCKS` (the invariant), so `get` never gives `None` here.
+        self.widths.get(..self.blocks).unwrap_or_default()
     }
 
     /// The `LayerNorm` eps.
@@ -181,7 +182,28 @@ impl CorrectorConfig {
     /// Whether transition `i` (between block `i` and `i + 1`) exists: `W_i != W_{i+1}`.
     #[must_use]
     pub fn has_transition(&self, i: usize) -> bool {
-        i + 1 < self.blocks && self.widths[i] != self.widths[i + 1]
+        self.transition_width(i).is_some()
+    }
+
+    /// `W_{i+1}`, the output width of transition `i`, if that transition exists (`W_i != W_{i+1}`).
+    #[must_use]
+    pub(crate) fn transition_width(&self, i: usize) -> Option<usize> {
+        match self.widths().get(i..)? {
+            &[wi, wn, ..] if wi != wn => Some(wn),
+            _ => None,
+        }
+    }
+
+    /// `W_0`, the width of the first block (0 only for a configuration that broke its invariant).
+    #[must_use]
+    pub(crate) fn first_width(&self) -> usize {
+        self.widths().first().copied().unwrap_or(0)
+    }
+
+    /// `W_last`, the width of the last block (0 only for a configuration that broke its invariant).
+    #[must_use]
+    pub(crate) fn last_width(&self) -> usize {
+        self.widths().last().copied().unwrap_or(0)
     }
 
     /// The number of parameters:
@@ -189,29 +211,28 @@ impl CorrectorConfig {
     #[must_use]
     pub fn param_count(&self) -> usize {
         let (d, a, ea) = (self.token_dim, self.action_dim, self.action_embed_dim);
-        let w = self.widths();
-        let mut n = (a + 1) * ea + (d + ea + 1) * w[0];
-        for (i, &wi) in w.iter().enumerate() {
+        let (first, last) = (self.first_width(), self.last_width());
+        let mut n = (a + 1) * ea + (d + ea + 1) * first;
+        for (i, &wi) in self.widths().iter().enumerate() {
             n += 2 * wi + 2 * (wi * wi + wi);
-            if self.has_transition(i) {
-                n += 2 * wi + (wi + 1) * w[i + 1];
+            if let Some(wn) = self.transition_width(i) {
+                n += 2 * wi + (wi + 1) * wn;
             }
         }
-        n + 2 * w[w.len() - 1] + (w[w.len() - 1] + 1) * d
+        n + 2 * last + (last + 1) * d
     }
 
     /// Multiply-adds of one token's forward pass through the Linear layers:
     /// `(D+Ea) W0 + Σ 2Wi² + Σ_{transitions} Wi W{i+1} + W_last D` (`action_proj` excluded).
     #[must_use]
     pub fn macs_per_token(&self) -> usize {
-        let w = self.widths();
-        let mut n = (self.token_dim + self.action_embed_dim) * w[0];
-        for (i, &wi) in w.iter().enumerate() {
+        let mut n = (self.token_dim + self.action_embed_dim) * self.first_width();
+        for (i, &wi) in self.widths().iter().enumerate() {
             n += 2 * wi * wi;
-            if self.has_transition(i) {
-                n += wi * w[i + 1];
+            if let Some(wn) = self.transition_width(i) {
+                n += wi * wn;
             }
         }
-        n + w[w.len() - 1] * self.token_dim
+        n + self.last_width() * self.token_dim
     }
 }

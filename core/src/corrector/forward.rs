@@ -4,21 +4,24 @@
 //! `zc_l + c` with `zc = Z W_in[:, :D]ᵀ` (independent of the action, cached across a guided replan)
 //! and `c = W_in[:, D:] e + b_in`; then the blocks, transitions and `out_proj(out_norm(x))`.
 
-use super::math::{layer_norm_rows, silu_rows};
+use super::CorrectorError;
+use super::math::{layer_norm_rows, rows, rows_mut, silu_rows};
 use super::weights::{CorrectorWeights, Linear};
-use super::workspace::{Buffers, take};
-use crate::kernels::{GemmDims, Matmul, MatmulError};
+use super::workspace::{Buffers, head, head_of, take};
+use crate::kernels::{GemmDims, Matmul};
 
 /// `y[r] = b` for every row `r` of the `rows × b.len()` matrix `y`.
 pub(crate) fn fill_bias(y: &mut [f32], bias: &[f32]) {
-    for row in y.chunks_exact_mut(bias.len()) {
-        row.copy_from_slice(bias);
+    for row in rows_mut(y, bias.len()) {
+        for (v, b) in row.iter_mut().zip(bias) {
+            *v = *b;
+        }
     }
 }
 
 /// `y[r] += b` for every row.
 pub(crate) fn add_bias(y: &mut [f32], bias: &[f32]) {
-    for row in y.chunks_exact_mut(bias.len()) {
+    for row in rows_mut(y, bias.len()) {
         for (v, b) in row.iter_mut().zip(bias) {
             *v += b;
         }
@@ -33,10 +36,10 @@ fn linear_fwd<K: Matmul>(
     x: &[f32],
     y: &mut [f32],
     scratch: &mut [f32],
-) -> Result<(), MatmulError> {
-    let y = &mut y[..l * lin.out];
+) -> Result<(), CorrectorError> {
+    let y = head(y, l * lin.out)?;
     fill_bias(y, lin.bias);
-    k.gemm_nt(GemmDims::new(l, lin.out, lin.inp), x, lin.inp, lin.weight, lin.inp, y, lin.out, scratch)
+    Ok(k.gemm_nt(GemmDims::new(l, lin.out, lin.inp), x, lin.inp, lin.weight, lin.inp, y, lin.out, scratch)?)
 }
 
 /// `e = W_a a + b_a` and `c = W_in[:, D:] e + b_in` (the per-call action terms). The second is a
@@ -49,15 +52,19 @@ pub(crate) fn action_terms<K: Matmul>(
     e: &mut [f32],
     c: &mut [f32],
     scratch: &mut [f32],
-) -> Result<(), MatmulError> {
+) -> Result<(), CorrectorError> {
     let ap = &w.action_proj;
-    for ((ej, row), b) in e.iter_mut().zip(ap.weight.chunks_exact(ap.inp)).zip(ap.bias) {
+    for ((ej, row), b) in e.iter_mut().zip(rows(ap.weight, ap.inp)).zip(ap.bias) {
         *ej = b + row.iter().zip(a).map(|(x, y)| x * y).sum::<f32>();
     }
     let ip = &w.in_proj;
     let d = w.config.token_dim();
+    let c = head(c, ip.bias.len())?;
     c.copy_from_slice(ip.bias);
-    k.gemm_nt(GemmDims::new(1, ip.out, ip.inp - d), e, e.len(), &ip.weight[d..], ip.inp, c, ip.out, scratch)
+    // An `in_proj` weight shorter than `D` (no checked weights are) leaves an empty right factor,
+    // which the kernel refuses.
+    let w_e = ip.weight.get(d..).unwrap_or_default();
+    Ok(k.gemm_nt(GemmDims::new(1, ip.out, ip.inp.saturating_sub(d)), e, e.len(), w_e, ip.inp, c, ip.out, scratch)?)
 }
 
 /// `zc = Z W_in[:, :D]ᵀ` (no bias), the action-independent half of `in_proj`.
@@ -66,12 +73,12 @@ pub(crate) fn z_terms<K: Matmul>(
     w: &CorrectorWeights<'_>,
     b: &mut Buffers<'_>,
     z: &[f32],
-) -> Result<(), MatmulError> {
+) -> Result<(), CorrectorError> {
     let ip = &w.in_proj;
     let d = w.config.token_dim();
-    let zc = &mut b.zc[..b.l * ip.out];
+    let zc = head(b.zc, b.l * ip.out)?;
     zc.fill(0.0);
-    k.gemm_nt(GemmDims::new(b.l, ip.out, d), z, d, ip.weight, ip.inp, zc, ip.out, b.scratch)
+    Ok(k.gemm_nt(GemmDims::new(b.l, ip.out, d), z, d, ip.weight, ip.inp, zc, ip.out, b.scratch)?)
 }
 
 /// Runs the network from the cached `zc` and the action `a` into `b.p`, saving per layer `x̂`,
@@ -81,46 +88,45 @@ pub(crate) fn forward<K: Matmul>(
     w: &CorrectorWeights<'_>,
     b: &mut Buffers<'_>,
     a: &[f32],
-) -> Result<(), MatmulError> {
+) -> Result<(), CorrectorError> {
     let cfg = &w.config;
     let eps = cfg.layer_norm_eps();
-    let widths = cfg.widths();
     let l = b.l;
     action_terms(k, w, a, b.e, b.c, b.scratch)?;
-    let w0 = widths[0];
-    for (xr, zr) in b.x[..l * w0].chunks_exact_mut(w0).zip(b.zc.chunks_exact(w0)) {
+    let w0 = cfg.first_width();
+    for (xr, zr) in rows_mut(head(b.x, l * w0)?, w0).zip(rows(b.zc, w0)) {
         for ((xv, zv), cv) in xr.iter_mut().zip(zr).zip(b.c.iter()) {
             *xv = zv + cv;
         }
     }
     let mut saves: &mut [f32] = b.saves;
-    for (i, &wi) in widths.iter().enumerate() {
-        let Some(block) = &w.blocks[i] else { continue };
+    for ((&wi, block), transition) in cfg.widths().iter().zip(&w.blocks).zip(&w.transitions) {
+        let Some(block) = block else { continue };
         let xhat = take(&mut saves, l * wi);
         let rstd = take(&mut saves, l);
         let u = take(&mut saves, l * wi);
-        let x = &mut b.x[..l * wi];
-        let h = &mut b.h[..l * wi];
+        let x = head(b.x, l * wi)?;
+        let h = head(b.h, l * wi)?;
         layer_norm_rows(x, wi, block.norm.weight, block.norm.bias, eps, xhat, rstd, h);
         linear_fwd(k, &block.fc1, l, h, u, b.scratch)?;
         silu_rows(u, h);
         add_bias(x, block.fc2.bias);
         k.gemm_nt(GemmDims::new(l, wi, wi), h, wi, block.fc2.weight, wi, x, wi, b.scratch)?;
-        if let Some(t) = &w.transitions[i] {
-            let wn = widths[i + 1];
+        if let Some(t) = transition {
+            let wn = t.linear.out;
             let xhat = take(&mut saves, l * wi);
             let rstd = take(&mut saves, l);
             let u = take(&mut saves, l * wn);
-            let h = &mut b.h[..l * wi];
-            layer_norm_rows(&b.x[..l * wi], wi, t.norm.weight, t.norm.bias, eps, xhat, rstd, h);
+            let h = head(b.h, l * wi)?;
+            layer_norm_rows(head_of(b.x, l * wi)?, wi, t.norm.weight, t.norm.bias, eps, xhat, rstd, h);
             linear_fwd(k, &t.linear, l, h, u, b.scratch)?;
-            silu_rows(u, &mut b.x[..l * wn]);
+            silu_rows(u, head(b.x, l * wn)?);
         }
     }
-    let last = widths[widths.len() - 1];
+    let last = cfg.last_width();
     let xhat = take(&mut saves, l * last);
     let rstd = take(&mut saves, l);
-    let h = &mut b.h[..l * last];
-    layer_norm_rows(&b.x[..l * last], last, w.out_norm.weight, w.out_norm.bias, eps, xhat, rstd, h);
+    let h = head(b.h, l * last)?;
+    layer_norm_rows(head_of(b.x, l * last)?, last, w.out_norm.weight, w.out_norm.bias, eps, xhat, rstd, h);
     linear_fwd(k, &w.out_proj, l, h, b.p, b.scratch)
 }

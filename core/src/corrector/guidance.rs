@@ -9,7 +9,7 @@ use core::fmt;
 
 use super::backward::{backward, cosine_loss_grad};
 use super::forward::forward;
-use super::workspace::Buffers;
+use super::workspace::{Buffers, head, head_of};
 use super::{CorrectorError, CorrectorWeights, check_finite};
 use crate::kernels::Matmul;
 use crate::score::ShapeError;
@@ -133,9 +133,9 @@ impl<'s, K: Matmul> GuidedSession<'s, K> {
         let (k, w) = (self.kernel, &self.weights);
         let act = core::mem::take(&mut self.b.act);
         let mut grad = core::mem::take(&mut self.b.act_grad);
-        let r = forward(k, w, &mut self.b, act).map_err(CorrectorError::from).and_then(|()| {
+        let r = forward(k, w, &mut self.b, act).and_then(|()| {
             let n = self.b.l * w.config.token_dim();
-            let loss = cosine_loss_grad(&self.b.p[..n], self.target, &mut self.b.gp[..n]);
+            let loss = cosine_loss_grad(head_of(self.b.p, n)?, self.target, head(self.b.gp, n)?);
             backward(k, w, &mut self.b, grad)?;
             Ok(loss)
         });
@@ -164,15 +164,16 @@ impl<'s, K: Matmul> GuidedSession<'s, K> {
         if out.len() != n {
             return Err(CorrectorError::Shape(ShapeError { what: "corrector output", expected: n, got: out.len() }));
         }
-        self.b.act.copy_from_slice(a);
+        head(self.b.act, a.len())?.copy_from_slice(a);
         let act = core::mem::take(&mut self.b.act);
         let r = forward(self.kernel, &self.weights, &mut self.b, act);
         self.b.act = act;
         r?;
-        if self.b.p[..n].iter().any(|v| !v.is_finite()) {
+        let p = head_of(self.b.p, out.len())?;
+        if p.iter().any(|v| !v.is_finite()) {
             return Err(CorrectorError::NonFiniteResult("prediction"));
         }
-        out.copy_from_slice(&self.b.p[..n]);
+        out.copy_from_slice(p);
         Ok(())
     }
 
@@ -186,9 +187,9 @@ impl<'s, K: Matmul> GuidedSession<'s, K> {
         if grad_a.len() != na {
             return Err(CorrectorError::Shape(ShapeError { what: "action gradient", expected: na, got: grad_a.len() }));
         }
-        self.b.act.copy_from_slice(a);
+        head(self.b.act, a.len())?.copy_from_slice(a);
         let loss = self.eval_act()?;
-        grad_a.copy_from_slice(self.b.act_grad);
+        grad_a.copy_from_slice(head_of(self.b.act_grad, grad_a.len())?);
         Ok(loss)
     }
 
@@ -218,16 +219,16 @@ impl<'s, K: Matmul> GuidedSession<'s, K> {
         }
         self.check_chunk("velocity", v, chunk)?;
         self.check_chunk("x_tau", x_tau, chunk)?;
-        let na = self.a_dim();
-        for ((o, x), vv) in self.b.act.iter_mut().zip(&x_tau[..na]).zip(&v[..na]) {
+        // `act` and `act_grad` hold `A <= Ad` values: the zips below stop at row 0, column `A`.
+        for ((o, x), vv) in self.b.act.iter_mut().zip(x_tau).zip(v.iter()) {
             *o = x - tau * vv;
         }
         let loss = self.eval_act()?;
         // Check before writing so that a non-finite update leaves v as it was.
-        if self.b.act_grad.iter().zip(&v[..na]).any(|(g, vv)| !(vv - eta * (-tau * g)).is_finite()) {
+        if self.b.act_grad.iter().zip(v.iter()).any(|(g, vv)| !(vv - eta * (-tau * g)).is_finite()) {
             return Err(CorrectorError::NonFiniteResult("guided velocity"));
         }
-        for (vv, g) in v[..na].iter_mut().zip(self.b.act_grad.iter()) {
+        for (vv, g) in v.iter_mut().zip(self.b.act_grad.iter()) {
             let gv = -tau * g;
             *vv -= eta * gv;
         }
@@ -244,13 +245,15 @@ impl<'s, K: Matmul> GuidedSession<'s, K> {
             return Err(CorrectorError::Param("eta must be finite"));
         }
         self.check_chunk("x0", x0, chunk)?;
-        let na = self.a_dim();
-        self.b.act.copy_from_slice(&x0[..na]);
+        // `act` and `act_grad` hold `A <= Ad` values: the zips below stop at row 0, column `A`.
+        for (o, x) in self.b.act.iter_mut().zip(x0.iter()) {
+            *o = *x;
+        }
         let loss = self.eval_act()?;
-        if self.b.act_grad.iter().zip(&x0[..na]).any(|(g, a)| !(a - eta * g).is_finite()) {
+        if self.b.act_grad.iter().zip(x0.iter()).any(|(g, a)| !(a - eta * g).is_finite()) {
             return Err(CorrectorError::NonFiniteResult("guided x0"));
         }
-        for (a, g) in x0[..na].iter_mut().zip(self.b.act_grad.iter()) {
+        for (a, g) in x0.iter_mut().zip(self.b.act_grad.iter()) {
             *a -= eta * g;
         }
         Ok(GuideStep { loss })

@@ -52,6 +52,19 @@ macro_rules! multiversion {
 /// Accumulator lanes of the f64 row sums.
 const LANES: usize = 8;
 
+/// The rows of a matrix `m` of width `w`: `chunks_exact(w)`, except that a width of 0 (whose matrix
+/// has no floats) gives chunks of 1 instead of a panic.
+#[inline(always)]
+pub(crate) fn rows(m: &[f32], w: usize) -> core::slice::ChunksExact<'_, f32> {
+    m.chunks_exact(w.max(1))
+}
+
+/// [`rows`] of a matrix that is written.
+#[inline(always)]
+pub(crate) fn rows_mut(m: &mut [f32], w: usize) -> core::slice::ChunksExactMut<'_, f32> {
+    m.chunks_exact_mut(w.max(1))
+}
+
 /// `Σ x` and `Σ (x - mean)²` in f64 lanes, for one row.
 #[inline(always)]
 fn mean_rstd(row: &[f32], eps: f32) -> (f32, f32) {
@@ -100,8 +113,8 @@ fn layer_norm_rows_body(
     rstd: &mut [f32],
     y: &mut [f32],
 ) {
-    let rows = x.chunks_exact(w).zip(xhat.chunks_exact_mut(w)).zip(y.chunks_exact_mut(w)).zip(rstd.iter_mut());
-    for (((xr, hr), yr), rs) in rows {
+    let all = rows(x, w).zip(rows_mut(xhat, w)).zip(rows_mut(y, w)).zip(rstd.iter_mut());
+    for (((xr, hr), yr), rs) in all {
         let (mean, r) = mean_rstd(xr, eps);
         *rs = r;
         for ((((xv, hv), yv), g), b) in xr.iter().zip(hr.iter_mut()).zip(yr.iter_mut()).zip(gamma).zip(beta) {
@@ -129,13 +142,13 @@ fn layer_norm_back_rows_body(
     accumulate: bool,
 ) {
     let n = w as f32;
-    let rows = gy.chunks_exact(w).zip(xhat.chunks_exact(w)).zip(gx.chunks_exact_mut(w)).zip(rstd);
-    for (((gr, hr), or), r) in rows {
+    let all = rows(gy, w).zip(rows(xhat, w)).zip(rows_mut(gx, w)).zip(rstd);
+    for (((gr, hr), or), r) in all {
         let mut s1 = [0.0f32; LANES];
         let mut s2 = [0.0f32; LANES];
         let (gc, gt) = gr.as_chunks::<LANES>();
         let (hc, ht) = hr.as_chunks::<LANES>();
-        let (yc, _) = gamma.as_chunks::<LANES>();
+        let (yc, yt) = gamma.as_chunks::<LANES>();
         for ((g, h), y) in gc.iter().zip(hc).zip(yc) {
             for l in 0..LANES {
                 let v = g[l] * y[l];
@@ -145,9 +158,8 @@ fn layer_norm_back_rows_body(
         }
         let mut m1: f32 = s1.iter().sum();
         let mut m2: f32 = s2.iter().sum();
-        let off = gc.len() * LANES;
-        for (j, (g, h)) in gt.iter().zip(ht).enumerate() {
-            let v = g * gamma[off + j];
+        for ((g, h), y) in gt.iter().zip(ht).zip(yt) {
+            let v = g * y;
             m1 += v;
             m2 += v * h;
         }

@@ -215,7 +215,7 @@ impl<Wt: WeightSource, K: Matmul> Corrector<Wt, K> {
         if b.p.iter().any(|v| !v.is_finite()) {
             return Err(CorrectorError::NonFiniteResult("prediction"));
         }
-        out.copy_from_slice(&b.p[..n]);
+        out.copy_from_slice(workspace::head_of(b.p, n)?);
         Ok(())
     }
 

@@ -51,15 +51,17 @@ impl TensorName {
     /// The name.
     #[must_use]
     pub fn as_str(&self) -> &str {
-        core::str::from_utf8(&self.buf[..self.len]).unwrap_or("?")
+        core::str::from_utf8(self.buf.get(..self.len).unwrap_or_default()).unwrap_or("?")
     }
 }
 
 impl fmt::Write for TensorName {
     fn write_str(&mut self, s: &str) -> fmt::Result {
-        let room = self.buf.len() - self.len;
-        let take = s.len().min(room);
-        self.buf[self.len..self.len + take].copy_from_slice(&s.as_bytes()[..take]);
+        let free = self.buf.get_mut(self.len..).unwrap_or_default();
+        let take = s.len().min(free.len());
+        for (d, b) in free.iter_mut().zip(s.as_bytes()) {
+            *d = *b;
+        }
         self.len += take;
         if take < s.len() { Err(fmt::Error) } else { Ok(()) }
     }
@@ -114,7 +116,8 @@ impl fmt::Display for WeightsError {
         match self {
             Self::Missing(name) => write!(f, "tensor {name} is missing"),
             Self::Shape { name, expected, expected_ndim } => {
-                write!(f, "tensor {name} has the wrong shape, expected {:?}", &expected[..*expected_ndim])
+                let shape = expected.get(..*expected_ndim).unwrap_or(expected);
+                write!(f, "tensor {name} has the wrong shape, expected {shape:?}")
             }
             Self::DataLen { name, expected, got } => {
                 write!(f, "tensor {name}: its shape needs {expected} floats, got {got}")
@@ -189,7 +192,9 @@ fn get<'w, S: TensorSource<'w> + ?Sized>(
     let t = src.tensor(name.as_str()).ok_or(WeightsError::Missing(name))?;
     if t.shape != shape {
         let mut expected = [0; 2];
-        expected[..shape.len()].copy_from_slice(shape);
+        for (e, s) in expected.iter_mut().zip(shape) {
+            *e = *s;
+        }
         return Err(WeightsError::Shape { name, expected, expected_ndim: shape.len() });
     }
     let n: usize = shape.iter().product();
@@ -251,25 +256,25 @@ impl<'w> CorrectorWeights<'w> {
         f: bool,
     ) -> Result<Self, WeightsError> {
         let (d, a, ea) = (config.token_dim(), config.action_dim(), config.action_embed_dim());
-        let w = config.widths();
         let action_proj = linear(source, format_args!("action_proj"), ea, a, f)?;
-        let in_proj = linear(source, format_args!("in_proj"), w[0], d + ea, f)?;
+        let in_proj = linear(source, format_args!("in_proj"), config.first_width(), d + ea, f)?;
         let mut blocks = [None; MAX_BLOCKS];
         let mut transitions = [None; MAX_BLOCKS];
-        for (i, &wi) in w.iter().enumerate() {
-            blocks[i] = Some(Block {
+        let layers = config.widths().iter().zip(blocks.iter_mut().zip(&mut transitions)).enumerate();
+        for (i, (&wi, (block, transition))) in layers {
+            *block = Some(Block {
                 norm: layer_norm(source, format_args!("blocks.{i}.norm"), wi, f)?,
                 fc1: linear(source, format_args!("blocks.{i}.fc1"), wi, wi, f)?,
                 fc2: linear(source, format_args!("blocks.{i}.fc2"), wi, wi, f)?,
             });
-            if config.has_transition(i) {
-                transitions[i] = Some(Transition {
+            if let Some(wn) = config.transition_width(i) {
+                *transition = Some(Transition {
                     norm: layer_norm(source, format_args!("transitions.{i}.0"), wi, f)?,
-                    linear: linear(source, format_args!("transitions.{i}.1"), w[i + 1], wi, f)?,
+                    linear: linear(source, format_args!("transitions.{i}.1"), wn, wi, f)?,
                 });
             }
         }
-        let last = w[w.len() - 1];
+        let last = config.last_width();
         let out_norm = layer_norm(source, format_args!("out_norm"), last, f)?;
         let out_proj = linear(source, format_args!("out_proj"), d, last, f)?;
         Ok(Self { config, action_proj, in_proj, blocks, transitions, out_norm, out_proj })

@@ -7,17 +7,18 @@
 //! `p: L D` (the prediction), `gp: L D`, `g1, g2: L Wm`, `gsum: Wm`, `ge: Ea`, `a_hat, dloss/da_hat: A` each, then the kernel's
 //! packing scratch.
 
+use super::CorrectorError;
 use super::config::{CorrectorConfig, MAX_BLOCKS};
 
 /// Floats of everything but the kernel scratch for `tokens` tokens, if it fits in `usize`.
 pub(crate) fn checked_len(config: &CorrectorConfig, tokens: usize) -> Option<usize> {
     let l = tokens;
-    let w = config.widths();
+    let w0 = config.first_width();
     let wm = config.max_width();
     let (d, ea) = (config.token_dim(), config.action_embed_dim());
-    let mut n = ea.checked_add(w[0])?;
+    let mut n = ea.checked_add(w0)?;
     let lw = |x: usize| l.checked_mul(x);
-    n = n.checked_add(lw(w[0])?)?; // zc
+    n = n.checked_add(lw(w0)?)?; // zc
     n = n.checked_add(lw(wm)?.checked_mul(4)?)?; // x, h, g1, g2
     n = n.checked_add(saves_len(config, l)?)?;
     n = n.checked_add(lw(d)?.checked_mul(2)?)?; // p, gp
@@ -26,23 +27,21 @@ pub(crate) fn checked_len(config: &CorrectorConfig, tokens: usize) -> Option<usi
 
 /// Floats of the saved activations.
 fn saves_len(config: &CorrectorConfig, l: usize) -> Option<usize> {
-    let w = config.widths();
     let mut n = 0usize;
-    for (i, &wi) in w.iter().enumerate() {
+    for (i, &wi) in config.widths().iter().enumerate() {
         n = n.checked_add(l.checked_mul(wi.checked_mul(2)?.checked_add(1)?)?)?;
-        if config.has_transition(i) {
-            n = n.checked_add(l.checked_mul(wi.checked_add(1)?.checked_add(w[i + 1])?)?)?;
+        if let Some(wn) = config.transition_width(i) {
+            n = n.checked_add(l.checked_mul(wi.checked_add(1)?.checked_add(wn)?)?)?;
         }
     }
-    let last = w[w.len() - 1];
-    n.checked_add(l.checked_mul(last.checked_add(1)?)?)
+    n.checked_add(l.checked_mul(config.last_width().checked_add(1)?)?)
 }
 
 /// Where layer `j`'s saved activations start inside the saves region: `j = 2i` block `i`,
 /// `j = 2i + 1` transition `i`, `j = 2n` `out_norm`.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct SaveOffsets {
-    pub(crate) start: [usize; 2 * MAX_BLOCKS + 1],
+    start: [usize; 2 * MAX_BLOCKS + 1],
 }
 
 impl SaveOffsets {
@@ -50,17 +49,38 @@ impl SaveOffsets {
         let w = config.widths();
         let mut start = [0; 2 * MAX_BLOCKS + 1];
         let mut at = 0;
-        for (i, &wi) in w.iter().enumerate() {
-            start[2 * i] = at;
+        for (i, (pair, &wi)) in start.as_chunks_mut::<2>().0.iter_mut().zip(w).enumerate() {
+            pair[0] = at;
             at += l * (2 * wi + 1);
-            start[2 * i + 1] = at;
-            if config.has_transition(i) {
-                at += l * (wi + 1 + w[i + 1]);
+            pair[1] = at;
+            if let Some(wn) = config.transition_width(i) {
+                at += l * (wi + 1 + wn);
             }
         }
-        start[2 * w.len()] = at;
+        // `out_norm`'s, after the last block's pair (`w.len() <= MAX_BLOCKS`).
+        if let Some(out_norm) = start.get_mut(2 * w.len()) {
+            *out_norm = at;
+        }
         Self { start }
     }
+
+    /// Layer `j`'s saved activations: the saves region from its start on.
+    pub(crate) fn of<'s>(&self, saves: &'s [f32], j: usize) -> Result<&'s [f32], CorrectorError> {
+        let start = self.start.get(j).copied().unwrap_or(usize::MAX);
+        saves.get(start..).ok_or(CorrectorError::Workspace { needed: start, given: saves.len() })
+    }
+}
+
+/// The first `n` floats of the workspace buffer `s`: an error, not a panic, if it is shorter (which
+/// [`checked_len`] and the size check of every call rule out).
+pub(crate) fn head(s: &mut [f32], n: usize) -> Result<&mut [f32], CorrectorError> {
+    let given = s.len();
+    s.get_mut(..n).ok_or(CorrectorError::Workspace { needed: n, given })
+}
+
+/// [`head`] of a buffer that is only read.
+pub(crate) fn head_of(s: &[f32], n: usize) -> Result<&[f32], CorrectorError> {
+    s.get(..n).ok_or(CorrectorError::Workspace { needed: n, given: s.len() })
 }
 
 /// Splits off the first `n` floats of `s` (a cursor over the remaining workspace).
@@ -96,15 +116,14 @@ pub(crate) struct Buffers<'a> {
 impl<'a> Buffers<'a> {
     /// Cuts `ws` (at least `checked_len(config, l)` floats plus the scratch) into buffers.
     pub(crate) fn split(config: &CorrectorConfig, l: usize, mut ws: &'a mut [f32]) -> Self {
-        let w = config.widths();
-        let wm = config.max_width();
+        let (w0, wm) = (config.first_width(), config.max_width());
         let (d, ea) = (config.token_dim(), config.action_embed_dim());
         let saves = saves_len(config, l).unwrap_or(0);
         Self {
             l,
             e: take(&mut ws, ea),
-            c: take(&mut ws, w[0]),
-            zc: take(&mut ws, l * w[0]),
+            c: take(&mut ws, w0),
+            zc: take(&mut ws, l * w0),
             x: take(&mut ws, l * wm),
             h: take(&mut ws, l * wm),
             saves: take(&mut ws, saves),
