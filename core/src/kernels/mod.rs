@@ -280,7 +280,7 @@ impl Matmul for Blocked {
             SimdLevel::Avx2 => avx2::gemm::<true>(dims, a, lda, w, ldw, c, ldc, scratch),
             #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
             SimdLevel::Neon => neon::gemm::<true>(dims, a, lda, w, ldw, c, ldc, scratch),
-            _ => portable::gemm_nt(dims, a, lda, w, ldw, c, ldc),
+            _ => portable::gemm_nt(dims, a, lda, w, ldw, c, ldc)?,
         }
         Ok(())
     }
@@ -305,7 +305,7 @@ impl Matmul for Blocked {
             SimdLevel::Avx2 => avx2::gemm::<false>(dims, a, lda, b, ldb, c, ldc, scratch),
             #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
             SimdLevel::Neon => neon::gemm::<false>(dims, a, lda, b, ldb, c, ldc, scratch),
-            _ => portable::gemm_nn(dims, a, lda, b, ldb, c, ldc, scratch),
+            _ => portable::gemm_nn(dims, a, lda, b, ldb, c, ldc, scratch)?,
         }
         Ok(())
     }

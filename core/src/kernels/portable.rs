@@ -1,14 +1,15 @@
 //! Portable kernels: the same blocking as the SIMD paths, with register tiles held in fixed-size
 //! arrays so that LLVM vectorizes the lane loops for whatever the compile-time target offers.
 //!
-//! No `unsafe`: the tiles index sub-slices whose lengths the blocking loops fix, which lets LLVM
-//! drop most bounds checks.
+//! No `unsafe` and no panic: every row, panel and tile is cut with `get` (a slice too short is a
+//! [`MatmulError`], which the callers' bounds checks rule out), and the loops over them are zips of
+//! iterators or run over fixed-size arrays, so that no bounds check is left in them.
 //!
 //! `#[inline(always)]` is deliberate: the AVX2 path re-compiles these functions inside
 //! `#[target_feature]` wrappers, which only works when they are inlined there.
 #![allow(clippy::inline_always)]
 
-use super::dims::{GemmDims, NN_KC};
+use super::dims::{GemmDims, MatmulError, NN_KC};
 
 /// SIMD lanes of a dot-product accumulator (8 = one AVX register, two SSE registers).
 const LANES: usize = 8;
@@ -30,53 +31,113 @@ fn lane_sum(v: &[f32; LANES]) -> f32 {
     (a[0] + a[2]) + (a[1] + a[3])
 }
 
-/// One `MR × NR` tile of `C += A Wᵀ` over `kc` (`a`, `w`: row starts, strides `lda`, `ldw`).
+/// `len` floats of `s` from `start`, or the [`MatmulError`] of an operand too short for them.
+#[inline(always)]
+fn span<'s>(operand: &'static str, s: &'s [f32], start: usize, len: usize) -> Result<&'s [f32], MatmulError> {
+    let short = || MatmulError::Len { operand, needed: start.saturating_add(len), given: s.len() };
+    s.get(start..).and_then(|t| t.get(..len)).ok_or_else(short)
+}
+
+/// Rows `r0 .. r0 + count` (`count <= R`) of the row-major `s` (stride `ld`), `len` floats each from
+/// column `col`; the entries from `count` on are empty.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn nt_tile<const MR: usize, const NR: usize>(
-    kc: usize,
-    a: &[f32],
-    lda: usize,
-    w: &[f32],
-    ldw: usize,
+fn rows_of<'s, const R: usize>(
+    operand: &'static str,
+    s: &'s [f32],
+    r0: usize,
+    count: usize,
+    ld: usize,
+    col: usize,
+    len: usize,
+) -> Result<[&'s [f32]; R], MatmulError> {
+    let mut rows: [&[f32]; R] = [&[]; R];
+    for (i, row) in rows.iter_mut().enumerate().take(count) {
+        *row = span(operand, s, (r0 + i) * ld + col, len)?;
+    }
+    Ok(rows)
+}
+
+/// `C[i + r][j + s] += tile[r][s]` for `r < mr`, `s < nr` (`C` row-major, stride `ldc`).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn add_tile<const R: usize, const S: usize>(
+    tile: &[[f32; S]; R],
+    mr: usize,
+    nr: usize,
     c: &mut [f32],
+    i: usize,
+    j: usize,
     ldc: usize,
-) {
-    let rows_a: [&[f32]; MR] = core::array::from_fn(|i| &a[i * lda..i * lda + kc]);
-    let rows_w: [&[f32]; NR] = core::array::from_fn(|j| &w[j * ldw..j * ldw + kc]);
-    let nc = kc / LANES;
-    let ca: [&[[f32; LANES]]; MR] = core::array::from_fn(|i| &rows_a[i].as_chunks::<LANES>().0[..nc]);
-    let cw: [&[[f32; LANES]]; NR] = core::array::from_fn(|j| &rows_w[j].as_chunks::<LANES>().0[..nc]);
-    let mut acc = [[[0.0f32; LANES]; NR]; MR];
-    for q in 0..nc {
-        for i in 0..MR {
-            let x = &ca[i][q];
-            for j in 0..NR {
-                let y = &cw[j][q];
+) -> Result<(), MatmulError> {
+    for (r, sums) in tile.iter().enumerate().take(mr) {
+        let start = (i + r) * ldc + j;
+        let given = c.len();
+        let short = || MatmulError::Len { operand: "C", needed: start.saturating_add(nr), given };
+        let row = c.get_mut(start..).and_then(|t| t.get_mut(..nr)).ok_or_else(short)?;
+        for (v, s) in row.iter_mut().zip(sums) {
+            *v += *s;
+        }
+    }
+    Ok(())
+}
+
+/// One `NT_MR × NT_NR` tile of `A Wᵀ` over one `k` block: the dot products of the rows `rows_a` of
+/// `A` with the rows `rows_w` of `W` (all one length).
+#[inline(always)]
+fn nt_tile(rows_a: [&[f32]; NT_MR], rows_w: [&[f32]; NT_NR]) -> [[f32; NT_NR]; NT_MR] {
+    let [a0, a1, a2, a3] = rows_a.map(|r| r.as_chunks::<LANES>().0);
+    let [w0, w1, w2, w3] = rows_w.map(|r| r.as_chunks::<LANES>().0);
+    let mut acc = [[[0.0f32; LANES]; NT_NR]; NT_MR];
+    let chunks = a0.iter().zip(a1).zip(a2).zip(a3).zip(w0.iter().zip(w1).zip(w2).zip(w3));
+    for ((((x0, x1), x2), x3), (((y0, y1), y2), y3)) in chunks {
+        let (xs, ys) = ([x0, x1, x2, x3], [y0, y1, y2, y3]);
+        for i in 0..NT_MR {
+            let x = xs[i];
+            for j in 0..NT_NR {
+                let y = ys[j];
                 for l in 0..LANES {
                     acc[i][j][l] += x[l] * y[l];
                 }
             }
         }
     }
-    for i in 0..MR {
-        for j in 0..NR {
-            let mut s = lane_sum(&acc[i][j]);
-            for p in nc * LANES..kc {
-                s += rows_a[i][p] * rows_w[j][p];
+    let mut tile = [[0.0f32; NT_NR]; NT_MR];
+    for ((out, acc), ra) in tile.iter_mut().zip(&acc).zip(rows_a) {
+        for ((o, acc), rw) in out.iter_mut().zip(acc).zip(rows_w) {
+            let mut s = lane_sum(acc);
+            for (x, y) in ra.as_chunks::<LANES>().1.iter().zip(rw.as_chunks::<LANES>().1) {
+                s += x * y;
             }
-            c[i * ldc + j] += s;
+            *o = s;
         }
     }
+    tile
 }
 
-/// An edge tile of any size up to `NT_MR × NT_NR`.
+/// `C[i + r][j + s] += A[i + r] · W[j + s]` for an edge tile of `r < mr`, `s < nr` (at most
+/// `NT_MR × NT_NR`), over columns `kb .. kb + kc`, as [`nt_tile`].
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn nt_edge(mr: usize, nr: usize, kc: usize, a: &[f32], lda: usize, w: &[f32], ldw: usize, c: &mut [f32], ldc: usize) {
-    for i in 0..mr {
-        let ra = &a[i * lda..i * lda + kc];
-        for j in 0..nr {
-            let rw = &w[j * ldw..j * ldw + kc];
+fn nt_edge(
+    (mr, nr, kb, kc): (usize, usize, usize, usize),
+    a: &[f32],
+    i: usize,
+    lda: usize,
+    w: &[f32],
+    j: usize,
+    ldw: usize,
+    c: &mut [f32],
+    ldc: usize,
+) -> Result<(), MatmulError> {
+    for r in 0..mr {
+        let ra = span("A", a, (i + r) * lda + kb, kc)?;
+        let start = (i + r) * ldc + j;
+        let given = c.len();
+        let short = || MatmulError::Len { operand: "C", needed: start.saturating_add(nr), given };
+        let row = c.get_mut(start..).and_then(|t| t.get_mut(..nr)).ok_or_else(short)?;
+        for (s, cv) in row.iter_mut().enumerate() {
+            let rw = span("W", w, (j + s) * ldw + kb, kc)?;
             let mut acc = [0.0f32; LANES];
             let (xa, ta) = ra.as_chunks::<LANES>();
             let (xw, tw) = rw.as_chunks::<LANES>();
@@ -85,18 +146,31 @@ fn nt_edge(mr: usize, nr: usize, kc: usize, a: &[f32], lda: usize, w: &[f32], ld
                     acc[l] += x[l] * y[l];
                 }
             }
-            let mut s = lane_sum(&acc);
+            let mut sum = lane_sum(&acc);
             for (x, y) in ta.iter().zip(tw) {
-                s += x * y;
+                sum += x * y;
             }
-            c[i * ldc + j] += s;
+            *cv += sum;
         }
     }
+    Ok(())
 }
 
-/// `C[m×n] += A[m×k] Wᵀ` (bounds already checked by the caller).
+/// `C[m×n] += A[m×k] Wᵀ`.
+///
+/// # Errors
+/// A slice too short for its shape and stride, which the caller's bounds check rules out (`C` may
+/// then be partly written).
 #[inline(always)]
-pub(super) fn gemm_nt(dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: usize, c: &mut [f32], ldc: usize) {
+pub(super) fn gemm_nt(
+    dims: GemmDims,
+    a: &[f32],
+    lda: usize,
+    w: &[f32],
+    ldw: usize,
+    c: &mut [f32],
+    ldc: usize,
+) -> Result<(), MatmulError> {
     let GemmDims { m, n, k } = dims;
     let mut kb = 0;
     while kb < k {
@@ -110,13 +184,12 @@ pub(super) fn gemm_nt(dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: usi
                 let mut j = nb;
                 while j < ne {
                     let nr = NT_NR.min(ne - j);
-                    let at = &a[i * lda + kb..];
-                    let wt = &w[j * ldw + kb..];
-                    let ct = &mut c[i * ldc + j..];
                     if mr == NT_MR && nr == NT_NR {
-                        nt_tile::<NT_MR, NT_NR>(kc, at, lda, wt, ldw, ct, ldc);
+                        let rows_a = rows_of::<NT_MR>("A", a, i, mr, lda, kb, kc)?;
+                        let rows_w = rows_of::<NT_NR>("W", w, j, nr, ldw, kb, kc)?;
+                        add_tile(&nt_tile(rows_a, rows_w), mr, nr, c, i, j, ldc)?;
                     } else {
-                        nt_edge(mr, nr, kc, at, lda, wt, ldw, ct, ldc);
+                        nt_edge((mr, nr, kb, kc), a, i, lda, w, j, ldw, c, ldc)?;
                     }
                     j += nr;
                 }
@@ -126,25 +199,27 @@ pub(super) fn gemm_nt(dims: GemmDims, a: &[f32], lda: usize, w: &[f32], ldw: usi
         }
         kb += kc;
     }
+    Ok(())
 }
 
 /// Packs rows `[0, m)`, columns `[kb, kb + kc)` of `A` into `MR`-row micro-panels
-/// (`ap[(p * kc + q) * MR + r] = A[p * MR + r][kb + q]`, zero past row `m`).
+/// (`ap[(p * kc + q) * MR + r] = A[p * MR + r][kb + q]`, zero past row `m`, and for a row past the
+/// end of `a`, which the callers' bounds checks rule out). Packs the panels that fit in `ap`.
 #[inline(always)]
 pub(super) fn pack_a<const MR: usize>(m: usize, kb: usize, kc: usize, a: &[f32], lda: usize, ap: &mut [f32]) {
-    let panels = m.div_ceil(MR);
-    for p in 0..panels {
-        let dst = &mut ap[p * kc * MR..(p + 1) * kc * MR];
+    let panels = ap.chunks_exact_mut((kc * MR).max(1)).take(m.div_ceil(MR));
+    for (p, panel) in panels.enumerate() {
+        let dst = panel.as_chunks_mut::<MR>().0;
         for r in 0..MR {
             let row = p * MR + r;
-            if row < m {
-                let src = &a[row * lda + kb..row * lda + kb + kc];
-                for (q, v) in src.iter().enumerate() {
-                    dst[q * MR + r] = *v;
+            let src = if row < m { a.get(row * lda + kb..).and_then(|s| s.get(..kc)) } else { None };
+            if let Some(src) = src {
+                for (d, v) in dst.iter_mut().zip(src) {
+                    d[r] = *v;
                 }
             } else {
-                for q in 0..kc {
-                    dst[q * MR + r] = 0.0;
+                for d in dst.iter_mut() {
+                    d[r] = 0.0;
                 }
             }
         }
@@ -152,7 +227,8 @@ pub(super) fn pack_a<const MR: usize>(m: usize, kb: usize, kc: usize, a: &[f32],
 }
 
 /// Packs rows `[kb, kb + kc)`, columns `[jb, jb + nr)` of `B` into one `NR`-wide micro-panel
-/// (`bp[q * NR + s] = B[kb + q][jb + s]`, zero past column `jb + nr`).
+/// (`bp[q * NR + s] = B[kb + q][jb + s]`, zero past column `jb + nr`, and for a row past the end of
+/// `b`, which the callers' bounds checks rule out). Packs the rows that fit in `bp`.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub(super) fn pack_b<const NR: usize>(
@@ -164,30 +240,25 @@ pub(super) fn pack_b<const NR: usize>(
     ldb: usize,
     bp: &mut [f32],
 ) {
-    for q in 0..kc {
-        let dst = &mut bp[q * NR..(q + 1) * NR];
-        let src = &b[(kb + q) * ldb + jb..(kb + q) * ldb + jb + nr];
-        if nr == NR {
-            // A fixed-size copy: inlined as vector moves, not a call to memmove.
-            let (d, s) = (dst.first_chunk_mut::<NR>(), src.first_chunk::<NR>());
-            if let (Some(d), Some(s)) = (d, s) {
-                *d = *s;
-            }
+    for (q, dst) in bp.as_chunks_mut::<NR>().0.iter_mut().take(kc).enumerate() {
+        let src = b.get((kb + q) * ldb + jb..).and_then(|s| s.get(..nr)).unwrap_or_default();
+        if let Some(s) = src.first_chunk::<NR>() {
+            // A fixed-size copy (`nr == NR`): inlined as vector moves, not a call to memmove.
+            *dst = *s;
         } else {
-            for (d, s) in dst.iter_mut().zip(src) {
+            let (copied, rest) = dst.split_at_mut(src.len().min(NR));
+            for (d, s) in copied.iter_mut().zip(src) {
                 *d = *s;
             }
-            dst[nr..].fill(0.0);
+            rest.fill(0.0);
         }
     }
 }
 
-/// One `NN_MR × NN_NR` micro-tile over packed panels; writes the first `mr × nr` entries of `c`.
+/// One `NN_MR × NN_NR` micro-tile of `P Q` over packed panels: `ap` holds `kc` columns of `P`, `bp`
+/// `kc` rows of `Q`.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn nn_tile(kc: usize, ap: &[f32], bp: &[f32], c: &mut [f32], ldc: usize, mr: usize, nr: usize) {
-    let ap = &ap.as_chunks::<NN_MR>().0[..kc];
-    let bp = &bp.as_chunks::<NN_NR>().0[..kc];
+fn nn_tile(ap: &[[f32; NN_MR]], bp: &[[f32; NN_NR]]) -> [[f32; NN_NR]; NN_MR] {
     let mut acc = [[0.0f32; NN_NR]; NN_MR];
     for (x, y) in ap.iter().zip(bp) {
         for i in 0..NN_MR {
@@ -196,16 +267,14 @@ fn nn_tile(kc: usize, ap: &[f32], bp: &[f32], c: &mut [f32], ldc: usize, mr: usi
             }
         }
     }
-    for (i, row) in acc.iter().enumerate().take(mr) {
-        let dst = &mut c[i * ldc..i * ldc + nr];
-        for (d, v) in dst.iter_mut().zip(row) {
-            *d += *v;
-        }
-    }
+    acc
 }
 
-/// `C[m×n] += A[m×k] B` over packed panels in `scratch` (bounds and scratch length checked by the
-/// caller).
+/// `C[m×n] += A[m×k] B` over packed panels in `scratch`.
+///
+/// # Errors
+/// A slice too short for its shape and stride, or `scratch` too short, which the caller's checks
+/// rule out (`C` may then be partly written).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub(super) fn gemm_nn(
@@ -217,11 +286,12 @@ pub(super) fn gemm_nn(
     c: &mut [f32],
     ldc: usize,
     scratch: &mut [f32],
-) {
+) -> Result<(), MatmulError> {
     let GemmDims { m, n, k } = dims;
     let m_pad = m.div_ceil(NN_MR) * NN_MR;
-    let (ap, rest) = scratch.split_at_mut(m_pad * NN_KC);
-    let bp = &mut rest[..NN_KC * NN_NR];
+    let short = MatmulError::Scratch { needed: (m_pad + NN_NR) * NN_KC, given: scratch.len() };
+    let (ap, rest) = scratch.split_at_mut_checked(m_pad * NN_KC).ok_or(short)?;
+    let bp = rest.get_mut(..NN_KC * NN_NR).ok_or(short)?;
     let mut kb = 0;
     while kb < k {
         let kc = NN_KC.min(k - kb);
@@ -230,15 +300,18 @@ pub(super) fn gemm_nn(
         while jb < n {
             let nr = NN_NR.min(n - jb);
             pack_b::<NN_NR>(kb, kc, jb, nr, b, ldb, bp);
+            let panel_b = bp.as_chunks::<NN_NR>().0.get(..kc).ok_or(short)?;
             let mut i = 0;
             while i < m {
                 let mr = NN_MR.min(m - i);
                 let p = i / NN_MR;
-                nn_tile(kc, &ap[p * kc * NN_MR..], bp, &mut c[i * ldc + jb..], ldc, mr, nr);
+                let panel_a = ap.as_chunks::<NN_MR>().0.get(p * kc..).and_then(|s| s.get(..kc)).ok_or(short)?;
+                add_tile(&nn_tile(panel_a, panel_b), mr, nr, c, i, jb, ldc)?;
                 i += mr;
             }
             jb += nr;
         }
         kb += kc;
     }
+    Ok(())
 }
