@@ -6,9 +6,9 @@
 #   3. the firmware runs on QEMU's mps2-an386 board with -icount shift=0: it checks the detector, the
 #      monitor and the score against the host bit for bit and prints their cost per step in instructions;
 #   4. the same with the feature `score-f32`: the monitor on the compensated-f32 score (panic-never too);
-#   5. the firmware with the feature `corrector` (without panic-never: the corrector's layers and kernels
-#      still have reachable bounds-check panics) runs the golden corrector cases of the torch reference
-#      on QEMU, bit for bit against the host's portable kernel.
+#   5. the firmware with the feature `corrector`, panic-never too (no panic reachable from the corrector's
+#      layers, guided calls and portable kernels either), runs the golden corrector cases of the torch
+#      reference on QEMU, bit for bit against the host's portable kernel.
 # Adds the rustup target when missing, and never removes or upgrades a system package. QEMU
 # (qemu-system-arm) is used when on PATH; when it is missing, step 3 is skipped with a one-line reason,
 # unless CI=true or VLAC_INSTALL_SYSTEM=1 asks for it:
@@ -102,12 +102,12 @@ else
   RUSTFLAGS="-D warnings" timeout 300 cargo run --locked --release --features panic-never,score-f32
 fi
 
-echo "== Firmware with the golden correctors (feature corrector, no panic-never) on QEMU mps2-an386"
+echo "== Firmware with the golden correctors (feature corrector), panic-never, on QEMU mps2-an386"
 if [[ -n $qemu_skip ]]; then
-  RUSTFLAGS="-D warnings" cargo build --locked --release --features corrector
+  RUSTFLAGS="-D warnings" cargo build --locked --release --features panic-never,corrector
   echo "skip: the corrector run on QEMU ($qemu_skip)"
 else
-  RUSTFLAGS="-D warnings" timeout 300 cargo run --locked --release --features corrector
+  RUSTFLAGS="-D warnings" timeout 300 cargo run --locked --release --features panic-never,corrector
 fi
 
 echo "== Live control: the same build with overflow checks in the firmware's own code must fail to link"

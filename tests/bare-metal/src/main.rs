@@ -6,9 +6,8 @@
 //! bit for bit what the same workload gives on the host (`build.rs`); and prints the cost of each call
 //! through semihosting. With the feature `corrector` it also runs the golden corrector cases of the
 //! torch reference (`src/corrector.rs`: forward, the OGG gradient, guided updates and Euler loops), bit
-//! for bit against the host's portable kernel; the corrector still has reachable panic paths (bounds
-//! checks in its kernels and layers), so that build cannot use `panic-never` yet. Any error or
-//! difference exits QEMU with a non-zero status.
+//! for bit against the host's portable kernel; that build links under `panic-never` too. Any error
+//! or difference exits QEMU with a non-zero status.
 //!
 //! The cost is counted in instructions: QEMU runs with `-icount shift=0` (each instruction advances
 //! virtual time by exactly 1 ns), SysTick counts virtual time on the core clock, and a calibration
