@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The core on bare metal (thumbv7em-none-eabihf, Cortex-M4F):
-#   1. the core and the C ABI crate build for the target with -D warnings;
+# The core on bare metal (thumbv7em-none-eabihf, Cortex-M4F; thumbv8m.main-none-eabihf, Cortex-M33):
+#   1. the core and the C ABI crate build for both targets with -D warnings;
 #   2. the firmware in tests/bare-metal links with its panic-never handler (no panic path reachable from
 #      what it runs), and a live control shows that the check does catch a reachable panic;
 #   3. the firmware runs on QEMU's mps2-an386 board with -icount shift=0: it checks the detector, the
@@ -8,10 +8,12 @@
 #   4. the same with the feature `score-f32`: the monitor on the compensated-f32 score (panic-never too);
 #   5. the firmware with the feature `corrector`, panic-never too (no panic reachable from the corrector's
 #      layers, guided calls and portable kernels either), runs the golden corrector cases of the torch
-#      reference on QEMU, bit for bit against the host's portable kernel.
-# Adds the rustup target when missing, and never removes or upgrades a system package. QEMU
-# (qemu-system-arm) is used when on PATH; when it is missing, step 3 is skipped with a one-line reason,
-# unless CI=true or VLAC_INSTALL_SYSTEM=1 asks for it:
+#      reference on QEMU, bit for bit against the host's portable kernel;
+#   6. the same firmware (detector, score, monitor and golden correctors, panic-never) built for
+#      thumbv8m.main-none-eabihf runs on QEMU's mps2-an505 board (Cortex-M33), bit for bit against the host.
+# Adds the rustup targets when missing, and never removes or upgrades a system package. QEMU
+# (qemu-system-arm) is used when on PATH; when it is missing, the QEMU runs are skipped with a one-line
+# reason each (the builds and link checks still run), unless CI=true or VLAC_INSTALL_SYSTEM=1 asks for it:
 #   - as root, when apt's plan (printed first) for
 #     `apt-get install --no-install-recommends --no-remove qemu-system-arm` only adds packages, that runs;
 #   - otherwise (not root, or apt would upgrade or remove a package: on Debian 12 with backports'
@@ -21,6 +23,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 target=thumbv7em-none-eabihf
+v8m=thumbv8m.main-none-eabihf
 symbol=vla_bare_metal_error_a_panic_path_is_reachable
 qemu_dir=target/qemu
 
@@ -56,16 +59,19 @@ provide_qemu() {
   PATH=$(cd "$qemu_dir/bin" && pwd):$PATH
 }
 
-echo "== Rust target $target"
+echo "== Rust targets $target and $v8m"
 if ! command -v rustup >/dev/null; then
-  echo "error: rustup is not installed, so the target $target cannot be added; install Rust through rustup" >&2
+  echo "error: rustup is not installed, so the targets $target and $v8m cannot be added; install Rust" \
+    "through rustup" >&2
   exit 1
 fi
-if ! rustup target add "$target"; then
-  echo "error: 'rustup target add $target' failed (see above): the target's standard library could not be" \
-    "installed for $(rustc --version)" >&2
-  exit 1
-fi
+for t in "$target" "$v8m"; do
+  if ! rustup target add "$t"; then
+    echo "error: 'rustup target add $t' failed (see above): the target's standard library could not be" \
+      "installed for $(rustc --version)" >&2
+    exit 1
+  fi
+done
 
 echo "== QEMU (qemu-system-arm)"
 # Why the firmware cannot run on QEMU here, when it cannot; the builds and the link checks run anyway.
@@ -75,11 +81,14 @@ if [[ -z $qemu_skip ]]; then
   qemu-system-arm --version | head -n 1
 fi
 
-# A target directory of its own: these builds use other RUSTFLAGS than the workspace's host builds.
-echo "== vla-corrector-core and vla-corrector-ffi for $target, -D warnings"
-RUSTFLAGS="-D warnings" cargo build --locked -p vla-corrector-core --target "$target" --target-dir target/thumbv7em
-RUSTFLAGS="-D warnings" cargo build --locked -p vla-corrector-ffi --release --target "$target" \
-  --target-dir target/thumbv7em
+# A target directory of each target's own: these builds use other RUSTFLAGS than the workspace's host
+# builds.
+for t in "$target" "$v8m"; do
+  echo "== vla-corrector-core and vla-corrector-ffi for $t, -D warnings"
+  dir=target/${t%%-*}
+  RUSTFLAGS="-D warnings" cargo build --locked -p vla-corrector-core --target "$t" --target-dir "$dir"
+  RUSTFLAGS="-D warnings" cargo build --locked -p vla-corrector-ffi --release --target "$t" --target-dir "$dir"
+done
 
 cd tests/bare-metal
 echo "== Firmware (tests/bare-metal), release, feature panic-never: links only if no panic is reachable"
@@ -108,6 +117,14 @@ if [[ -n $qemu_skip ]]; then
   echo "skip: the corrector run on QEMU ($qemu_skip)"
 else
   RUSTFLAGS="-D warnings" timeout 300 cargo run --locked --release --features panic-never,corrector
+fi
+
+echo "== Firmware for $v8m with the golden correctors, panic-never, on QEMU mps2-an505 (Cortex-M33)"
+if [[ -n $qemu_skip ]]; then
+  RUSTFLAGS="-D warnings" cargo build --locked --release --features panic-never,corrector --target "$v8m"
+  echo "skip: the $v8m run on QEMU ($qemu_skip)"
+else
+  RUSTFLAGS="-D warnings" timeout 300 cargo run --locked --release --features panic-never,corrector --target "$v8m"
 fi
 
 echo "== Live control: the same build with overflow checks in the firmware's own code must fail to link"

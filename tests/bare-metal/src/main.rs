@@ -1,4 +1,6 @@
-//! vla-corrector-core on bare metal: a Cortex-M4F firmware for QEMU's `mps2-an386` board.
+//! vla-corrector-core on bare metal: a Cortex-M4F firmware for QEMU's `mps2-an386` board
+//! (`thumbv7em-none-eabihf`), which also builds for `thumbv8m.main-none-eabihf` and runs on the
+//! Cortex-M33 of QEMU's `mps2-an505` (`.cargo/config.toml`, the memory maps in `build.rs`).
 //!
 //! It runs `Detector::<15>` with the presets `paper` and `reference_eval` over 4,000 deterministic
 //! scores, the standalone score over a `1 x 512` latent, and 1,000 steps of a `Monitor` with a small
@@ -57,8 +59,9 @@ const SCORE_CALLS: u32 = 20;
 /// SysTick as a clock of the core's (virtual) time, calibrated in instructions.
 ///
 /// Intervals are computed modulo 2^24 ticks, so a timed region must stay under 2^24 ticks: about
-/// 670 million instructions on this board (25 MHz core clock, 40 instructions a tick); the longest
-/// one here (4,000 detector steps, about 17 million instructions) is a fortieth of that.
+/// 670 million instructions on the AN386 (25 MHz core clock, 40 instructions a tick), 840 million on
+/// the AN505 (20 MHz, 50); the longest one here (4,000 detector steps, about 17 million instructions)
+/// is a fortieth of the first.
 struct Clock {
     /// Owned so that nothing else reconfigures the timer.
     _syst: SYST,
@@ -338,7 +341,9 @@ fn main() -> ! {
     let Some(peripherals) = cortex_m::Peripherals::take() else { fail(&mut out, "peripherals already taken") };
     let clock = Clock::start(peripherals.SYST);
     Line::new()
-        .text("vla-corrector-core on thumbv7em-none-eabihf, SysTick on the core clock: a loop of ")
+        .text("vla-corrector-core on ")
+        .text(env!("VLA_BARE_METAL_TARGET"))
+        .text(", SysTick on the core clock: a loop of ")
         .uint(CALIBRATION_INSTRUCTIONS)
         .text(" instructions took ")
         .uint(clock.calibration_ticks)
