@@ -145,7 +145,10 @@ fn rel_err(x: &[f32], r: &[f32]) -> f64 {
 fn buffer_len(case: &corrector::GoldenCase<'_>, kernel: Blocked) -> usize {
     let corrector = case.corrector(kernel).expect("the case's corrector");
     let tokens = case.z.len() / case.dims[0];
-    corrector.workspace_len(tokens).expect("a workspace length") + case.z.len() + case.dims[1] + 5 * case.chunk.numel()
+    corrector.workspace_len(tokens).expect("a workspace length")
+        + 2 * case.z.len()
+        + case.dims[1]
+        + 5 * case.chunk.numel()
 }
 
 /// `values` as a Rust slice expression (`{:?}` of an f32 reads back as the same f32).
@@ -215,6 +218,7 @@ fn corrector_cases(out: &Path) {
         let outputs = corrector::run(&case, kernel, &mut buf, &mut (), &mut ()).expect("the case runs on the host");
         for (what, got, want, tol) in [
             ("forward_out", &*outputs.forward, "forward_out", TOL_FORWARD),
+            ("the session's prediction", &*outputs.predicted, "forward_out", TOL_FORWARD),
             ("grad_a", &*outputs.grad, "grad_a", TOL_GRAD),
             ("v_guided", &*outputs.v_guided, "v_guided", TOL_GRAD),
             ("x0_guided", &*outputs.x0_guided, "x0_guided", TOL_GRAD),

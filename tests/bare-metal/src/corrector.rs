@@ -1,7 +1,8 @@
 //! The corrector workload of the firmware, shared word for word with its build script (like
 //! `workload.rs`): the golden corrector cases of `fixtures/golden/corrector` (written by the torch
 //! reference, `fixtures/gen_corrector_golden.py`) through every corrector call a guided replan makes:
-//! forward, the OGG loss and its action gradient, a guided session's velocity and `x0` updates, and
+//! forward, the OGG loss and its action gradient, a guided session's prediction (`M(z, a)` again, from
+//! the session's cached half of `in_proj`), velocity and `x0` updates, and
 //! the plain and guided Euler loops over the cases' synthetic velocity field
 //! `v(x, tau) = (x - vf_c) + tau * vf_b`. The build script runs it on the host with the portable
 //! kernel (the one the Cortex-M runs; the x86 SIMD paths use FMA and round differently) and checks the
@@ -62,6 +63,8 @@ pub struct GoldenCase<'a> {
 pub struct Outputs<'o> {
     /// `M(z, a)`.
     pub forward: &'o mut [f32],
+    /// `M(z, a)` by the guided session.
+    pub predicted: &'o mut [f32],
     /// `dloss/da`.
     pub grad: &'o mut [f32],
     /// The velocity after the guided update.
@@ -98,8 +101,16 @@ fn take<'b>(buf: &mut &'b mut [f32], n: usize) -> Result<&'b mut [f32], Failure>
 /// FNV-1a style 64-bit digest of the bits of every output of a case.
 pub fn digest(out: &Outputs<'_>) -> u64 {
     let mut h = 0xCBF2_9CE4_8422_2325_u64;
-    let slices: [&[f32]; 7] =
-        [out.forward, out.grad, out.v_guided, out.x0_guided, out.euler_plain, out.euler_guided, &out.losses];
+    let slices: [&[f32]; 8] = [
+        out.forward,
+        out.predicted,
+        out.grad,
+        out.v_guided,
+        out.x0_guided,
+        out.euler_plain,
+        out.euler_guided,
+        &out.losses,
+    ];
     for x in slices.iter().flat_map(|s| s.iter()) {
         h = (h ^ u64::from(x.to_bits())).wrapping_mul(0x0000_0100_0000_01B3);
     }
@@ -107,7 +118,7 @@ pub fn digest(out: &Outputs<'_>) -> u64 {
 }
 
 /// Runs every call of `case` on `kernel` with the workspace and outputs cut from `buf` (at least
-/// the corrector's workspace, `L D + A` and five chunks of floats); `watch` times the forward pass and the guided Euler loop.
+/// the corrector's workspace, `2 L D + A` and five chunks of floats); `watch` times the forward pass and the guided Euler loop.
 ///
 /// # Errors
 /// A call failed (none can for the golden cases), or `buf` is too short.
@@ -125,6 +136,7 @@ pub fn run<'b, K: Matmul>(
     let n = case.chunk.numel();
     let out = Outputs {
         forward: take(&mut buf, case.z.len())?,
+        predicted: take(&mut buf, case.z.len())?,
         grad: take(&mut buf, case.dims[1])?,
         v_guided: take(&mut buf, n)?,
         x0_guided: take(&mut buf, n)?,
@@ -133,11 +145,12 @@ pub fn run<'b, K: Matmul>(
         losses: [0.0; 3],
     };
     let scratch_v = take(&mut buf, n)?;
-    let Outputs { forward, grad, v_guided, x0_guided, euler_plain, euler_guided, mut losses } = out;
+    let Outputs { forward, predicted, grad, v_guided, x0_guided, euler_plain, euler_guided, mut losses } = out;
     let failed = |_| Failure::CorrectorCase;
     forward_watch.time(|| corrector.forward(case.z, case.a, forward, ws)).map_err(failed)?;
     losses[0] = corrector.loss_and_grad(case.z, case.a, case.target, grad, ws).map_err(failed)?;
     let mut session = corrector.session(case.z, case.target, ws).map_err(failed)?;
+    session.predict(case.a, predicted).map_err(failed)?;
     v_guided.copy_from_slice(case.v.get(..n).ok_or(Failure::CorrectorCase)?);
     losses[1] = session.guide_velocity(v_guided, case.x_tau, case.tau, case.eta, case.chunk).map_err(failed)?.loss;
     x0_guided.copy_from_slice(case.x0.get(..n).ok_or(Failure::CorrectorCase)?);
@@ -153,5 +166,5 @@ pub fn run<'b, K: Matmul>(
     euler_watch
         .time(|| session.guided_euler(case.euler_x1, euler_guided, scratch_v, case.chunk, case.steps, schedule, field))
         .map_err(|_| Failure::CorrectorCase)?;
-    Ok(Outputs { forward, grad, v_guided, x0_guided, euler_plain, euler_guided, losses })
+    Ok(Outputs { forward, predicted, grad, v_guided, x0_guided, euler_plain, euler_guided, losses })
 }
