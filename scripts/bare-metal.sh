@@ -10,7 +10,9 @@
 #      layers, guided calls and portable kernels either), runs the golden corrector cases of the torch
 #      reference on QEMU, bit for bit against the host's portable kernel;
 #   6. the same firmware (detector, score, monitor and golden correctors, panic-never) built for
-#      thumbv8m.main-none-eabihf runs on QEMU's mps2-an505 board (Cortex-M33), bit for bit against the host.
+#      thumbv8m.main-none-eabihf runs on QEMU's mps2-an505 board (Cortex-M33), bit for bit against the host;
+#   7. the same on QEMU's mps3-an547 board (Cortex-M55: Armv8.1-M runs thumbv8m.main code), linked for
+#      its memory (the firmware's feature mps3-an547).
 # Adds the rustup targets when missing, and never removes or upgrades a system package. QEMU
 # (qemu-system-arm) is used when on PATH; when it is missing, the QEMU runs are skipped with a one-line
 # reason each (the builds and link checks still run), unless CI=true or VLAC_INSTALL_SYSTEM=1 asks for it:
@@ -125,6 +127,18 @@ if [[ -n $qemu_skip ]]; then
   echo "skip: the $v8m run on QEMU ($qemu_skip)"
 else
   RUSTFLAGS="-D warnings" timeout 300 cargo run --locked --release --features panic-never,corrector --target "$v8m"
+fi
+
+echo "== The same firmware for $v8m on QEMU mps3-an547 (Cortex-M55), panic-never"
+# A target directory of its own (another memory map). QEMU is started here, with the runner's options
+# on this board: cargo would append a runner given here to .cargo/config.toml's, not replace it.
+RUSTFLAGS="-D warnings" cargo build --locked --release --features panic-never,corrector,mps3-an547 \
+  --target "$v8m" --target-dir target/an547
+if [[ -n $qemu_skip ]]; then
+  echo "skip: the Cortex-M55 run on QEMU ($qemu_skip)"
+else
+  timeout 300 qemu-system-arm -machine mps3-an547 -cpu cortex-m55 -nographic -monitor none -serial none \
+    -semihosting-config enable=on,target=native -icount shift=0 -kernel "target/an547/$v8m/release/vla-corrector-bare-metal"
 fi
 
 echo "== Live control: the same build with overflow checks in the firmware's own code must fail to link"

@@ -105,7 +105,7 @@ def test_without_opt_in_nothing_is_installed_and_qemu_is_skipped(tmp_path: Path)
     assert not [c for c in calls if c.startswith("apt-get")]
     skips = [line for line in proc.stdout.splitlines() if line.startswith("skip:")]
     assert skips == [f"skip: the {run} run on QEMU (qemu-system-arm is not installed; VLAC_INSTALL_SYSTEM=1 provides it)"
-                     for run in ("firmware", "score-f32", "corrector", "thumbv8m.main-none-eabihf")]
+                     for run in ("firmware", "score-f32", "corrector", "thumbv8m.main-none-eabihf", "Cortex-M55")]
     # The builds for both targets and the link checks still run; the firmware runs do not.
     assert any("--target thumbv7em-none-eabihf" in c for c in calls)
     assert any("--target thumbv8m.main-none-eabihf" in c and "panic-never,corrector" in c for c in calls)

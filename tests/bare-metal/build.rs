@@ -1,7 +1,7 @@
 //! Build script of the firmware:
-//! 1. puts the memory map of the target's board (`memory-an386.x`, `memory-an505.x`) where
-//!    cortex-m-rt's `link.x` looks for it (as `memory.x`), links the binary with `link.x`, and gives
-//!    the firmware the target's name (`VLA_BARE_METAL_TARGET`);
+//! 1. puts the memory map of the target's board (`memory-an386.x`, `memory-an505.x`, with the feature
+//!    `mps3-an547` `memory-an547.x`) where cortex-m-rt's `link.x` looks for it (as `memory.x`), links
+//!    the binary with `link.x`, and gives the firmware the target's name (`VLA_BARE_METAL_TARGET`);
 //! 2. runs the firmware's workload (`src/workload.rs`, the same file) through vla-corrector-core on
 //!    the host and writes the results to `$OUT_DIR/expected.rs`: what the firmware must reproduce;
 //! 3. reads the golden corrector cases of `fixtures/golden/corrector` (the torch reference's), runs
@@ -37,24 +37,28 @@ fn constant(name: &str, doc: &str, tally: &Tally) -> String {
     )
 }
 
-/// The memory map of the QEMU board that `.cargo/config.toml` runs `target` on.
-fn memory_map(target: &str) -> &'static [u8] {
-    match target {
-        "thumbv7em-none-eabihf" => include_bytes!("memory-an386.x"),
-        "thumbv8m.main-none-eabihf" => include_bytes!("memory-an505.x"),
-        other => panic!("the firmware has no board for the target {other}"),
+/// The memory map of the QEMU board that runs `target`: `.cargo/config.toml`'s, or with the feature
+/// `mps3-an547` (`an547`) the Cortex-M55 board.
+fn memory_map(target: &str, an547: bool) -> &'static [u8] {
+    match (target, an547) {
+        ("thumbv7em-none-eabihf", false) => include_bytes!("memory-an386.x"),
+        ("thumbv8m.main-none-eabihf", false) => include_bytes!("memory-an505.x"),
+        ("thumbv8m.main-none-eabihf", true) => include_bytes!("memory-an547.x"),
+        (other, _) => panic!("the firmware has no board for the target {other} (feature mps3-an547: {an547})"),
     }
 }
 
 fn main() {
     let out = PathBuf::from(env::var_os("OUT_DIR").expect("cargo sets OUT_DIR"));
     let target = env::var("TARGET").expect("cargo sets TARGET");
-    fs::write(out.join("memory.x"), memory_map(&target)).expect("write memory.x");
+    let an547 = env::var_os("CARGO_FEATURE_MPS3_AN547").is_some();
+    fs::write(out.join("memory.x"), memory_map(&target, an547)).expect("write memory.x");
     println!("cargo::rustc-link-search={}", out.display());
     println!("cargo::rustc-link-arg-bins=-Tlink.x");
     println!("cargo::rustc-env=VLA_BARE_METAL_TARGET={target}");
     println!("cargo::rerun-if-changed=memory-an386.x");
     println!("cargo::rerun-if-changed=memory-an505.x");
+    println!("cargo::rerun-if-changed=memory-an547.x");
     println!("cargo::rerun-if-changed=src/workload.rs");
     println!("cargo::rerun-if-changed=src/corrector.rs");
 

@@ -1,6 +1,7 @@
 //! vla-corrector-core on bare metal: a Cortex-M4F firmware for QEMU's `mps2-an386` board
 //! (`thumbv7em-none-eabihf`), which also builds for `thumbv8m.main-none-eabihf` and runs on the
-//! Cortex-M33 of QEMU's `mps2-an505` (`.cargo/config.toml`, the memory maps in `build.rs`).
+//! Cortex-M33 of QEMU's `mps2-an505` (`.cargo/config.toml`) or, with the feature `mps3-an547`, on the
+//! Cortex-M55 of its `mps3-an547` (the memory maps in `build.rs`).
 //!
 //! It runs `Detector::<15>` with the presets `paper` and `reference_eval` over 4,000 deterministic
 //! scores, the standalone score over a `1 x 512` latent, and 1,000 steps of a `Monitor` with a small
@@ -60,8 +61,8 @@ const SCORE_CALLS: u32 = 20;
 ///
 /// Intervals are computed modulo 2^24 ticks, so a timed region must stay under 2^24 ticks: about
 /// 670 million instructions on the AN386 (25 MHz core clock, 40 instructions a tick), 840 million on
-/// the AN505 (20 MHz, 50); the longest one here (4,000 detector steps, about 17 million instructions)
-/// is a fortieth of the first.
+/// the AN505 (20 MHz, 50), 520 million on the AN547 (32 MHz, 31.25); the longest one here (4,000
+/// detector steps, about 17 million instructions) is a thirtieth of the least.
 struct Clock {
     /// Owned so that nothing else reconfigures the timer.
     _syst: SYST,
