@@ -300,15 +300,20 @@ fn detector(out: &mut HostStream, clock: &Clock, name: &str, config: DetectorCon
 }
 
 /// Every golden corrector case on the default kernel (the portable one here): its outputs checked
-/// against the host's digest, the forward pass and the guided Euler loop timed.
+/// against the host's digest, the forward pass and the guided Euler loop timed. The case and the
+/// buffer pass through `black_box`, so that the optimizer cannot fold the cases' shapes into the
+/// corrector: the `panic-never` link check holds for any shapes and buffer, not only for these.
 #[cfg(feature = "corrector")]
 fn correctors(out: &mut HostStream, clock: &Clock) {
+    use core::hint::black_box;
+
     let Some(buf) = cortex_m::singleton!(: [f32; corrector_cases::BUFFER] = [0.0; corrector_cases::BUFFER]) else {
         fail(out, "corrector buffer already taken")
     };
     for (case, host) in corrector_cases::CASES.iter().zip(corrector_cases::DIGESTS) {
         let (mut forward, mut euler) = (PerCall::new(), PerCall::new());
-        let outputs = corrector::run(case, vla_corrector_core::Blocked::new(), buf, &mut forward, &mut euler)
+        let kernel = vla_corrector_core::Blocked::new();
+        let outputs = corrector::run(black_box(case), kernel, black_box(&mut buf[..]), &mut forward, &mut euler)
             .unwrap_or_else(|e| fail(out, e.message()));
         if corrector::digest(&outputs) != host {
             Line::new()
