@@ -140,3 +140,39 @@ impl<'a> Buffers<'a> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::{CorrectorConfig, CorrectorError, MAX_BLOCKS, SaveOffsets, checked_len, head, head_of, saves_len};
+
+    #[test]
+    fn transitions_and_end_widths_come_from_checked_lookups() {
+        let config = CorrectorConfig::new(3, 2, 5, &[4, 4, 6, 2]).expect("a valid configuration");
+        let found: [Option<usize>; 5] = core::array::from_fn(|i| config.transition_width(i));
+        assert_eq!(found, [None, Some(6), Some(2), None, None]);
+        assert_eq!(config.transition_width(usize::MAX), None);
+        assert_eq!((config.first_width(), config.last_width()), (4, 2));
+        assert!(checked_len(&config, 3).is_some());
+    }
+
+    #[test]
+    fn short_buffers_and_missing_layers_are_workspace_errors() {
+        let mut buf = [0.0f32; 4];
+        assert_eq!(head(&mut buf, 4).map(|h| h.len()), Ok(4));
+        assert_eq!(head(&mut buf, 5).err(), Some(CorrectorError::Workspace { needed: 5, given: 4 }));
+        assert_eq!(head_of(&buf, 9).err(), Some(CorrectorError::Workspace { needed: 9, given: 4 }));
+
+        let config = CorrectorConfig::new(3, 2, 5, &[4, 6]).expect("a valid configuration");
+        let l = 2;
+        let offsets = SaveOffsets::new(&config, l);
+        let saves = [0.0f32; 128];
+        let saves = &saves[..saves_len(&config, l).expect("a length")];
+        // Block 0, transition 0, block 1, no transition 1, out_norm: x̂, 1/σ, u each.
+        let starts = [0, l * 9, l * 9 + l * 11, l * 9 + l * 11 + l * 13, l * 9 + l * 11 + l * 13];
+        for (j, start) in starts.iter().enumerate() {
+            assert_eq!(offsets.of(saves, j).map(<[f32]>::len), Ok(saves.len() - start), "layer {j}");
+        }
+        assert!(matches!(offsets.of(saves, 2 * MAX_BLOCKS + 1), Err(CorrectorError::Workspace { .. })));
+        assert!(matches!(offsets.of(&saves[..10], 1), Err(CorrectorError::Workspace { needed: 18, given: 10 })));
+    }
+}

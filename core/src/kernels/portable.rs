@@ -315,3 +315,52 @@ pub(super) fn gemm_nn(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::{GemmDims, MatmulError, NN_KC, NN_NR, gemm_nn, gemm_nt, pack_a, pack_b};
+
+    fn bits<const N: usize>(v: [f32; N]) -> [u32; N] {
+        v.map(f32::to_bits)
+    }
+
+    /// Slices shorter than their shapes (which `Blocked` refuses before calling here) give the
+    /// error of the operand, not a panic.
+    #[test]
+    #[allow(clippy::large_stack_arrays, reason = "the packing scratch of a 3-row product, 20 KiB")]
+    fn short_operands_are_errors() {
+        let (a, w, mut c) = ([1.0f32; 12], [1.0f32; 12], [0.0f32; 9]);
+        let dims = GemmDims::new(3, 3, 4);
+        assert_eq!(gemm_nt(dims, &a, 4, &w, 4, &mut c, 3), Ok(()));
+        assert_eq!(bits(c), bits([4.0; 9]));
+        let short_a = gemm_nt(dims, &a[..11], 4, &w, 4, &mut c, 3);
+        assert!(matches!(short_a, Err(MatmulError::Len { operand: "A", .. })), "{short_a:?}");
+        let short_w = gemm_nt(dims, &a, 4, &w[..7], 4, &mut c, 3);
+        assert!(matches!(short_w, Err(MatmulError::Len { operand: "W", .. })), "{short_w:?}");
+        let short_c = gemm_nt(dims, &a, 4, &w, 4, &mut c[..8], 3);
+        assert!(matches!(short_c, Err(MatmulError::Len { operand: "C", .. })), "{short_c:?}");
+
+        let mut scratch = [0.0f32; 4 * NN_KC + NN_KC * NN_NR];
+        let (b, mut c) = ([1.0f32; 12], [0.0f32; 9]);
+        assert_eq!(gemm_nn(GemmDims::new(3, 3, 4), &a, 4, &b, 3, &mut c, 3, &mut scratch), Ok(()));
+        assert_eq!(bits(c), bits([4.0; 9]));
+        let short = gemm_nn(GemmDims::new(3, 3, 4), &a, 4, &b, 3, &mut c, 3, &mut scratch[..NN_KC]);
+        assert!(matches!(short, Err(MatmulError::Scratch { .. })), "{short:?}");
+        let short_c = gemm_nn(GemmDims::new(3, 3, 4), &a, 4, &b, 3, &mut c[..8], 3, &mut scratch);
+        assert!(matches!(short_c, Err(MatmulError::Len { operand: "C", .. })), "{short_c:?}");
+    }
+
+    /// Rows past the end of the source pack as zeros, like the padding past `m` (or past `nr`).
+    #[test]
+    fn packing_past_the_source_gives_zeros() {
+        let a: [f32; 6] = core::array::from_fn(|i| i as f32 + 1.0);
+        let mut ap = [9.0f32; 2 * 4];
+        // Rows 0 and 1 of a 3 x 2 matrix held in 4 floats: row 2 is missing, row 3 is padding.
+        pack_a::<4>(3, 0, 2, &a[..4], 2, &mut ap);
+        assert_eq!(bits(ap), bits([1.0, 3.0, 0.0, 0.0, 2.0, 4.0, 0.0, 0.0]));
+        let mut bp = [9.0f32; 3 * 4];
+        // Three rows of 3 columns wanted, two present; columns past nr = 3 are zero.
+        pack_b::<4>(0, 3, 0, 3, &a, 3, &mut bp);
+        assert_eq!(bits(bp), bits([1.0, 2.0, 3.0, 0.0, 4.0, 5.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0]));
+    }
+}
