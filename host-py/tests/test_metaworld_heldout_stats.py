@@ -19,7 +19,7 @@ from vla_corrector.experiments.metaworld.collect import (
 )
 from vla_corrector.experiments.metaworld.detection import auroc, detection_summary, roc_curve
 from vla_corrector.experiments.metaworld.evaluate import trace_key
-from vla_corrector.experiments.metaworld.paired import compare, pair_up, paired_rows, sign_test
+from vla_corrector.experiments.metaworld.paired import compare, pair_up, paired_rows, paired_table, sign_test
 
 
 def test_no_two_seed_ranges_overlap():
@@ -122,6 +122,18 @@ def test_pairs_are_made_by_task_horizon_disturbance_and_seed():
     assert (rows[("goal-after-grasp", "truncation")]["wins"], rows[("goal-after-grasp", "truncation")]["losses"]) == (0, 1)
     with pytest.raises(ValueError, match="two open_loop episodes"):
         pair_up([*episodes, ep("open_loop", 1, True)])
+
+
+def test_the_rows_of_an_eta_sweep_are_told_apart():
+    def ep(variant, seed, success, eta=None):
+        return {"task": "push-v3", "horizon": 50, "variant": variant, "eta": eta, "disturbance": None,
+                "seed": seed, "success": success, "calls": 2}
+
+    episodes = [ep("open_loop", 1, False), ep("open_loop", 2, True), ep("truncation", 1, True), ep("truncation", 2, True),
+                *(ep("truncation_ogg", s, s == 1, eta) for s in (1, 2) for eta in (0.1, 10.0))]
+    table = paired_table(paired_rows(episodes, resamples=200))
+    variants = [line.split(" | ")[3] for line in table.splitlines()[2:]]
+    assert sorted(variants) == sorted(["truncation", "truncation_ogg (eta 0.1)", "truncation_ogg (eta 10)"])
 
 
 def test_auroc_is_the_share_of_ordered_pairs():

@@ -307,6 +307,15 @@ def test_tune_calibrates_the_detector_on_observe_only_tuning_episodes(smoke):
                                                                      strict=True)]), 0.2)))
     again = assess(config_to_dict(moving), streams)
     assert (again.rate, again.detected) == (tuned.summary["motion"]["rate"], tuned.summary["motion"]["detected"])
+    # the frontier reads the stage back and replays its presets as the stage did
+    from vla_corrector.experiments.metaworld.frontier import SMOKE as FRONTIER_SMOKE
+    from vla_corrector.experiments.metaworld.frontier import run_frontier
+
+    bound = run_frontier(tuned.path, within=params.within, g=FRONTIER_SMOKE, progress=False)
+    for name, key in (("preset.json", "chosen"), ("preset_motion.json", "motion")):
+        replayed = bound["presets"][name]
+        assert (replayed["rate"], replayed["detected"]) == (tuned.summary[key]["rate"], tuned.summary[key]["detected"])
+    assert bound["candidates"] == FRONTIER_SMOKE.size and bound["streams"] == len(streams)
     # a shipped run with it evaluates the motion-floor variants beside the ablation's
     from vla_corrector.experiments.metaworld.demo import Shipped, ship
     from vla_corrector.experiments.metaworld.heldout import HeldoutParams, heldout_cells

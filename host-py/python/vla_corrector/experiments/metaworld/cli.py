@@ -506,6 +506,34 @@ def _run_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _frontier_args(p: argparse.ArgumentParser) -> None:
+    from vla_corrector.experiments.metaworld.frontier import BUDGETS
+
+    p.add_argument("--tune", required=True, help="a finished tune stage's folder (<workdir>/tune/<key>)")
+    p.add_argument("--within", type=_count1, default=10,
+                   help="steps after a jump within which an Interrupt detects it [10]")
+    p.add_argument("--budgets", type=_floats, default=BUDGETS,
+                   help=f"alarm budgets, Interrupts per 300 undisturbed steps [{','.join(map(str, BUDGETS))}]")
+    p.add_argument("--out", default=None, help="also write frontier.json and frontier.md into this folder")
+    p.add_argument("--smoke", action="store_true", help="the CI smoke grid (2 candidates per motion floor)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (also off when not on a terminal)")
+
+
+def _run_frontier(args: argparse.Namespace) -> int:
+    from vla_corrector.experiments.metaworld.frontier import SMOKE, frontier_table, run_frontier
+
+    result = run_frontier(Path(args.tune), within=args.within, budgets=tuple(args.budgets),
+                          g=SMOKE if args.smoke else None, progress=_progress(args))
+    table = frontier_table(result)
+    print(table, end="")
+    if args.out is not None:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "frontier.json").write_text(json.dumps(result | {"command": _command_line()}, indent=1) + "\n")
+        (out / "frontier.md").write_text(f"Produced by `{_command_line()}`.\n\n" + table)
+    return 0
+
+
 def _ship_args(p: argparse.ArgumentParser) -> None:
     _pipeline_args(p, eval_args=True)
     p.add_argument("--demo-task", required=True, help="the demo's default task")
@@ -562,6 +590,9 @@ _STAGES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callabl
                 "oracle-trigger bound, per task and disturbance (docs/heldout)", _heldout_args, _run_heldout),
     "ship": ("copy a pipeline run's policy and corrector into the package as the demo's defaults",
              _ship_args, _run_ship),
+    "frontier": ("the most disturbances any detector of a wide grid catches within N steps per alarm budget, "
+                 "replayed on a finished tune stage's streams (in sample: an optimistic bound)",
+                 _frontier_args, _run_frontier),
     "compare": ("held-out reports of several model candidates side by side: probe, paired outcomes, oracle "
                 "bound, efficiency and detection", _compare_args, _run_compare),
 }

@@ -23,7 +23,7 @@ from typing import Any, Final
 
 import numpy as np
 
-__all__ = ["BOOTSTRAP", "Comparison", "compare", "pair_up", "paired_rows", "sign_test", "paired_table"]
+__all__ = ["BOOTSTRAP", "Comparison", "compare", "pair_up", "paired_rows", "sign_test", "variant_label", "paired_table"]
 
 #: Bootstrap resamples of every interval.
 BOOTSTRAP: Final = 10_000
@@ -154,8 +154,14 @@ def _pct(x: float) -> str:
     return f"{100 * x:+.1f}"
 
 
+def variant_label(row: Mapping[str, Any]) -> str:
+    """A row's variant as a table names it: with its OGG strength where it has one
+    (``truncation_ogg (eta 0.1)``), so that the rows of an eta sweep tell apart."""
+    return row["variant"] if row.get("eta") is None else f"{row['variant']} (eta {row['eta']:g})"
+
+
 def paired_table(rows: Sequence[Mapping[str, Any]]) -> str:
-    """The rows of :func:`paired_rows` as a markdown table."""
+    """The rows of :func:`paired_rows` as a markdown table, the variants named by :func:`variant_label`."""
     lines = ["| disturbance | task | H | variant | pairs | success % (OL %) | wins / losses | p (sign) | "
              "diff, points [95 % CI] | calls (OL) | efficiency gain [95 % CI] |", "|" + "---|" * 11]
     for r in rows:
@@ -163,7 +169,7 @@ def paired_table(rows: Sequence[Mapping[str, Any]]) -> str:
                 f"{r['gain']:+.3f} [{r['gain_lo']:+.3f}, {r['gain_hi']:+.3f}]" if r["gain_lo"] is not None else
                 f"{r['gain']:+.3f}")
         lines.append(f"| {r['disturbance'] or 'none'} | {r['task'].removesuffix('-v3')} | {r['horizon']} | "
-                     f"{r['variant']} | {r['pairs']} | {100 * r['success']:.1f} ({100 * r['baseline']:.1f}) | "
+                     f"{variant_label(r)} | {r['pairs']} | {100 * r['success']:.1f} ({100 * r['baseline']:.1f}) | "
                      f"{r['wins']} / {r['losses']} | {r['p_value']:.3g} | {_pct(r['diff'])} "
                      f"[{_pct(r['diff_lo'])}, {_pct(r['diff_hi'])}] | {r['calls']:.2f} ({r['baseline_calls']:.2f}) | "
                      f"{gain} |")

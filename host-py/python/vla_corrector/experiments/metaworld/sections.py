@@ -20,7 +20,7 @@ from vla_corrector.experiments.metaworld.detection import (
 )
 from vla_corrector.experiments.metaworld.disturb import DETECTION_STEPS
 from vla_corrector.experiments.metaworld.evaluate import ORACLE_VARIANTS
-from vla_corrector.experiments.metaworld.paired import paired_rows, paired_table
+from vla_corrector.experiments.metaworld.paired import paired_rows, paired_table, variant_label
 
 __all__ = ["paired_section", "detection_section", "oracle_section", "limits_section"]
 
@@ -122,7 +122,7 @@ def oracle_section(episodes: Sequence[Mapping[str, Any]], rows: Sequence[Mapping
             back = "- (no loss)"
         lines.append(f"| {r['task'].removesuffix('-v3')} | {r['horizon']} | {r['disturbance']} | "
                      f"{'-' if base is None else f'{base:.1f}'} | {100 * r['baseline']:.1f} | "
-                     f"{'-' if loss is None else f'{loss:.1f}'} | {r['variant']} | {100 * r['success']:.1f} | "
+                     f"{'-' if loss is None else f'{loss:.1f}'} | {variant_label(r)} | {100 * r['success']:.1f} | "
                      f"{r['wins']} / {r['losses']} | {back} |")
     return ("\n".join(lines) + "\n\nThe oracle variants mute the detector and interrupt exactly when the disturbance "
             "happens (the replan sees the first observation after the jump), so they bound what truncation can win "
