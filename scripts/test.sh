@@ -61,7 +61,7 @@ cargo test -p vla-corrector-core --features faer --locked --doc
 # The monitor on the compensated-f32 score: every golden monitor trace's decisions, the bound.
 cargo test -p vla-corrector-core --features score-f32 --locked --test golden --test score_f32
 
-section "Bare metal (thumbv7em-none-eabihf)"
+section "Bare metal (thumbv7em-none-eabihf, thumbv8m.main-none-eabihf)"
 scripts/bare-metal.sh
 section "aarch64 under QEMU user-mode emulation: the core's tests, the C ABI, README's C example"
 scripts/aarch64.sh
