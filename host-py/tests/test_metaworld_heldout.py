@@ -60,6 +60,7 @@ def test_the_smoke_report_has_every_variant_statistic_and_bound(tmp_path):
     assert compared.returncode == 0, compared.stderr[-3000:]
     table = (tmp_path / "compare.md").read_text()
     assert "| smoke | undisturbed |" in table and "| smoke | object-at-grasp | push-v3 |" in table
+    assert "oracle latent | oracle trigger |" in table and "| smoke | oracle_latent |" in table  # the latent bound
     seeds = {json.loads(line)["seed"] for line in (next((tmp_path / "w" / "heldout").glob("*/episodes.jsonl")))
              .read_text().splitlines()}
     assert seeds == {4_000_000, 4_000_001}

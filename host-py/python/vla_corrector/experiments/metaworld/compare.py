@@ -8,10 +8,11 @@ detection issue (held-out seeds, H as run, paired with open loop):
   object jump's change of ``Z`` as a share of a normal step's);
 - undisturbed: open-loop success, truncation's paired difference with its 95 % interval, and its
   efficiency gain (calls to the success);
-- per disturbance: open-loop success, the best monitored variant's and the oracle trigger's paired
-  difference (points, 95 % interval, wins / losses);
+- per disturbance: open-loop success, each monitored variant's, the oracle latent's (the same detector
+  on privileged state) and the oracle trigger's paired difference (points, 95 % interval, wins / losses);
 - detection: disturbed episodes detected within 10 steps and false alarms per undisturbed episode, for
-  each monitored variant that ran.
+  each monitored variant that ran and the oracle latent (how close the latents' detection comes to the
+  privileged state's).
 
 Every number is read from the reports; nothing is recomputed.
 """
@@ -114,29 +115,29 @@ def compare_markdown(reports: Sequence[tuple[str, Mapping[str, Any]]]) -> str:
         lines.append(f"| {name} | {'-' if demo is None else f'{demo:.3f}'} | {rollouts} |")
     lines += ["", "### Outcomes (success points, paired differences with open loop: 95 % interval, wins/losses)", "",
               "| candidate | condition | open loop % | truncation | truncation + OGG | motion floor | "
-              "motion floor + OGG | oracle trigger |",
-              "|---|---|---|---|---|---|---|---|"]
+              "motion floor + OGG | oracle latent | oracle trigger |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for name, r in reports:
         for kind in (None, *kinds):
             trigger = _pooled(r, kind, "oracle_trigger") if kind else None
-            cells = [_diff(_pooled(r, kind, v)) for v in MONITORED]
+            cells = [_diff(_pooled(r, kind, v)) for v in (*MONITORED, ORACLE_LATENT)]
             lines.append(f"| {name} | {kind or 'undisturbed'} | {_pct(_ol(r, kind))} | {' | '.join(cells)} | "
                          f"{_diff(trigger) if kind else '-'} |")
     lines += ["", "### Per task under the disturbances (the bar: +15 points on at least two tasks)", "",
               "| candidate | condition | task | truncation | truncation + OGG | motion floor | motion floor + OGG | "
-              "oracle trigger |", "|---|---|---|---|---|---|---|---|"]
+              "oracle latent | oracle trigger |", "|---|---|---|---|---|---|---|---|---|"]
     for name, r in reports:
         tasks = _tasks(r)
         for kind in kinds:
             for task in tasks:
-                cells = [_diff(_pooled(r, kind, v, task)) for v in (*MONITORED, "oracle_trigger")]
+                cells = [_diff(_pooled(r, kind, v, task)) for v in (*MONITORED, ORACLE_LATENT, "oracle_trigger")]
                 if any(c != "-" for c in cells):
                     lines.append(f"| {name} | {kind} | {task} | {' | '.join(cells)} |")
     lines += ["", "### Efficiency gain undisturbed (calls to the success, 95 % interval) and detection "
               "(disturbed episodes detected within 10 steps; false alarms per undisturbed episode)", "",
               "| candidate | variant | efficiency gain | detection |", "|---|---|---|---|"]
     for name, r in reports:
-        for v in MONITORED:
+        for v in (*MONITORED, ORACLE_LATENT):
             p = _pooled(r, None, v)
             if p is None:
                 continue
