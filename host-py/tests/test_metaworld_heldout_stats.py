@@ -136,6 +136,15 @@ def test_the_rows_of_an_eta_sweep_are_told_apart():
     assert sorted(variants) == sorted(["truncation", "truncation_ogg (eta 0.1)", "truncation_ogg (eta 10)"])
 
 
+def test_detection_counts_each_seed_once_in_an_eta_sweep():
+    from vla_corrector.experiments.metaworld.heldout import at_own_eta
+
+    episodes = [{"variant": "truncation", "eta": None, "seed": 1},
+                *({"variant": "truncation_ogg", "eta": eta, "seed": 1} for eta in (0.1, 1.0, 10.0))]
+    assert [e["eta"] for e in at_own_eta(episodes, 1.0)] == [None, 1.0]
+    assert [e["eta"] for e in at_own_eta(episodes, 10.0)] == [None, 10.0]
+
+
 def test_auroc_is_the_share_of_ordered_pairs():
     rng = np.random.default_rng(3)
     pos, neg = rng.normal(1.0, 1.0, 40).round(1), rng.normal(0.0, 1.0, 50).round(1)

@@ -22,7 +22,7 @@ import json
 import os
 import time
 from dataclasses import asdict, dataclass, field
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +41,7 @@ from vla_corrector.experiments.metaworld.evaluate import (
     run_cached_cells,
 )
 
-__all__ = ["HeldoutParams", "SMOKE", "heldout_cells", "run_heldout"]
+__all__ = ["HeldoutParams", "SMOKE", "heldout_cells", "at_own_eta", "run_heldout"]
 
 #: The tasks of the held-out run: the three whose objects the disturbance suite can move.
 TASKS = ("push-wall-v3", "push-v3", "pick-place-v3")
@@ -146,6 +146,12 @@ def heldout_cells(models: Any, params: HeldoutParams, oracle_corrector: Path | N
             for task, h, v, kind, eta in runs_eta for block in blocks]
 
 
+def at_own_eta(episodes: Sequence[Mapping[str, Any]], own: float) -> list[Mapping[str, Any]]:
+    """The ``episodes`` without an OGG strength (``eta`` None) or at the models' own ``own``: the eta
+    sweep's other strengths replay the same seeds, so the detection metrics count each seed once."""
+    return [e for e in episodes if e.get("eta") is None or e["eta"] == own]
+
+
 def _models_key(models: Any) -> str:
     """A fingerprint of the shipped files (so other models are another run)."""
     digest = hashlib.sha256()
@@ -228,7 +234,10 @@ def build_heldout_report(out: Path, params: HeldoutParams, models: Any, command:
         traces = {k: npz[k] for k in npz.files}
     rows = aggregate(episodes)
     paired = paired_rows(episodes)
-    detection = detection_summary(episodes, traces)
+    own = float(models.provenance["eta"])
+    detection = detection_summary(at_own_eta(episodes, own), traces)
+    sweep_note = (f"OGG at the models' own eta ({own:g}) only: the sweep's other strengths rerun the same seeds.\n\n"
+                  if any(e.get("eta") not in (None, own) for e in episodes) else "")
     _write_csv(out / "summary.csv", aggregate(episodes, by_task=True))
     _write_csv(out / "paired.csv", paired)
     (out / "summary.json").write_text(json.dumps(
@@ -276,7 +285,7 @@ Produced by `{command}` in {seconds:.0f} s of wall time on {cpu_model()} ({os.cp
 
 ## Detection
 
-{detection_section(episodes, traces, out, detection)}
+{sweep_note}{detection_section(episodes, traces, out, detection)}
 
 {probe_text}
 Every metric per task: `summary.csv`; every paired comparison: `paired.csv`.
