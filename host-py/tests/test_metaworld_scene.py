@@ -137,3 +137,16 @@ def test_compare_names_what_is_not_a_report(tmp_path, capsys):
     assert "one per report folder" in capsys.readouterr().err
     assert main(["heldout", "--workdir", str(tmp_path / "w"), "--models", str(tmp_path)]) == 2
     assert "incomplete" in capsys.readouterr().err
+
+
+def test_the_patch_size_must_divide_the_frame(tmp_path, capsys):
+    from vla_corrector.experiments.metaworld.cli import main
+    from vla_corrector.experiments.metaworld.collect import CollectConfig
+    from vla_corrector.experiments.metaworld.pipeline import PipelineConfig, PolicyParams
+
+    assert main(["train-policy", "--workdir", str(tmp_path), "--image-size", "96",
+                 "--patch-size", "10"]) == 2
+    assert "patch_size: expected a divisor of the image size 96 px" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # refused before any stage ran
+    larger = PipelineConfig(collect=CollectConfig(tasks=("push-v3",), image_size=96), policy=PolicyParams(patch_size=12))
+    assert (larger.collect.image_size // larger.policy.patch_size) ** 2 == 64  # the 64 px frame's token count

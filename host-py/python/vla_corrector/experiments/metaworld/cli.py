@@ -164,6 +164,9 @@ def _pipeline_args(p: argparse.ArgumentParser, *, eval_args: bool) -> None:
     g.add_argument("--chunk-size", type=int, default=pp.chunk_size, help=f"policy chunk size C [{pp.chunk_size}]")
     g.add_argument("--denoise-steps", type=int, default=pp.num_steps, help=f"flow-matching steps N [{pp.num_steps}]")
     g.add_argument("--width", type=int, default=pp.text_width, help=f"tiny VLM width, the latents' D [{pp.text_width}]")
+    g.add_argument("--patch-size", type=int, default=pp.patch_size,
+                   help=f"vision patch size in pixels; (image size / patch)^2 image tokens, so a larger frame with a "
+                   f"patch as much larger keeps the token count (96 px and 12, 128 px and 16) [{pp.patch_size}]")
     g.add_argument("--policy-steps", type=int, default=pp.steps, help=f"optimizer steps [{pp.steps}]")
     g.add_argument("--policy-batch", type=int, default=pp.batch_size, help=f"batch size [{pp.batch_size}]")
     g.add_argument("--policy-lr", type=float, default=pp.lr, help=f"peak learning rate [{pp.lr}]")
@@ -287,8 +290,9 @@ def _pipeline_config(args: argparse.Namespace) -> Any:
         return with_tasks(cfg, resolve_tasks(args.tasks)) if args.tasks != "default" else cfg
     collect = _collect_config(args)
     policy = PolicyParams(chunk_size=args.chunk_size, num_steps=args.denoise_steps, vision_width=args.width,
-                          text_width=args.width, steps=args.policy_steps, batch_size=args.policy_batch, lr=args.policy_lr,
-                          train_vlm=args.train_vlm, scene_weight=args.scene_head)
+                          text_width=args.width, patch_size=args.patch_size, steps=args.policy_steps,
+                          batch_size=args.policy_batch, lr=args.policy_lr, train_vlm=args.train_vlm,
+                          scene_weight=args.scene_head)
     corrector = CorrectorParams(k=args.k, widths=tuple(args.corrector_widths), epochs=args.corrector_epochs,
                                 rollouts=args.corrector_rollouts)
     cfg = PipelineConfig(collect=collect, policy=policy, corrector=corrector)

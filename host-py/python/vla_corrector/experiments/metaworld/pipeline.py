@@ -137,6 +137,12 @@ class PipelineConfig:
     corrector: CorrectorParams = field(default_factory=CorrectorParams)
     eval: EvalParams = field(default_factory=EvalParams)
 
+    def __post_init__(self) -> None:
+        size, patch = self.collect.image_size, self.policy.patch_size
+        if patch < 1 or size % patch:
+            raise ValueError(f"patch_size: expected a divisor of the image size {size} px (the vision tower "
+                             f"cuts the frame into (size / patch)^2 tokens), got {patch}")
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-able."""
         return asdict(self)
