@@ -3,10 +3,12 @@
 ``tune`` picks its preset from a grid of floors, windows, multipliers and patiences around the base
 preset; smoothing (``ewma_alpha``) and the jump rule stay the base's. Before blaming (or tuning) the
 detector for slow detection, this measures what the whole family can do on the same observe-only
-streams (``tune_data.npz``): a wider grid (:class:`FrontierGrid`: lighter or no smoothing, a counter of
-1 or 2, the jump rule off or at two sizes, and motion floors) replayed exactly as ``tune`` replays its
-candidates (:func:`~.tune.assess`: up to each stream's first Interrupt), and per alarm budget the most
-disturbances detected within ``within`` steps of their jump.
+streams (``tune_data.npz``): a grid with the reaction options ``tune`` keeps at the base's
+(:class:`FrontierGrid`: lighter or no smoothing, a counter of 1 or 2, the jump rule off or at two
+sizes) over coarser levels and motion floors, replayed exactly as ``tune`` replays its candidates
+(:func:`~.tune.assess`: up to each stream's first Interrupt), and per alarm budget the most
+disturbances detected within ``within`` steps of their jump by it or by the tuned presets (which
+join the pool: ``tune``'s grid has levels this one leaves out).
 
 The numbers are **in sample**: the best candidate is chosen on the streams it is scored on, so they
 are an optimistic bound of what the family detects on these episodes, not a calibration. Where even
@@ -156,9 +158,9 @@ def frontier_table(result: dict[str, Any]) -> str:
 
 def run_frontier(tune_dir: Path, *, within: int = 10, budgets: Sequence[float] = BUDGETS,
                  g: FrontierGrid | None = None, progress: bool = True) -> dict[str, Any]:
-    """The frontier of the family around ``tune_dir``'s ``preset.json`` on its streams; also the tuned
-    presets (``preset.json``, and ``preset_motion.json`` where there is one) replayed on the same streams
-    with the same ``within``. JSON-able; ``tune_dir`` is only read."""
+    """The frontier of the family around ``tune_dir``'s ``preset.json`` and of the tuned presets
+    (``preset.json``, and ``preset_motion.json`` where there is one) on its streams, and the presets
+    replayed with the same ``within``. JSON-able; ``tune_dir`` is only read."""
     from tqdm.auto import tqdm  # type: ignore[import-untyped]
 
     from vla_corrector.experiments.metaworld.demo import MOTION_PRESET
@@ -176,10 +178,14 @@ def run_frontier(tune_dir: Path, *, within: int = 10, budgets: Sequence[float] =
     began = time.perf_counter()
     options = grid(presets["preset.json"], streams, g)
     candidates = [assess(o, streams, within) for o in tqdm(options, desc="frontier", disable=not progress)]
+    tuned = {name: assess(o, streams, within) for name, o in presets.items()}
+    # The tuned presets join the pool: tune's grid has levels this one leaves out, so the bound is the
+    # better of the two families.
+    best = frontier([*candidates, *tuned.values()], budgets)
     result = {"tune": str(tune_dir), "within": within, "grid": asdict(g), "candidates": len(candidates),
               "streams": len(streams), "disturbed": sum(s.jump is not None for s in streams),
               "frontier": [{"budget": b, "best": None if c is None else c.to_dict()}
-                           for b, c in zip(budgets, frontier(candidates, budgets), strict=True)],
-              "presets": {name: assess(o, streams, within).to_dict() for name, o in presets.items()},
+                           for b, c in zip(budgets, best, strict=True)],
+              "presets": {name: c.to_dict() for name, c in tuned.items()},
               "seconds": time.perf_counter() - began}
     return result
