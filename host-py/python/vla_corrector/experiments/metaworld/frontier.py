@@ -29,10 +29,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Final
 
-import numpy as np
-import numpy.typing as npt
-
-from vla_corrector.experiments.metaworld.tune import Candidate, Stream, assess
+from vla_corrector.experiments.metaworld.tune import Candidate, Stream, assess, load_streams, motion_floors, score_floors
 
 __all__ = ["FrontierGrid", "SMOKE", "BUDGETS", "load_streams", "grid", "frontier", "frontier_table", "run_frontier"]
 
@@ -75,37 +72,13 @@ SMOKE = FrontierGrid(floor_quantiles=(0.5,), windows=(15,), lambdas_on=(3.0,), p
                      jump_triggers=(None,), motion_quantiles=())
 
 
-def load_streams(tune_dir: Path) -> list[Stream]:
-    """The observe-only streams a ``tune`` stage stored in ``tune_data.npz`` (its steps, jumps and norms)."""
-    path = tune_dir / "tune_data.npz"
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: not a finished tune stage (no tune_data.npz)")
-    data = np.load(path)
-    score, smoothed, steps, jump = data["score"], data["smoothed"], data["steps"], data["jump"]
-    motion = data["motion"] if data["motion"].shape == score.shape else None
-    if not len(steps) == len(score) == len(jump) or np.any(steps > score.shape[1]) or np.any(steps < 0):
-        raise ValueError(f"{path}: inconsistent arrays (steps {steps.shape}, score {score.shape}, jump {jump.shape})")
-    return [Stream(score[i, :n], smoothed[i, :n], None if j < 0 else int(j),
-                   None if motion is None else motion[i, :n])
-            for i, (n, j) in enumerate(zip(steps, jump, strict=True))]
-
-
-def _quantiles(values: list[npt.NDArray[np.float64]], qs: Sequence[float], what: str) -> list[float]:
-    v = np.concatenate(values or [np.zeros(0)])
-    v = v[np.isfinite(v)]
-    if qs and v.size == 0:
-        raise ValueError(f"frontier: no finite {what} on any undisturbed step")
-    return [float(np.quantile(v, q)) for q in qs]
-
-
 def grid(base: dict[str, Any], streams: Sequence[Stream], g: FrontierGrid) -> list[dict[str, Any]]:
     """The candidates' options: ``base`` with every combination of ``g`` (floors and motion floors
     resolved to numbers on ``streams``), ``lambda_off`` kept at most ``lambda_on``."""
-    floors = _quantiles([s.smoothed[: s.quiet] for s in streams], g.floor_quantiles, "smoothed score")
-    moving = [s.motion[: s.quiet] for s in streams if s.motion is not None]
-    if g.motion_quantiles and not moving:
+    floors = score_floors(streams, g.floor_quantiles)
+    if g.motion_quantiles and all(s.motion is None for s in streams):
         raise ValueError("frontier: motion floors need the streams' norms (a tune stage of version 4 or later)")
-    motion: list[float | None] = [None, *_quantiles(moving, g.motion_quantiles, "norm")]
+    motion: list[float | None] = [None, *(motion_floors(streams, g.motion_quantiles) if g.motion_quantiles else [])]
     return [base | {"motion_floor": m, "floor": f, "window": w, "lambda_on": lam,
                     "lambda_off": min(base["lambda_off"], lam), "patience": p, "ewma_alpha": a,
                     "jump_trigger": j, "hard_retrigger": None}

@@ -235,9 +235,10 @@ def build_heldout_report(out: Path, params: HeldoutParams, models: Any, command:
     rows = aggregate(episodes)
     paired = paired_rows(episodes)
     own = float(models.provenance["eta"])
-    detection = detection_summary(at_own_eta(episodes, own), traces)
+    detected = at_own_eta(episodes, own)
+    detection = detection_summary(detected, traces)
     sweep_note = (f"OGG at the models' own eta ({own:g}) only: the sweep's other strengths rerun the same seeds.\n\n"
-                  if any(e.get("eta") not in (None, own) for e in episodes) else "")
+                  if len(detected) < len(episodes) else "")
     _write_csv(out / "summary.csv", aggregate(episodes, by_task=True))
     _write_csv(out / "paired.csv", paired)
     (out / "summary.json").write_text(json.dumps(

@@ -63,7 +63,7 @@ from vla_corrector.experiments.metaworld.stages import StageResult, run_stage
 
 __all__ = ["OPTIONS", "OBSERVE_FLOOR", "FLOOR_QUANTILES", "WINDOWS", "LAMBDAS_ON", "PATIENCES", "TuneParams",
            "Stream", "Candidate", "config_to_dict", "first_interrupt", "replay_interrupts", "assess",
-           "without_stale_retrigger", "choose", "run_tune"]
+           "without_stale_retrigger", "score_floors", "motion_floors", "choose", "run_tune", "load_streams"]
 
 #: The ``DetectorConfig`` keywords, in the order of docs/design.md, section 3.
 OPTIONS: Final = ("window", "lambda_on", "lambda_off", "mad_scale", "mad_min", "floor", "min_scores",
@@ -241,6 +241,15 @@ def _pick(candidates: Sequence[Candidate], budget: float, floor_only: bool) -> C
     return max(pool, key=lambda c: (c.detected, -c.rate))  # max keeps the first of equals
 
 
+def score_floors(streams: Sequence[Stream], quantiles: Sequence[float]) -> list[float]:
+    """The floor candidates: ``quantiles`` of the smoothed scores over the undisturbed steps."""
+    smoothed = np.concatenate([s.smoothed[: s.quiet] for s in streams] or [np.zeros(0)])
+    smoothed = smoothed[np.isfinite(smoothed)]
+    if smoothed.size == 0:
+        raise RuntimeError("tune: no defined score on any undisturbed step")
+    return [float(np.quantile(smoothed, q)) for q in quantiles]
+
+
 def motion_floors(streams: Sequence[Stream], quantiles: Sequence[float]) -> list[float]:
     """The motion-floor candidates: ``quantiles`` of ``max(|u|, |v|)`` over the undisturbed steps."""
     values = np.concatenate([s.motion[: s.quiet] for s in streams if s.motion is not None] or [np.zeros(0)])
@@ -262,11 +271,7 @@ def choose(base: Any, streams: Sequence[Stream], budget: float, *, k: int, progr
     a disturbance counts as detected within ``within`` steps of its jump."""
     from tqdm.auto import tqdm  # type: ignore[import-untyped]
 
-    smoothed = np.concatenate([s.smoothed[: s.quiet] for s in streams])
-    smoothed = smoothed[np.isfinite(smoothed)]
-    if smoothed.size == 0:
-        raise RuntimeError("tune: no defined score on any undisturbed step")
-    floors = [float(np.quantile(smoothed, q)) for q in FLOOR_QUANTILES]
+    floors = score_floors(streams, FLOOR_QUANTILES)
     floor_only = not any(s.jump is not None for s in streams)
     motion: list[float | None] = [None, *motion_floors(streams, motion_quantiles)] if motion_quantiles else [None]
     grid = _grid(without_stale_retrigger(config_to_dict(base), k), floors, floor_only=floor_only, motion_floors=motion)
@@ -382,6 +387,21 @@ def run_tune(workdir: str | Path, cfg: Any, params: TuneParams, *, workers: int 
     # 3: episodes end at the success (no post-success stillness in the calibration); 4: the norms recorded.
     return run_stage(workdir, "tune", asdict(params), work,
                      upstream={"train-policy": policy, "train-corrector": corrector}, force=force, version="4")
+
+
+def load_streams(tune_dir: Path) -> list[Stream]:
+    """The observe-only streams a ``tune`` stage stored in ``tune_data.npz`` (its steps, jumps and norms)."""
+    path = tune_dir / "tune_data.npz"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: not a finished tune stage (no tune_data.npz)")
+    data = np.load(path)
+    score, smoothed, steps, jump = data["score"], data["smoothed"], data["steps"], data["jump"]
+    motion = data["motion"] if data["motion"].shape == score.shape else None
+    if not len(steps) == len(score) == len(jump) or np.any(steps > score.shape[1]) or np.any(steps < 0):
+        raise ValueError(f"{path}: inconsistent arrays (steps {steps.shape}, score {score.shape}, jump {jump.shape})")
+    return [Stream(score[i, :n], smoothed[i, :n], None if j < 0 else int(j),
+                   None if motion is None else motion[i, :n])
+            for i, (n, j) in enumerate(zip(steps, jump, strict=True))]
 
 
 def _padded(rows: Sequence[npt.NDArray[np.float64]]) -> npt.NDArray[np.float64]:
